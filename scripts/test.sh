@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# The project's test command (README.md, "Testing"): format, lints, then every test in the workspace.
+# Python clients for the black-box tests are installed into .venv by tests/python/setup_venv.sh.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo fmt --all -- --check
+cargo clippy --workspace --all-targets -- -D warnings
+DEPTHPILOT_PYTHON=$(tests/python/setup_venv.sh)
+export DEPTHPILOT_PYTHON
+cargo test --workspace --all-targets
