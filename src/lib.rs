@@ -1,1 +1,31 @@
-//! depthpilot
+//! depthpilot: a MAVLink depth autopilot running the improved MPC of Yao et al. (Sensors 2018).
+//!
+//! Module map:
+//! - [`control`]: the pure control core (model, MPC, QP, weight schedule, reference, estimator,
+//!   stability). No clocks, no I/O.
+//! - [`controller`]: one control step assembled from the core (estimator, reference, weight, MPC).
+//! - [`daemon`]: the sans-IO daemon core: GCS services, modes, failsafes, the vehicle side.
+//! - [`lockstep`]: the daemon core and the simulator in one thread, in simulated time.
+//! - [`run`]: the async shell of `depthpilot run` (links, clocks, logs).
+//! - [`persist`]: atomic persistence of parameters and mission.
+//! - [`mission`]: mission items, validation, the depth profile z_d(t), QGC `.plan` / WPL 110 files.
+//! - [`params`]: the one parameter table, its MAVLink encoding, config file and persistence.
+//! - [`autopilot`]: modes and latched failsafes (pure state).
+//! - [`gcs`]: what a ground station sees of depthpilot: identity, modes, ACKs, status text.
+//! - [`log`]: tlog and per-step CSV, written by a thread off the control path.
+//! - [`thrust`]: net vertical force <-> MANUAL_CONTROL.z (pilot gain, deadband).
+//! - [`vehicle`]: the vehicle as seen from its telemetry, and the pilot messages sent to it.
+
+pub mod control;
+// pending: pub mod controller;
+// pending: pub mod daemon;
+pub mod mission;
+pub mod params;
+// pending: pub mod persist;
+// pending: pub mod run;
+pub mod autopilot;
+pub mod gcs;
+// pending: pub mod lockstep;
+pub mod log;
+pub mod thrust;
+pub mod vehicle;

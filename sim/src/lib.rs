@@ -4,3 +4,5 @@
 //! - [`plant`]: the nonlinear heave plant and its RK4 integrator (pure).
 
 pub mod plant;
+pub mod link;
+pub mod serve;

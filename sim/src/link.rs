@@ -1,0 +1,1164 @@
+//! Links: where MAVLink bytes come from and go to, and how they are framed.
+//!
+//! Shared by the simulator binary and the daemon (vehicle link and GCS links):
+//! - [`LinkAddress`]: `udpin:H:P`, `udpout:H:P`, `tcpin:H:P`, `tcpout:H:P` (alias `tcp:H:P`),
+//!   `serial:DEV:BAUD`, `sim:`; parsed with [`str::parse`], printed back canonically.
+//! - [`ByteLink`]: an async raw-byte transport over tokio that survives peers coming and going and
+//!   reports that as [`LinkEvent`]s.
+//! - [`FrameParser`]: splits a byte stream into MAVLink 1/2 frames of the ardupilotmega dialect
+//!   (pure, no I/O); [`FrameEncoder`]: writes MAVLink 2 frames with a per-link sequence counter.
+//! - [`FramedLink`]: the three together, message in, message out.
+
+use std::collections::VecDeque;
+use std::fmt;
+use std::future::Future;
+use std::io;
+use std::net::{Ipv4Addr, Ipv6Addr, SocketAddr, ToSocketAddrs};
+use std::pin::Pin;
+use std::str::FromStr;
+use std::time::Duration;
+
+use mavlink::dialects::ardupilotmega::MavMessage;
+use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream, UdpSocket};
+use tokio::time::Instant;
+
+// ---------------------------------------------------------------------------------------------
+// Addresses
+// ---------------------------------------------------------------------------------------------
+
+/// Where a link connects or listens.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LinkAddress {
+    /// Bind here; reply to the last peer that sent a datagram.
+    UdpIn(SocketAddr),
+    /// Send datagrams to this address; receive the replies.
+    UdpOut(SocketAddr),
+    /// Listen here; serve one client at a time.
+    TcpIn(SocketAddr),
+    /// Connect to this address; reconnect with backoff when it drops.
+    TcpOut(SocketAddr),
+    /// A serial device at a baud rate.
+    Serial { device: String, baud: u32 },
+    /// The bundled simulator, in-process (no transport; the caller drives the lockstep API).
+    Sim,
+}
+
+/// Why a link address string was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum AddressProblem {
+    #[error("expected SCHEME:..., one of udpin, udpout, tcpin, tcpout, tcp, serial, sim")]
+    MissingScheme,
+    #[error("unknown scheme `{0}` (use udpin, udpout, tcpin, tcpout, tcp, serial or sim)")]
+    UnknownScheme(String),
+    #[error("expected HOST:PORT after the scheme")]
+    MissingPort,
+    #[error("port `{0}` is not a number in 0..=65535")]
+    BadPort(String),
+    #[error("an outgoing link needs a host")]
+    EmptyHost,
+    #[error("host `{0}` does not resolve")]
+    Unresolvable(String),
+    #[error("expected serial:DEVICE:BAUD")]
+    EmptyDevice,
+    #[error("baud `{0}` is not a positive integer")]
+    BadBaud(String),
+    #[error("`sim:` takes no argument")]
+    SimArgument,
+}
+
+/// A refused link address: the input and a one-line reason.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("bad link address `{input}`: {problem}")]
+pub struct LinkAddressError {
+    pub input: String,
+    pub problem: AddressProblem,
+}
+
+impl LinkAddress {
+    /// The socket address of network links, `None` for serial and sim.
+    pub fn socket_addr(&self) -> Option<SocketAddr> {
+        match self {
+            Self::UdpIn(a) | Self::UdpOut(a) | Self::TcpIn(a) | Self::TcpOut(a) => Some(*a),
+            Self::Serial { .. } | Self::Sim => None,
+        }
+    }
+}
+
+/// Resolves `host:port`; an empty host (`udpin::14550`) means "all interfaces" for listeners.
+fn parse_host_port(rest: &str, listener: bool) -> Result<SocketAddr, AddressProblem> {
+    let (host, port) = rest.rsplit_once(':').ok_or(AddressProblem::MissingPort)?;
+    let port: u16 = port
+        .parse()
+        .map_err(|_| AddressProblem::BadPort(port.to_string()))?;
+    let host = host
+        .strip_prefix('[')
+        .and_then(|h| h.strip_suffix(']'))
+        .unwrap_or(host);
+    if host.is_empty() {
+        return if listener {
+            Ok(SocketAddr::from((Ipv4Addr::UNSPECIFIED, port)))
+        } else {
+            Err(AddressProblem::EmptyHost)
+        };
+    }
+    if let Ok(ip) = host.parse::<std::net::IpAddr>() {
+        return Ok(SocketAddr::new(ip, port));
+    }
+    let unresolvable = || AddressProblem::Unresolvable(host.to_string());
+    let candidates: Vec<SocketAddr> = (host, port)
+        .to_socket_addrs()
+        .map_err(|_| unresolvable())?
+        .collect();
+    // IPv4 first: `localhost` then matches what most ground stations bind.
+    candidates
+        .iter()
+        .find(|a| a.is_ipv4())
+        .or(candidates.first())
+        .copied()
+        .ok_or_else(unresolvable)
+}
+
+impl FromStr for LinkAddress {
+    type Err = LinkAddressError;
+
+    fn from_str(input: &str) -> Result<Self, Self::Err> {
+        let fail = |problem| LinkAddressError {
+            input: input.to_string(),
+            problem,
+        };
+        let trimmed = input.trim();
+        if trimmed == "sim" {
+            return Ok(Self::Sim);
+        }
+        let (scheme, rest) = trimmed
+            .split_once(':')
+            .ok_or_else(|| fail(AddressProblem::MissingScheme))?;
+        match scheme.to_ascii_lowercase().as_str() {
+            "udpin" => parse_host_port(rest, true).map(Self::UdpIn),
+            "udpout" | "udp" => parse_host_port(rest, false).map(Self::UdpOut),
+            "tcpin" => parse_host_port(rest, true).map(Self::TcpIn),
+            "tcpout" | "tcp" => parse_host_port(rest, false).map(Self::TcpOut),
+            "serial" => {
+                let Some((device, baud)) = rest.rsplit_once(':') else {
+                    return Err(fail(AddressProblem::EmptyDevice));
+                };
+                if device.is_empty() {
+                    return Err(fail(AddressProblem::EmptyDevice));
+                }
+                match baud.parse::<u32>() {
+                    Ok(b) if b > 0 => Ok(Self::Serial {
+                        device: device.to_string(),
+                        baud: b,
+                    }),
+                    _ => Err(AddressProblem::BadBaud(baud.to_string())),
+                }
+            }
+            "sim" if rest.is_empty() => Ok(Self::Sim),
+            "sim" => Err(AddressProblem::SimArgument),
+            "" => Err(AddressProblem::MissingScheme),
+            other => Err(AddressProblem::UnknownScheme(other.to_string())),
+        }
+        .map_err(fail)
+    }
+}
+
+impl fmt::Display for LinkAddress {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::UdpIn(a) => write!(f, "udpin:{a}"),
+            Self::UdpOut(a) => write!(f, "udpout:{a}"),
+            Self::TcpIn(a) => write!(f, "tcpin:{a}"),
+            Self::TcpOut(a) => write!(f, "tcpout:{a}"),
+            Self::Serial { device, baud } => write!(f, "serial:{device}:{baud}"),
+            Self::Sim => write!(f, "sim:"),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Raw-byte transport
+// ---------------------------------------------------------------------------------------------
+
+/// A change in who is at the other end of a link, for logs and STATUSTEXT.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LinkEvent {
+    /// A peer became reachable: TCP client accepted, TCP connection made, or a new UDP sender.
+    Up { peer: SocketAddr },
+    /// The peer went away; the link keeps listening or reconnecting.
+    Down { peer: SocketAddr, reason: String },
+    /// An outgoing TCP connection attempt failed; the next one is in `retry_in`.
+    ConnectFailed {
+        peer: SocketAddr,
+        reason: String,
+        retry_in: Duration,
+    },
+}
+
+impl fmt::Display for LinkEvent {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Up { peer } => write!(f, "link up: {peer}"),
+            Self::Down { peer, reason } => write!(f, "link down: {peer} ({reason})"),
+            Self::ConnectFailed {
+                peer,
+                reason,
+                retry_in,
+            } => write!(
+                f,
+                "connect to {peer} failed ({reason}); retry in {:.1} s",
+                retry_in.as_secs_f64()
+            ),
+        }
+    }
+}
+
+/// Largest UDP datagram we send: fits an Ethernet MTU without IP fragmentation.
+const MAX_DATAGRAM: usize = 1472;
+/// A TCP peer that does not take our bytes for this long is dropped.
+const TCP_WRITE_TIMEOUT: Duration = Duration::from_secs(2);
+const TCP_CONNECT_TIMEOUT: Duration = Duration::from_secs(3);
+const RECONNECT_MIN: Duration = Duration::from_millis(250);
+const RECONNECT_MAX: Duration = Duration::from_secs(5);
+
+type ConnectFuture = Pin<Box<dyn Future<Output = io::Result<TcpStream>> + Send>>;
+
+enum Transport {
+    UdpIn {
+        socket: UdpSocket,
+        peer: Option<SocketAddr>,
+    },
+    UdpOut {
+        socket: UdpSocket,
+        remote: SocketAddr,
+    },
+    TcpIn {
+        listener: TcpListener,
+        client: Option<(TcpStream, SocketAddr)>,
+    },
+    TcpOut {
+        remote: SocketAddr,
+        stream: Option<TcpStream>,
+        // Kept across calls so that `recv` stays cancel-safe in a `select!` loop.
+        connecting: Option<ConnectFuture>,
+        retry_at: Instant,
+        backoff: Duration,
+    },
+    Serial(tokio_serial::SerialStream),
+}
+
+/// An async raw-byte link. `recv` is cancel-safe (use it in `select!`); await `send` to the end.
+///
+/// Peer loss is not an error: a `tcpin` link accepts the next client, a `tcpout` link reconnects
+/// with backoff, a `udpin` link answers whoever sent last. Such changes are queued as
+/// [`LinkEvent`]s, read them with [`ByteLink::take_events`]. Bytes sent while no peer is there
+/// are dropped (and counted).
+pub struct ByteLink {
+    address: LinkAddress,
+    transport: Transport,
+    events: VecDeque<LinkEvent>,
+    dropped_bytes: u64,
+}
+
+impl fmt::Debug for ByteLink {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("ByteLink")
+            .field("address", &self.address)
+            .field("peer", &self.peer())
+            .finish()
+    }
+}
+
+fn connect_future(remote: SocketAddr) -> ConnectFuture {
+    Box::pin(async move {
+        match tokio::time::timeout(TCP_CONNECT_TIMEOUT, TcpStream::connect(remote)).await {
+            Ok(result) => result,
+            Err(_) => Err(io::Error::new(io::ErrorKind::TimedOut, "connect timed out")),
+        }
+    })
+}
+
+impl ByteLink {
+    /// Binds, listens, connects or opens the device. A `tcpout` peer that is not up yet is not an
+    /// error: the link keeps trying. `sim:` has no transport and is refused with `Unsupported`.
+    pub async fn open(address: &LinkAddress) -> io::Result<ByteLink> {
+        let transport = match address {
+            LinkAddress::UdpIn(a) => Transport::UdpIn {
+                socket: UdpSocket::bind(a).await?,
+                peer: None,
+            },
+            LinkAddress::UdpOut(a) => {
+                let any: SocketAddr = if a.is_ipv4() {
+                    (Ipv4Addr::UNSPECIFIED, 0).into()
+                } else {
+                    (Ipv6Addr::UNSPECIFIED, 0).into()
+                };
+                Transport::UdpOut {
+                    socket: UdpSocket::bind(any).await?,
+                    remote: *a,
+                }
+            }
+            LinkAddress::TcpIn(a) => Transport::TcpIn {
+                listener: TcpListener::bind(a).await?,
+                client: None,
+            },
+            LinkAddress::TcpOut(a) => Transport::TcpOut {
+                remote: *a,
+                stream: None,
+                connecting: Some(connect_future(*a)),
+                retry_at: Instant::now(),
+                backoff: RECONNECT_MIN,
+            },
+            LinkAddress::Serial { device, baud } => {
+                use tokio_serial::SerialPortBuilderExt;
+                let port = tokio_serial::new(device, *baud)
+                    .open_native_async()
+                    .map_err(|e| io::Error::other(format!("{device}: {e}")))?;
+                Transport::Serial(port)
+            }
+            LinkAddress::Sim => {
+                return Err(io::Error::new(
+                    io::ErrorKind::Unsupported,
+                    "sim: is in-process; drive depthpilot_sim::Simulator directly",
+                ))
+            }
+        };
+        let mut link = ByteLink {
+            address: address.clone(),
+            transport,
+            events: VecDeque::new(),
+            dropped_bytes: 0,
+        };
+        // A local tcpout peer usually answers at once: be connected before the first send.
+        if matches!(link.transport, Transport::TcpOut { .. }) {
+            let _ = tokio::time::timeout(Duration::from_millis(200), link.poll_connect()).await;
+        }
+        Ok(link)
+    }
+
+    /// Wraps an already connected serial stream (e.g. one end of `SerialStream::pair()` in tests).
+    pub fn from_serial(address: LinkAddress, port: tokio_serial::SerialStream) -> ByteLink {
+        ByteLink {
+            address,
+            transport: Transport::Serial(port),
+            events: VecDeque::new(),
+            dropped_bytes: 0,
+        }
+    }
+
+    /// The address this link was opened with.
+    pub fn address(&self) -> &LinkAddress {
+        &self.address
+    }
+
+    /// The bound local address of network links (useful after binding port 0).
+    pub fn local_addr(&self) -> Option<SocketAddr> {
+        match &self.transport {
+            Transport::UdpIn { socket, .. } | Transport::UdpOut { socket, .. } => {
+                socket.local_addr().ok()
+            }
+            Transport::TcpIn { listener, .. } => listener.local_addr().ok(),
+            Transport::TcpOut { stream, .. } => stream.as_ref().and_then(|s| s.local_addr().ok()),
+            Transport::Serial(_) => None,
+        }
+    }
+
+    /// The current peer, if any (serial: none, but always up).
+    pub fn peer(&self) -> Option<SocketAddr> {
+        match &self.transport {
+            Transport::UdpIn { peer, .. } => *peer,
+            Transport::UdpOut { remote, .. } => Some(*remote),
+            Transport::TcpIn { client, .. } => client.as_ref().map(|(_, a)| *a),
+            Transport::TcpOut { remote, stream, .. } => stream.as_ref().map(|_| *remote),
+            Transport::Serial(_) => None,
+        }
+    }
+
+    /// Whether sent bytes currently have somewhere to go.
+    pub fn is_up(&self) -> bool {
+        match &self.transport {
+            Transport::UdpIn { peer, .. } => peer.is_some(),
+            Transport::UdpOut { .. } | Transport::Serial(_) => true,
+            Transport::TcpIn { client, .. } => client.is_some(),
+            Transport::TcpOut { stream, .. } => stream.is_some(),
+        }
+    }
+
+    /// Link events since the last call, oldest first.
+    pub fn take_events(&mut self) -> Vec<LinkEvent> {
+        self.events.drain(..).collect()
+    }
+
+    /// Bytes given to `send` that had no peer to go to, or were lost with a dropped peer.
+    pub fn dropped_bytes(&self) -> u64 {
+        self.dropped_bytes
+    }
+
+    /// Drives an outgoing TCP connection until it is up. Cancel-safe.
+    async fn poll_connect(&mut self) {
+        let Transport::TcpOut {
+            remote,
+            stream,
+            connecting,
+            retry_at,
+            backoff,
+        } = &mut self.transport
+        else {
+            return;
+        };
+        while stream.is_none() {
+            if connecting.is_none() {
+                tokio::time::sleep_until(*retry_at).await;
+                *connecting = Some(connect_future(*remote));
+            }
+            let Some(attempt) = connecting.as_mut() else {
+                continue;
+            };
+            let result = attempt.await;
+            *connecting = None;
+            match result {
+                Ok(s) => {
+                    let _ = s.set_nodelay(true);
+                    *stream = Some(s);
+                    *backoff = RECONNECT_MIN;
+                    self.events.push_back(LinkEvent::Up { peer: *remote });
+                }
+                Err(e) => {
+                    *retry_at = Instant::now() + *backoff;
+                    self.events.push_back(LinkEvent::ConnectFailed {
+                        peer: *remote,
+                        reason: e.to_string(),
+                        retry_in: *backoff,
+                    });
+                    *backoff = (*backoff * 2).min(RECONNECT_MAX);
+                }
+            }
+        }
+    }
+
+    /// Waits for the next bytes from the peer; never returns `Ok(0)`.
+    ///
+    /// TCP peers that drop are handled inside (accept the next / reconnect); an `Err` means the
+    /// local endpoint itself failed (socket or device error). Cancel-safe.
+    pub async fn recv(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        if buf.is_empty() {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "empty receive buffer",
+            ));
+        }
+        loop {
+            match &mut self.transport {
+                Transport::UdpIn { socket, peer } => {
+                    let (n, from) = socket.recv_from(buf).await?;
+                    if *peer != Some(from) {
+                        *peer = Some(from);
+                        self.events.push_back(LinkEvent::Up { peer: from });
+                    }
+                    if n > 0 {
+                        return Ok(n);
+                    }
+                }
+                Transport::UdpOut { socket, .. } => {
+                    let (n, _) = socket.recv_from(buf).await?;
+                    if n > 0 {
+                        return Ok(n);
+                    }
+                }
+                Transport::TcpIn { listener, client } => match client {
+                    None => match listener.accept().await {
+                        Ok((s, a)) => {
+                            let _ = s.set_nodelay(true);
+                            *client = Some((s, a));
+                            self.events.push_back(LinkEvent::Up { peer: a });
+                        }
+                        // Out of file descriptors and the like: wait, then try again.
+                        Err(_) => tokio::time::sleep(Duration::from_millis(100)).await,
+                    },
+                    Some((s, a)) => {
+                        let peer = *a;
+                        let reason = match s.read(buf).await {
+                            Ok(0) => "closed by peer".to_string(),
+                            Ok(n) => return Ok(n),
+                            Err(e) => e.to_string(),
+                        };
+                        *client = None;
+                        self.events.push_back(LinkEvent::Down { peer, reason });
+                    }
+                },
+                Transport::TcpOut {
+                    remote,
+                    stream,
+                    retry_at,
+                    ..
+                } => match stream {
+                    None => self.poll_connect().await,
+                    Some(s) => {
+                        let peer = *remote;
+                        let reason = match s.read(buf).await {
+                            Ok(0) => "closed by peer".to_string(),
+                            Ok(n) => return Ok(n),
+                            Err(e) => e.to_string(),
+                        };
+                        *stream = None;
+                        *retry_at = Instant::now() + RECONNECT_MIN;
+                        self.events.push_back(LinkEvent::Down { peer, reason });
+                    }
+                },
+                Transport::Serial(port) => {
+                    let n = port.read(buf).await?;
+                    if n > 0 {
+                        return Ok(n);
+                    }
+                    return Err(io::Error::new(
+                        io::ErrorKind::UnexpectedEof,
+                        "serial device closed",
+                    ));
+                }
+            }
+        }
+    }
+
+    /// Sends bytes to the current peer. With no peer they are dropped and counted, not an error.
+    /// UDP datagrams are cut at MAVLink frame boundaries, at most 1472 bytes each. A TCP peer that
+    /// fails or stalls is dropped (a `Down` event). `Err` only for local socket/device errors.
+    pub async fn send(&mut self, bytes: &[u8]) -> io::Result<()> {
+        if bytes.is_empty() {
+            return Ok(());
+        }
+        match &mut self.transport {
+            Transport::UdpIn { socket, peer } => match peer {
+                Some(p) => send_datagrams(socket, *p, bytes).await,
+                None => {
+                    self.dropped_bytes += bytes.len() as u64;
+                    Ok(())
+                }
+            },
+            Transport::UdpOut { socket, remote } => send_datagrams(socket, *remote, bytes).await,
+            Transport::TcpIn { client, .. } => {
+                let Some((s, a)) = client else {
+                    self.dropped_bytes += bytes.len() as u64;
+                    return Ok(());
+                };
+                if let Err(reason) = write_with_timeout(s, bytes).await {
+                    let peer = *a;
+                    *client = None;
+                    self.dropped_bytes += bytes.len() as u64;
+                    self.events.push_back(LinkEvent::Down { peer, reason });
+                }
+                Ok(())
+            }
+            Transport::TcpOut {
+                remote,
+                stream,
+                retry_at,
+                ..
+            } => {
+                let Some(s) = stream else {
+                    self.dropped_bytes += bytes.len() as u64;
+                    return Ok(());
+                };
+                if let Err(reason) = write_with_timeout(s, bytes).await {
+                    let peer = *remote;
+                    *stream = None;
+                    *retry_at = Instant::now() + RECONNECT_MIN;
+                    self.dropped_bytes += bytes.len() as u64;
+                    self.events.push_back(LinkEvent::Down { peer, reason });
+                }
+                Ok(())
+            }
+            Transport::Serial(port) => port.write_all(bytes).await,
+        }
+    }
+}
+
+async fn write_with_timeout(stream: &mut TcpStream, bytes: &[u8]) -> Result<(), String> {
+    match tokio::time::timeout(TCP_WRITE_TIMEOUT, stream.write_all(bytes)).await {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(e)) => Err(e.to_string()),
+        Err(_) => Err("peer stalled; write timed out".to_string()),
+    }
+}
+
+async fn send_datagrams(socket: &UdpSocket, to: SocketAddr, bytes: &[u8]) -> io::Result<()> {
+    let mut rest = bytes;
+    while !rest.is_empty() {
+        let n = datagram_len(rest);
+        match socket.send_to(&rest[..n], to).await {
+            Ok(_) => {}
+            // Nobody listening at a udpout address yet: ICMP errors are not local failures.
+            Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => {}
+            Err(e) => return Err(e),
+        }
+        rest = &rest[n..];
+    }
+    Ok(())
+}
+
+/// How many leading bytes of `bytes` to put in one datagram: whole frames up to the limit, or a
+/// plain cut when the bytes are not a frame sequence (or one frame alone is too long).
+fn datagram_len(bytes: &[u8]) -> usize {
+    let mut end = 0;
+    while end < bytes.len() {
+        match frame_len_at(&bytes[end..]) {
+            Some(n) if end + n <= MAX_DATAGRAM && end + n <= bytes.len() => end += n,
+            _ => break,
+        }
+    }
+    if end == 0 {
+        bytes.len().min(MAX_DATAGRAM)
+    } else {
+        end
+    }
+}
+
+/// The total length of the frame that starts at `bytes[0]`, read from its header (no CRC check).
+fn frame_len_at(bytes: &[u8]) -> Option<usize> {
+    let len = *bytes.get(1)? as usize;
+    match bytes[0] {
+        mavlink::MAV_STX_V2 => {
+            let signed = bytes.get(2)? & mavlink::consts::v2::IFLAG_SIGNED != 0;
+            Some(V2_HEADER + len + CRC_LEN + if signed { SIGNATURE_LEN } else { 0 })
+        }
+        mavlink::MAV_STX => Some(V1_HEADER + len + CRC_LEN),
+        _ => None,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Framing
+// ---------------------------------------------------------------------------------------------
+
+/// STX plus header bytes of a MAVLink 2 frame (no 32-bit system ids on the wire).
+const V2_HEADER: usize = 10;
+/// STX plus header bytes of a MAVLink 1 frame.
+const V1_HEADER: usize = 6;
+const CRC_LEN: usize = 2;
+const SIGNATURE_LEN: usize = 13;
+
+/// One decoded frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    pub header: MavHeader,
+    pub message: MavMessage,
+    pub version: MavlinkVersion,
+    /// The frame carried a MAVLink 2 signature. It is NOT verified yet (signing is a later
+    /// issue: verification belongs in `FrameParser::accept`, which has the raw bytes).
+    pub signed: bool,
+}
+
+/// What the parser has seen, for link-quality reports.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ParserStats {
+    /// Frames decoded and returned.
+    pub frames: u64,
+    /// Frames of known messages whose CRC did not match.
+    pub crc_errors: u64,
+    /// Frame-shaped bytes with a message id this dialect does not know.
+    pub unknown_messages: u64,
+    /// Frames with a valid CRC whose payload would not decode (bad enum value, ...).
+    pub decode_errors: u64,
+    /// Bytes skipped while looking for a start of frame.
+    pub skipped_bytes: u64,
+}
+
+/// Splits a byte stream, fed in arbitrary chunks, into MAVLink 1 and 2 frames (ardupilotmega).
+///
+/// Partial frames wait for more bytes; garbage is skipped; a candidate frame with a bad CRC is
+/// counted and the search resumes one byte after its start, so a real frame hidden behind a
+/// false start is not lost. Pure: no I/O, no clock.
+#[derive(Debug, Default, Clone)]
+pub struct FrameParser {
+    buf: Vec<u8>,
+    start: usize,
+    stats: ParserStats,
+}
+
+enum Candidate {
+    /// Need more bytes.
+    Incomplete,
+    /// Not a frame at `start`: skip one byte.
+    Reject,
+    /// A whole, decodable frame of this many bytes.
+    Accept(Frame, usize),
+    /// A CRC-valid frame of this many bytes that does not decode: drop it whole.
+    Undecodable(usize),
+}
+
+impl FrameParser {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Appends received bytes.
+    pub fn push(&mut self, bytes: &[u8]) {
+        // Compact once the consumed prefix dominates, so the buffer stays small without
+        // shifting on every frame.
+        if self.start > 0 && self.start * 2 >= self.buf.len() {
+            self.buf.drain(..self.start);
+            self.start = 0;
+        }
+        self.buf.extend_from_slice(bytes);
+    }
+
+    /// Bytes held that are not yet part of a returned frame.
+    pub fn pending(&self) -> usize {
+        self.buf.len() - self.start
+    }
+
+    pub fn stats(&self) -> ParserStats {
+        self.stats
+    }
+
+    /// Drops any partial frame (e.g. after the link was reopened).
+    pub fn clear(&mut self) {
+        self.buf.clear();
+        self.start = 0;
+    }
+
+    /// The next complete frame, or `None` until more bytes are pushed.
+    pub fn next_frame(&mut self) -> Option<Frame> {
+        loop {
+            let data = &self.buf[self.start..];
+            let Some(stx) = data
+                .iter()
+                .position(|&b| b == mavlink::MAV_STX_V2 || b == mavlink::MAV_STX)
+            else {
+                self.stats.skipped_bytes += data.len() as u64;
+                self.clear();
+                return None;
+            };
+            self.stats.skipped_bytes += stx as u64;
+            self.start += stx;
+            let verdict = Self::accept(&mut self.stats, &self.buf[self.start..]);
+            match verdict {
+                Candidate::Incomplete => return None,
+                Candidate::Reject => {
+                    self.stats.skipped_bytes += 1;
+                    self.start += 1;
+                }
+                Candidate::Undecodable(n) => {
+                    self.stats.decode_errors += 1;
+                    self.start += n;
+                }
+                Candidate::Accept(frame, n) => {
+                    self.stats.frames += 1;
+                    self.start += n;
+                    return Some(frame);
+                }
+            }
+        }
+    }
+
+    /// Judges the candidate frame at the start of `data` (which begins with an STX byte).
+    fn accept(stats: &mut ParserStats, data: &[u8]) -> Candidate {
+        let Some(&len) = data.get(1) else {
+            return Candidate::Incomplete;
+        };
+        let len = len as usize;
+        let (version, header_len, msgid, signed) = if data[0] == mavlink::MAV_STX_V2 {
+            if data.len() < V2_HEADER {
+                return Candidate::Incomplete;
+            }
+            let incompat = data[2];
+            // Unknown incompatibility flags (and 32-bit sysids) mean we cannot read it.
+            if incompat & !mavlink::consts::v2::IFLAG_SIGNED != 0 {
+                return Candidate::Reject;
+            }
+            let msgid = u32::from_le_bytes([data[7], data[8], data[9], 0]);
+            (MavlinkVersion::V2, V2_HEADER, msgid, incompat != 0)
+        } else {
+            if data.len() < V1_HEADER {
+                return Candidate::Incomplete;
+            }
+            (MavlinkVersion::V1, V1_HEADER, u32::from(data[5]), false)
+        };
+        // An unknown id is rejected as soon as the header is in, so a false start in garbage
+        // does not hold up the frames behind it while waiting for its claimed length.
+        if MavMessage::default_message_from_id(msgid).is_none() {
+            stats.unknown_messages += 1;
+            return Candidate::Reject;
+        }
+        let total = header_len + len + CRC_LEN + if signed { SIGNATURE_LEN } else { 0 };
+        if data.len() < total {
+            return Candidate::Incomplete;
+        }
+        let crc_at = header_len + len;
+        let wire_crc = u16::from_le_bytes([data[crc_at], data[crc_at + 1]]);
+        let crc = mavlink::calculate_crc(&data[1..crc_at], MavMessage::extra_crc(msgid));
+        if crc != wire_crc {
+            stats.crc_errors += 1;
+            return Candidate::Reject;
+        }
+        match MavMessage::parse(version, msgid, &data[header_len..crc_at]) {
+            Ok(message) => {
+                let header = match version {
+                    MavlinkVersion::V2 => MavHeader {
+                        sequence: data[4],
+                        system_id: u32::from(data[5]),
+                        component_id: data[6],
+                    },
+                    MavlinkVersion::V1 => MavHeader {
+                        sequence: data[2],
+                        system_id: u32::from(data[3]),
+                        component_id: data[4],
+                    },
+                };
+                Candidate::Accept(
+                    Frame {
+                        header,
+                        message,
+                        version,
+                        signed,
+                    },
+                    total,
+                )
+            }
+            Err(_) => Candidate::Undecodable(total),
+        }
+    }
+}
+
+impl Iterator for FrameParser {
+    type Item = Frame;
+    fn next(&mut self) -> Option<Frame> {
+        self.next_frame()
+    }
+}
+
+/// Writes MAVLink 2 frames from one system/component with its own sequence counter.
+#[derive(Debug, Clone)]
+pub struct FrameEncoder {
+    system_id: u8,
+    component_id: u8,
+    sequence: u8,
+    // Signing (a later issue) goes here: an optional key and timestamp, applied in `encode`.
+}
+
+impl FrameEncoder {
+    pub fn new(system_id: u8, component_id: u8) -> Self {
+        Self {
+            system_id,
+            component_id,
+            sequence: 0,
+        }
+    }
+
+    pub fn system_id(&self) -> u8 {
+        self.system_id
+    }
+
+    pub fn component_id(&self) -> u8 {
+        self.component_id
+    }
+
+    /// The sequence number the next frame will carry.
+    pub fn next_sequence(&self) -> u8 {
+        self.sequence
+    }
+
+    /// Appends one MAVLink 2 frame of `message` to `out`; returns its length. No allocation
+    /// beyond `out` growing.
+    pub fn encode(&mut self, message: &MavMessage, out: &mut Vec<u8>) -> usize {
+        self.encode_as(self.system_id, self.component_id, message, out)
+    }
+
+    /// As [`FrameEncoder::encode`] with another source id (a router forwarding for others),
+    /// still counting on this link's sequence.
+    pub fn encode_as(
+        &mut self,
+        system_id: u8,
+        component_id: u8,
+        message: &MavMessage,
+        out: &mut Vec<u8>,
+    ) -> usize {
+        let header = MavHeader {
+            system_id: u32::from(system_id),
+            component_id,
+            sequence: self.sequence,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        let mut raw = MAVLinkV2MessageRaw::new();
+        raw.serialize_message(header, message);
+        let bytes = raw.raw_bytes();
+        out.extend_from_slice(bytes);
+        bytes.len()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Message-level link
+// ---------------------------------------------------------------------------------------------
+
+/// A [`ByteLink`] with a parser and an encoder: MAVLink messages in and out.
+#[derive(Debug)]
+pub struct FramedLink {
+    pub link: ByteLink,
+    pub parser: FrameParser,
+    pub encoder: FrameEncoder,
+    rx: Vec<u8>,
+    tx: Vec<u8>,
+}
+
+impl FramedLink {
+    pub fn new(link: ByteLink, encoder: FrameEncoder) -> Self {
+        Self {
+            link,
+            parser: FrameParser::new(),
+            encoder,
+            rx: vec![0; 4096],
+            tx: Vec::with_capacity(512),
+        }
+    }
+
+    /// Opens `address` and frames it; outgoing frames carry `system_id`/`component_id`.
+    pub async fn open(address: &LinkAddress, system_id: u8, component_id: u8) -> io::Result<Self> {
+        Ok(Self::new(
+            ByteLink::open(address).await?,
+            FrameEncoder::new(system_id, component_id),
+        ))
+    }
+
+    /// The next decoded frame. Cancel-safe: bytes read are kept in the parser.
+    pub async fn recv(&mut self) -> io::Result<Frame> {
+        loop {
+            if let Some(frame) = self.parser.next_frame() {
+                return Ok(frame);
+            }
+            let n = self.link.recv(&mut self.rx).await?;
+            self.parser.push(&self.rx[..n]);
+        }
+    }
+
+    /// Encodes and sends one message.
+    pub async fn send(&mut self, message: &MavMessage) -> io::Result<()> {
+        self.tx.clear();
+        self.encoder.encode(message, &mut self.tx);
+        self.link.send(&self.tx).await
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::ardupilotmega::{self as apm, MavMessage};
+    use proptest::prelude::*;
+
+    fn heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(apm::HEARTBEAT_DATA {
+            custom_mode: 19,
+            mavtype: apm::MavType::MAV_TYPE_SUBMARINE,
+            autopilot: apm::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            base_mode: apm::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            system_status: apm::MavState::MAV_STATE_STANDBY,
+            mavlink_version: 3,
+        })
+    }
+
+    fn sample_messages() -> Vec<MavMessage> {
+        vec![
+            heartbeat(),
+            MavMessage::MANUAL_CONTROL(apm::MANUAL_CONTROL_DATA {
+                target: 1,
+                x: 0,
+                y: 0,
+                z: 300,
+                r: 0,
+                buttons: 0,
+                ..Default::default()
+            }),
+            MavMessage::NAMED_VALUE_FLOAT(apm::NAMED_VALUE_FLOAT_DATA {
+                time_boot_ms: 1234,
+                name: mavlink::types::CharArray::new(*b"PilotGain\0"),
+                value: 0.5,
+            }),
+            MavMessage::GLOBAL_POSITION_INT(apm::GLOBAL_POSITION_INT_DATA {
+                time_boot_ms: 99,
+                relative_alt: -1500,
+                vz: 12,
+                ..Default::default()
+            }),
+            MavMessage::default_message_from_id(0).unwrap_or_else(heartbeat),
+        ]
+    }
+
+    fn encode_all(messages: &[MavMessage]) -> Vec<u8> {
+        let mut enc = FrameEncoder::new(1, 1);
+        let mut out = Vec::new();
+        for m in messages {
+            enc.encode(m, &mut out);
+        }
+        out
+    }
+
+    #[test]
+    fn addresses_round_trip() {
+        for s in [
+            "udpin:0.0.0.0:14550",
+            "udpout:127.0.0.1:14550",
+            "tcpin:127.0.0.1:5760",
+            "tcpout:10.0.0.2:5760",
+            "tcpin:[::1]:5760",
+            "serial:/dev/ttyACM0:115200",
+            "sim:",
+        ] {
+            let a: LinkAddress = s.parse().unwrap_or_else(|e| panic!("{s}: {e}"));
+            assert_eq!(a.to_string(), s);
+            assert_eq!(a.to_string().parse::<LinkAddress>(), Ok(a));
+        }
+    }
+
+    #[test]
+    fn aliases_and_hostnames() {
+        let tcp: LinkAddress = "tcp:127.0.0.1:5760".parse().unwrap();
+        assert_eq!(tcp, LinkAddress::TcpOut("127.0.0.1:5760".parse().unwrap()));
+        assert_eq!(tcp.to_string(), "tcpout:127.0.0.1:5760");
+        let local: LinkAddress = "udpout:localhost:14550".parse().unwrap();
+        let addr = local.socket_addr().unwrap();
+        assert!(addr.ip().is_loopback(), "{addr}");
+        assert_eq!(addr.port(), 14550);
+        assert_eq!("sim".parse::<LinkAddress>(), Ok(LinkAddress::Sim));
+        assert_eq!(
+            "udpin::14550".parse::<LinkAddress>(),
+            Ok(LinkAddress::UdpIn("0.0.0.0:14550".parse().unwrap()))
+        );
+    }
+
+    #[test]
+    fn bad_addresses_are_refused_with_a_reason() {
+        let cases: [(&str, AddressProblem); 9] = [
+            ("127.0.0.1:5760", AddressProblem::UnknownScheme("127.0.0.1".into())),
+            ("nonsense", AddressProblem::MissingScheme),
+            ("ftp:1.2.3.4:21", AddressProblem::UnknownScheme("ftp".into())),
+            ("udpin:5760", AddressProblem::MissingPort),
+            ("tcpin:127.0.0.1:99999", AddressProblem::BadPort("99999".into())),
+            ("tcpout::5760", AddressProblem::EmptyHost),
+            ("serial:/dev/ttyUSB0:fast", AddressProblem::BadBaud("fast".into())),
+            ("serial::57600", AddressProblem::EmptyDevice),
+            ("sim:extra", AddressProblem::SimArgument),
+        ];
+        for (input, problem) in cases {
+            let err = input.parse::<LinkAddress>().unwrap_err();
+            assert_eq!(err.problem, problem, "{input}");
+            let line = err.to_string();
+            assert!(line.contains(input) && !line.contains('\n'), "{line}");
+        }
+        let unresolved = "tcpout:no-such-host.invalid:5760"
+            .parse::<LinkAddress>()
+            .unwrap_err();
+        assert!(matches!(unresolved.problem, AddressProblem::Unresolvable(_)));
+    }
+
+    #[test]
+    fn decodes_its_own_frames_in_order_with_sequence() {
+        let messages = sample_messages();
+        let mut parser = FrameParser::new();
+        parser.push(&encode_all(&messages));
+        let frames: Vec<Frame> = parser.by_ref().collect();
+        assert_eq!(frames.len(), messages.len());
+        for (i, (f, m)) in frames.iter().zip(&messages).enumerate() {
+            assert_eq!(&f.message, m);
+            assert_eq!(f.header.sequence as usize, i);
+            assert_eq!(f.header.system_id, 1);
+            assert_eq!(f.version, MavlinkVersion::V2);
+        }
+        assert_eq!(parser.stats().frames, messages.len() as u64);
+        assert_eq!(parser.pending(), 0);
+    }
+
+    #[test]
+    fn decodes_mavlink1_frames() {
+        let mut bytes = Vec::new();
+        let header = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 7,
+        };
+        mavlink::write_v1_msg(&mut bytes, header, &heartbeat()).unwrap();
+        let mut parser = FrameParser::new();
+        parser.push(&bytes);
+        let f = parser.next_frame().expect("v1 frame");
+        assert_eq!(f.version, MavlinkVersion::V1);
+        assert_eq!(f.header, header);
+        assert_eq!(f.message, heartbeat());
+    }
+
+    #[test]
+    fn bad_crc_is_counted_and_the_next_frame_survives() {
+        let mut bytes = encode_all(&[heartbeat(), heartbeat()]);
+        let first_len = frame_len_at(&bytes).unwrap();
+        bytes[first_len - 1] ^= 0xFF; // corrupt the first frame's CRC
+        let mut parser = FrameParser::new();
+        parser.push(&bytes);
+        let frames: Vec<Frame> = parser.by_ref().collect();
+        assert_eq!(frames.len(), 1);
+        assert_eq!(frames[0].header.sequence, 1);
+        assert_eq!(parser.stats().crc_errors, 1);
+    }
+
+    #[test]
+    fn garbage_between_frames_is_skipped() {
+        let one = encode_all(&[heartbeat()]);
+        let mut bytes = vec![0x00, 0x13, 0xFD, 0x02];
+        bytes.extend_from_slice(&one);
+        bytes.extend_from_slice(&[0xAA; 17]);
+        bytes.extend_from_slice(&one);
+        let mut parser = FrameParser::new();
+        parser.push(&bytes);
+        assert_eq!(parser.by_ref().count(), 2);
+        assert!(parser.stats().skipped_bytes >= 4 + 17);
+    }
+
+    #[test]
+    fn datagrams_are_cut_at_frame_boundaries() {
+        let bytes = encode_all(&vec![heartbeat(); 200]);
+        let frame = frame_len_at(&bytes).unwrap();
+        let first = datagram_len(&bytes);
+        assert!(first <= MAX_DATAGRAM && first % frame == 0 && first > 0);
+        assert_eq!(datagram_len(&[1, 2, 3]), 3);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+        #[test]
+        fn random_bytes_never_panic(chunks in proptest::collection::vec(
+            proptest::collection::vec(any::<u8>(), 0..300), 0..8)) {
+            let mut parser = FrameParser::new();
+            for c in &chunks {
+                parser.push(c);
+                while parser.next_frame().is_some() {}
+            }
+            prop_assert!(parser.pending() <= chunks.iter().map(Vec::len).sum::<usize>());
+        }
+
+        #[test]
+        fn frames_split_anywhere_decode_identically(
+            picks in proptest::collection::vec(0usize..5, 1..12),
+            cuts in proptest::collection::vec(1usize..64, 1..40),
+            // Leading garbage without start bytes: a false start could legitimately wait for
+            // the bytes it claims (garbage with STX bytes is covered by the test above).
+            noise in proptest::collection::vec(0u8..0xFD, 0..20),
+        ) {
+            let pool = sample_messages();
+            let messages: Vec<MavMessage> = picks.iter().map(|&i| pool[i].clone()).collect();
+            let mut bytes = noise.clone();
+            bytes.extend_from_slice(&encode_all(&messages));
+            let mut parser = FrameParser::new();
+            let mut decoded = Vec::new();
+            let mut rest = bytes.as_slice();
+            let mut i = 0;
+            while !rest.is_empty() {
+                let n = cuts[i % cuts.len()].min(rest.len());
+                parser.push(&rest[..n]);
+                rest = &rest[n..];
+                i += 1;
+                while let Some(f) = parser.next_frame() {
+                    decoded.push(f.message);
+                }
+            }
+            prop_assert_eq!(decoded, messages);
+        }
+    }
+}

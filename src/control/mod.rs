@@ -1,0 +1,9 @@
+//! The pure control core: everything here takes time and measurements as arguments.
+
+pub mod estimator;
+pub mod model;
+pub mod mpc;
+pub mod qp;
+pub mod reference;
+pub mod stability;
+pub mod weight;

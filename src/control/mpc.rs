@@ -1,0 +1,702 @@
+//! The paper's integrator-embedded MPC (eq. 5-9) with its constraints solved inside the QP.
+//!
+//! # Prediction
+//!
+//! With `dx(k) = x(k) - x(k-1)`, `du(k) = u(k) - u(k-1)` and the current output `y(k)` (depth),
+//! the prediction over `p` steps with `m` free increments is
+//!
+//! ```text
+//! Y = Sx dx(k) + Ic y(k) + Su dU,      Sx row i = sum_{l=1..i} C A^l,   Ic = [1 .. 1]'
+//! Su(i, j) = sum_{l=1..i-j+1} C A^{l-1} B   (i >= j, 1-based)
+//! ```
+//!
+//! # Cost and QP
+//!
+//! `J = ||Y - R||^2 + ||alpha dU||^2` (eq. 7, `Gu = alpha I`), i.e. the QP in `dU`
+//!
+//! ```text
+//! H = Su'Su + (alpha^2 + delta) I,    g = -Su'(R - Sx dx - Ic y)
+//! ```
+//!
+//! with the constraints, as rows of the QP ([`crate::control::qp`]):
+//!
+//! - `m` rows `-u_max <= u(k-1) + sum_{l<=j} du_l <= u_max` (thrust over the control horizon),
+//! - `m` rows `|du_j| <= du_max` (slew),
+//! - optionally `p` rows `0 <= y_hat_i <= max_depth` (depth envelope over the prediction horizon).
+//!
+//! Rows are scaled to unit Euclidean norm so that "most violated" compares distances in `dU`
+//! space (N) across rows of different units. Without active constraints the solution is the closed
+//! form of eq. 7/8 ([`Mpc::closed_form_du`]); the receding horizon applies the first element.
+//!
+//! # Conditioning at alpha -> 0
+//!
+//! `Su'Su` is nearly singular: its columns are shifted step responses, and for the paper's
+//! p = 80, m = 8, Tc = 1/6 s its eigenvalues run from 0.63 down to 5e-11 (condition ~1e10);
+//! at alpha = 0 the unconstrained gain is ~1e4 N/m. What is done about it:
+//!
+//! - No rescaling of `dU`: a uniform scale does not change the condition number; the
+//!   ill-conditioning is collinearity, not units. The constraint rows are normalised instead.
+//! - The QP factor is a Cholesky with a relative pivot guard (1e-13 of the largest diagonal, see
+//!   `qp`), and the dual active set works with `J = L^-T Q`, never with `H^-1`. For the paper's sizes
+//!   the smallest pivot at alpha = 0 is ~5e-10 of the largest, so `delta = 0` and the QP is exactly
+//!   eq. 7; the forward error in the stiffest direction is ~1e-6 relative.
+//! - Only if the guard trips (larger `m`, tiny `Tc`), a Tikhonov floor `delta` is added, starting at
+//!   1e-12 of the largest diagonal of `Su'Su` and raised by 100x until the factor succeeds; the value
+//!   in use is reported by [`Mpc::regularisation`]. It depends only on alpha and the model, never on
+//!   history, so runs stay reproducible.
+//! - The thrust constraints bound the answer whatever the gain; that is what makes alpha = 0 sane.
+//!
+//! # Status and bad input
+//!
+//! NaN/inf in `x`, the reference or `alpha`, a negative alpha or a reference of the wrong length
+//! return an [`MpcError`]; the internal state (`x(k-1)`, `u(k-1)`, warm start) is then unchanged and
+//! [`Mpc::last_u`] is the command to keep. A solved step returns [`MpcOutput`] with a
+//! [`SolveStatus`]:
+//!
+//! - `Optimal`: all constraints respected at the optimum.
+//! - `EnvelopeInfeasible`: the depth envelope cannot be met (e.g. the vehicle is already outside
+//!   it, or cannot stop in time); the step was re-solved with thrust and slew limits only.
+//! - `BoundsInfeasible`: even thrust and slew limits cannot both hold (|u(k-1)| exceeds `u_max` by
+//!   more than `du_max`, e.g. after `u_max` was lowered); the thrust moves by `du_max` towards the
+//!   thrust box — the nearest feasible thrust.
+//! - `MaxIterations`: the QP iteration bound was hit; the first increment of the last iterate is
+//!   clamped into the thrust and slew limits.
+//!
+//! No allocation happens in [`Mpc::step`]: the matrices are built once in [`Mpc::new`], a change of
+//! alpha refactors the `m x m` Hessian in the preallocated workspace.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::model::DiscreteModel;
+use super::qp::{DenseQp, QpError, QpSolver, QpStatus};
+
+/// Horizons and limits of the controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MpcConfig {
+    /// Prediction horizon [steps].
+    pub p: usize,
+    /// Control horizon [steps], `1 <= m <= p`.
+    pub m: usize,
+    /// Thrust limit |u| <= u_max [N].
+    pub u_max: f64,
+    /// Slew limit |du| <= du_max per control period [N].
+    pub du_max: f64,
+    /// Optional depth envelope 0 <= y_hat <= max_depth over the prediction horizon [m].
+    pub max_depth: Option<f64>,
+}
+
+impl Default for MpcConfig {
+    /// The paper's horizons (p = 80, m = 8) with a 32 N thrust limit and a 16 N/step slew limit.
+    fn default() -> Self {
+        Self {
+            p: 80,
+            m: 8,
+            u_max: 32.0,
+            du_max: 16.0,
+            max_depth: None,
+        }
+    }
+}
+
+/// How a step was solved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SolveStatus {
+    /// Optimal with every constraint respected.
+    Optimal,
+    /// The depth envelope was infeasible; solved with thrust and slew limits only.
+    EnvelopeInfeasible,
+    /// Thrust and slew limits contradict each other; thrust moved towards the box by `du_max`.
+    BoundsInfeasible,
+    /// The iteration bound was reached; first increment clamped into the limits.
+    MaxIterations,
+}
+
+/// The result of one control step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MpcOutput {
+    /// Thrust to apply now, u(k) [N].
+    pub u: f64,
+    /// Increment applied, du(k) = u(k) - u(k-1) [N].
+    pub du: f64,
+    /// How the QP ended.
+    pub status: SolveStatus,
+    /// QP iterations (both solves, if the envelope fallback ran).
+    pub iterations: u32,
+    /// Constraints active at the solution.
+    pub active: usize,
+}
+
+/// Why the controller refused to build or to step.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum MpcError {
+    /// A configuration value is out of range.
+    #[error("invalid MPC configuration: {0}")]
+    InvalidConfig(&'static str),
+    /// NaN or infinity in an input.
+    #[error("MPC input `{0}` is not finite")]
+    NonFinite(&'static str),
+    /// The weight alpha is negative.
+    #[error("MPC weight alpha must be >= 0, got {0}")]
+    NegativeAlpha(f64),
+    /// The reference must hold one value per prediction step.
+    #[error("reference has {got} values, the prediction horizon needs {expected}")]
+    ReferenceLength {
+        /// Required length (p).
+        expected: usize,
+        /// Given length.
+        got: usize,
+    },
+    /// The QP could not be set up (Hessian not positive definite even with regularisation).
+    #[error("QP setup failed: {0}")]
+    Qp(#[from] QpError),
+}
+
+/// The receding-horizon controller, with all matrices and the QP workspace built once.
+#[derive(Debug, Clone)]
+pub struct Mpc {
+    cfg: MpcConfig,
+    model: DiscreteModel,
+    /// Su, p x m row-major.
+    su: Vec<f64>,
+    /// Su', m x p row-major (for g = -Su' R).
+    sut: Vec<f64>,
+    /// Sx, p x 2 row-major.
+    sx: Vec<f64>,
+    /// Su'Su, m x m.
+    sutsu: Vec<f64>,
+    /// Su'Sx, m x 2.
+    sut_sx: Vec<f64>,
+    /// Su'Ic, m.
+    sut_ic: Vec<f64>,
+    /// 1 / ||Su row i||, for the envelope rows.
+    env_scale: Vec<f64>,
+    qp: DenseQp,
+    solver: QpSolver,
+    factored_alpha: Option<f64>,
+    regularisation: f64,
+    x_prev: Option<[f64; 2]>,
+    u_prev: f64,
+    last_dx: [f64; 2],
+    last_y: f64,
+    planned: Vec<f64>,
+}
+
+fn check_config(cfg: &MpcConfig) -> Result<(), MpcError> {
+    if cfg.p == 0 || cfg.m == 0 {
+        return Err(MpcError::InvalidConfig("horizons p and m must be >= 1"));
+    }
+    if cfg.m > cfg.p {
+        return Err(MpcError::InvalidConfig(
+            "control horizon m must not exceed p",
+        ));
+    }
+    check_limits(cfg.u_max, cfg.du_max, cfg.max_depth)
+}
+
+fn check_limits(u_max: f64, du_max: f64, max_depth: Option<f64>) -> Result<(), MpcError> {
+    if !(u_max.is_finite() && u_max > 0.0) {
+        return Err(MpcError::InvalidConfig("u_max must be finite and > 0"));
+    }
+    if !(du_max.is_finite() && du_max > 0.0) {
+        return Err(MpcError::InvalidConfig("du_max must be finite and > 0"));
+    }
+    if let Some(d) = max_depth {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(MpcError::InvalidConfig("max_depth must be finite and > 0"));
+        }
+    }
+    Ok(())
+}
+
+impl Mpc {
+    /// Builds the prediction matrices and the QP workspace for `model` and `cfg`.
+    pub fn new(model: &DiscreteModel, cfg: MpcConfig) -> Result<Mpc, MpcError> {
+        check_config(&cfg)?;
+        if model
+            .a
+            .iter()
+            .chain(model.b.iter())
+            .chain(model.c.iter())
+            .any(|v| !v.is_finite())
+        {
+            return Err(MpcError::NonFinite("model"));
+        }
+        let (p, m) = (cfg.p, cfg.m);
+        // Markov parameters h_l = C A^(l-1) B and the rows C A^l.
+        let mut markov = vec![0.0; p];
+        let mut ca_pow = vec![[0.0; 2]; p + 1];
+        let mut ak = nalgebra::Matrix2::<f64>::identity();
+        for l in 0..=p {
+            let ca = model.c * ak;
+            ca_pow[l] = [ca[0], ca[1]];
+            if l < p {
+                markov[l] = (ca * model.b)[0];
+            }
+            ak = model.a * ak;
+        }
+        let mut su = vec![0.0; p * m];
+        let mut step_resp = vec![0.0; p];
+        let mut acc = 0.0;
+        for i in 0..p {
+            acc += markov[i];
+            step_resp[i] = acc;
+        }
+        for i in 0..p {
+            for j in 0..m.min(i + 1) {
+                su[i * m + j] = step_resp[i - j];
+            }
+        }
+        let mut sx = vec![0.0; p * 2];
+        let (mut s0, mut s1) = (0.0, 0.0);
+        for i in 0..p {
+            s0 += ca_pow[i + 1][0];
+            s1 += ca_pow[i + 1][1];
+            sx[2 * i] = s0;
+            sx[2 * i + 1] = s1;
+        }
+        let mut sut = vec![0.0; m * p];
+        for i in 0..p {
+            for j in 0..m {
+                sut[j * p + i] = su[i * m + j];
+            }
+        }
+        let mut sutsu = vec![0.0; m * m];
+        let mut sut_sx = vec![0.0; m * 2];
+        let mut sut_ic = vec![0.0; m];
+        for a in 0..m {
+            for b in 0..m {
+                sutsu[a * m + b] = (0..p).map(|i| su[i * m + a] * su[i * m + b]).sum();
+            }
+            for c in 0..2 {
+                sut_sx[a * 2 + c] = (0..p).map(|i| su[i * m + a] * sx[i * 2 + c]).sum();
+            }
+            sut_ic[a] = (0..p).map(|i| su[i * m + a]).sum();
+        }
+        let env_scale = (0..p)
+            .map(|i| {
+                let norm = su[i * m..(i + 1) * m]
+                    .iter()
+                    .map(|v| v * v)
+                    .sum::<f64>()
+                    .sqrt();
+                if norm > 0.0 {
+                    1.0 / norm
+                } else {
+                    0.0
+                }
+            })
+            .collect::<Vec<_>>();
+        if env_scale.iter().any(|&s| s == 0.0 || !s.is_finite()) {
+            return Err(MpcError::InvalidConfig(
+                "model has no thrust influence on depth (C B = 0)",
+            ));
+        }
+
+        let max_rows = 2 * m + p;
+        let mut qp = DenseQp::new(m, max_rows);
+        // Fixed rows: thrust (cumulative sums), slew (identity), envelope (scaled Su rows).
+        for j in 0..m {
+            let scale = 1.0 / ((j + 1) as f64).sqrt();
+            let row = qp.row_mut(j);
+            for (l, v) in row.iter_mut().enumerate() {
+                *v = if l <= j { scale } else { 0.0 };
+            }
+            qp.row_mut(m + j)[j] = 1.0;
+        }
+        for i in 0..p {
+            let s = env_scale[i];
+            for j in 0..m {
+                qp.row_mut(2 * m + i)[j] = su[i * m + j] * s;
+            }
+        }
+        let solver = QpSolver::new(m, max_rows);
+        Ok(Mpc {
+            cfg,
+            model: *model,
+            su,
+            sut,
+            sx,
+            sutsu,
+            sut_sx,
+            sut_ic,
+            env_scale,
+            qp,
+            solver,
+            factored_alpha: None,
+            regularisation: 0.0,
+            x_prev: None,
+            u_prev: 0.0,
+            last_dx: [0.0; 2],
+            last_y: 0.0,
+            planned: vec![0.0; m],
+        })
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &MpcConfig {
+        &self.cfg
+    }
+
+    /// The discrete model the prediction was built from.
+    pub fn model(&self) -> &DiscreteModel {
+        &self.model
+    }
+
+    /// Changes thrust, slew and depth limits without rebuilding the prediction.
+    pub fn set_limits(
+        &mut self,
+        u_max: f64,
+        du_max: f64,
+        max_depth: Option<f64>,
+    ) -> Result<(), MpcError> {
+        check_limits(u_max, du_max, max_depth)?;
+        self.cfg.u_max = u_max;
+        self.cfg.du_max = du_max;
+        self.cfg.max_depth = max_depth;
+        self.solver.clear_warm_start();
+        Ok(())
+    }
+
+    /// Bumpless entry: takes `x` as x(k-1) and `u_prev` as u(k-1), forgets the warm start.
+    pub fn reset(&mut self, x: [f64; 2], u_prev: f64) -> Result<(), MpcError> {
+        if !(x[0].is_finite() && x[1].is_finite()) {
+            return Err(MpcError::NonFinite("x"));
+        }
+        if !u_prev.is_finite() {
+            return Err(MpcError::NonFinite("u_prev"));
+        }
+        self.x_prev = Some(x);
+        self.u_prev = u_prev;
+        self.solver.clear_warm_start();
+        self.planned.fill(0.0);
+        Ok(())
+    }
+
+    /// The last applied thrust u(k-1) (the command to keep when a step is refused).
+    pub fn last_u(&self) -> f64 {
+        self.u_prev
+    }
+
+    /// The diagonal floor `delta` added to the Hessian for the last alpha (0 unless needed).
+    pub fn regularisation(&self) -> f64 {
+        self.regularisation
+    }
+
+    /// The planned increments dU of the last step (length m).
+    pub fn planned_du(&self) -> &[f64] {
+        &self.planned
+    }
+
+    /// The QP of the last step (Hessian, gradient, scaled rows and bounds), e.g. to cross-check it
+    /// with another solver.
+    pub fn last_qp(&self) -> &DenseQp {
+        &self.qp
+    }
+
+    /// The QP solver workspace of the last step (solution and multipliers).
+    pub fn solver(&self) -> &QpSolver {
+        &self.solver
+    }
+
+    /// Writes the predicted depths y_hat(k+1..k+p) of the last plan into `out` (length p).
+    pub fn predicted_outputs(&self, out: &mut [f64]) {
+        let m = self.cfg.m;
+        for (i, o) in out.iter_mut().enumerate().take(self.cfg.p) {
+            *o = self.sx[2 * i] * self.last_dx[0]
+                + self.sx[2 * i + 1] * self.last_dx[1]
+                + self.last_y
+                + dot(&self.su[i * m..(i + 1) * m], &self.planned);
+        }
+    }
+
+    /// Su as a p x m matrix.
+    pub fn su(&self) -> DMatrix<f64> {
+        DMatrix::from_row_slice(self.cfg.p, self.cfg.m, &self.su)
+    }
+
+    /// Sx as a p x 2 matrix.
+    pub fn sx(&self) -> DMatrix<f64> {
+        DMatrix::from_row_slice(self.cfg.p, 2, &self.sx)
+    }
+
+    /// Ic, p ones.
+    pub fn ic(&self) -> DVector<f64> {
+        DVector::from_element(self.cfg.p, 1.0)
+    }
+
+    fn check_inputs(&self, x: [f64; 2], reference: &[f64], alpha: f64) -> Result<(), MpcError> {
+        if !(x[0].is_finite() && x[1].is_finite()) {
+            return Err(MpcError::NonFinite("x"));
+        }
+        if reference.len() != self.cfg.p {
+            return Err(MpcError::ReferenceLength {
+                expected: self.cfg.p,
+                got: reference.len(),
+            });
+        }
+        if reference.iter().any(|r| !r.is_finite()) {
+            return Err(MpcError::NonFinite("reference"));
+        }
+        if !alpha.is_finite() {
+            return Err(MpcError::NonFinite("alpha"));
+        }
+        if alpha < 0.0 {
+            return Err(MpcError::NegativeAlpha(alpha));
+        }
+        Ok(())
+    }
+
+    fn dx_of(&self, x: [f64; 2]) -> [f64; 2] {
+        match self.x_prev {
+            Some(prev) => [x[0] - prev[0], x[1] - prev[1]],
+            None => [0.0, 0.0],
+        }
+    }
+
+    /// Factorises `Su'Su + (alpha^2 + delta) I`, raising `delta` only if the pivot guard trips.
+    fn factor_for(&mut self, alpha: f64) -> Result<(), MpcError> {
+        if self.factored_alpha == Some(alpha) {
+            return Ok(());
+        }
+        self.factored_alpha = None;
+        let m = self.cfg.m;
+        let max_diag = (0..m).map(|i| self.sutsu[i * m + i]).fold(0.0, f64::max);
+        let mut delta = 0.0;
+        for attempt in 0..8 {
+            self.qp.h.copy_from_slice(&self.sutsu);
+            for i in 0..m {
+                self.qp.h[i * m + i] += alpha * alpha + delta;
+            }
+            match self.solver.factorize(&self.qp.h) {
+                Ok(()) => {
+                    self.regularisation = delta;
+                    self.factored_alpha = Some(alpha);
+                    return Ok(());
+                }
+                Err(QpError::NotPositiveDefinite { .. }) if attempt < 7 => {
+                    delta = if delta == 0.0 {
+                        1e-12 * max_diag
+                    } else {
+                        delta * 100.0
+                    };
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
+        Err(QpError::NotPositiveDefinite { index: 0 }.into())
+    }
+
+    /// One receding-horizon step.
+    ///
+    /// `x` is the measured or estimated `[depth, heave speed]` at time k, `reference` is
+    /// R(k+1..k+p) (length p), `alpha` the increment weight (`Gu = alpha I`). Returns the thrust to
+    /// apply; x(k) and u(k) are kept for the next step. On error nothing changes.
+    pub fn step(
+        &mut self,
+        x: [f64; 2],
+        reference: &[f64],
+        alpha: f64,
+    ) -> Result<MpcOutput, MpcError> {
+        self.check_inputs(x, reference, alpha)?;
+        self.factor_for(alpha)?;
+        let (p, m) = (self.cfg.p, self.cfg.m);
+        let dx = self.dx_of(x);
+        let y = x[0];
+        // g = -Su'R + Su'Sx dx + Su'Ic y
+        for j in 0..m {
+            self.qp.g[j] = -dot(&self.sut[j * p..(j + 1) * p], reference)
+                + self.sut_sx[2 * j] * dx[0]
+                + self.sut_sx[2 * j + 1] * dx[1]
+                + self.sut_ic[j] * y;
+        }
+        let (u_max, du_max, u_prev) = (self.cfg.u_max, self.cfg.du_max, self.u_prev);
+        for j in 0..m {
+            let scale = 1.0 / ((j + 1) as f64).sqrt();
+            self.qp.lo[j] = (-u_max - u_prev) * scale;
+            self.qp.hi[j] = (u_max - u_prev) * scale;
+            self.qp.lo[m + j] = -du_max;
+            self.qp.hi[m + j] = du_max;
+        }
+        let mut rows = 2 * m;
+        if let Some(max_depth) = self.cfg.max_depth {
+            for i in 0..p {
+                let base = self.sx[2 * i] * dx[0] + self.sx[2 * i + 1] * dx[1] + y;
+                let s = self.env_scale[i];
+                self.qp.lo[rows + i] = (0.0 - base) * s;
+                self.qp.hi[rows + i] = (max_depth - base) * s;
+            }
+            rows += p;
+        }
+        self.qp.set_rows(rows);
+        let mut info = self.solver.solve(&self.qp, true)?;
+        let mut iterations = info.iterations;
+        let mut status = match info.status {
+            QpStatus::Optimal => SolveStatus::Optimal,
+            QpStatus::MaxIterations => SolveStatus::MaxIterations,
+            QpStatus::Infeasible => SolveStatus::BoundsInfeasible,
+        };
+        if info.status == QpStatus::Infeasible && rows > 2 * m {
+            self.qp.set_rows(2 * m);
+            info = self.solver.solve(&self.qp, true)?;
+            iterations += info.iterations;
+            status = match info.status {
+                QpStatus::Optimal => SolveStatus::EnvelopeInfeasible,
+                QpStatus::MaxIterations => SolveStatus::MaxIterations,
+                QpStatus::Infeasible => SolveStatus::BoundsInfeasible,
+            };
+        }
+        let du = match status {
+            SolveStatus::Optimal | SolveStatus::EnvelopeInfeasible => {
+                self.planned.copy_from_slice(self.solver.x());
+                self.planned[0]
+            }
+            SolveStatus::MaxIterations => {
+                self.planned.copy_from_slice(self.solver.x());
+                let lo = (-u_max - u_prev).max(-du_max);
+                let hi = (u_max - u_prev).min(du_max);
+                self.planned[0].clamp(lo.min(hi), hi.max(lo))
+            }
+            SolveStatus::BoundsInfeasible => {
+                self.planned.fill(0.0);
+                (u_prev.clamp(-u_max, u_max) - u_prev).clamp(-du_max, du_max)
+            }
+        };
+        if status == SolveStatus::BoundsInfeasible {
+            self.planned[0] = du;
+        }
+        let u = u_prev + du;
+        self.x_prev = Some(x);
+        self.u_prev = u;
+        self.last_dx = dx;
+        self.last_y = y;
+        Ok(MpcOutput {
+            u,
+            du,
+            status,
+            iterations,
+            active: info.active,
+        })
+    }
+
+    /// The unconstrained optimum of eq. 7, `(Su'Su + alpha^2 I)^-1 Su' Ep`, for the same inputs as
+    /// [`Mpc::step`] (using the stored x(k-1)); allocates, meant for tests and analysis.
+    pub fn closed_form_du(
+        &self,
+        x: [f64; 2],
+        reference: &[f64],
+        alpha: f64,
+    ) -> Result<DVector<f64>, MpcError> {
+        self.check_inputs(x, reference, alpha)?;
+        let dx = self.dx_of(x);
+        let su = self.su();
+        let sx = self.sx();
+        let ep = DVector::from_column_slice(reference)
+            - sx * DVector::from_column_slice(&dx)
+            - self.ic() * x[0];
+        let h = su.transpose() * &su + DMatrix::identity(self.cfg.m, self.cfg.m) * (alpha * alpha);
+        let rhs = su.transpose() * ep;
+        h.lu()
+            .solve(&rhs)
+            .ok_or(MpcError::Qp(QpError::NotPositiveDefinite { index: 0 }))
+    }
+
+    /// Kmpc: the first row of `(Su'Su + alpha^2 I)^-1 Su'` (length p), the unconstrained gain of
+    /// eq. 12 (allocates).
+    pub fn kmpc(&self, alpha: f64) -> Result<DVector<f64>, MpcError> {
+        if !alpha.is_finite() {
+            return Err(MpcError::NonFinite("alpha"));
+        }
+        let su = self.su();
+        let h = su.transpose() * &su + DMatrix::identity(self.cfg.m, self.cfg.m) * (alpha * alpha);
+        let full = h
+            .lu()
+            .solve(&su.transpose())
+            .ok_or(MpcError::Qp(QpError::NotPositiveDefinite { index: 0 }))?;
+        Ok(full.row(0).transpose())
+    }
+}
+
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use super::super::model::HeaveModel;
+
+    fn paper_mpc(cfg: MpcConfig) -> Mpc {
+        let dm = HeaveModel::uvic1().discretize(0.166667, 0.0).unwrap();
+        Mpc::new(&dm, cfg).unwrap()
+    }
+
+    #[test]
+    fn prediction_matches_simulated_increment_model() {
+        let mpc = paper_mpc(MpcConfig {
+            p: 12,
+            m: 4,
+            ..MpcConfig::default()
+        });
+        let dm = *mpc.model();
+        let dx0 = nalgebra::Vector2::new(0.01, -0.02);
+        let y0 = 1.3;
+        let du = [3.0, -1.0, 0.5, 2.0];
+        let mut dx = dx0;
+        let mut y = y0;
+        let pred = mpc.sx() * DVector::from_column_slice(dx0.as_slice())
+            + mpc.ic() * y0
+            + mpc.su() * DVector::from_column_slice(&du);
+        for i in 0..12 {
+            let dui = if i < 4 { du[i] } else { 0.0 };
+            dx = dm.a * dx + dm.b * dui;
+            y += (dm.c * dx)[0];
+            assert!((pred[i] - y).abs() < 1e-12, "step {i}: {} vs {y}", pred[i]);
+        }
+    }
+
+    #[test]
+    fn bad_config_and_inputs_are_refused() {
+        let dm = HeaveModel::uvic1().discretize(0.166667, 0.0).unwrap();
+        for cfg in [
+            MpcConfig {
+                m: 0,
+                ..MpcConfig::default()
+            },
+            MpcConfig {
+                m: 90,
+                ..MpcConfig::default()
+            },
+            MpcConfig {
+                u_max: f64::NAN,
+                ..MpcConfig::default()
+            },
+            MpcConfig {
+                max_depth: Some(-1.0),
+                ..MpcConfig::default()
+            },
+        ] {
+            assert!(matches!(
+                Mpc::new(&dm, cfg),
+                Err(MpcError::InvalidConfig(_))
+            ));
+        }
+        let mut mpc = Mpc::new(&dm, MpcConfig::default()).unwrap();
+        let r = vec![1.0; 80];
+        assert_eq!(
+            mpc.step([f64::NAN, 0.0], &r, 1.0),
+            Err(MpcError::NonFinite("x"))
+        );
+        assert_eq!(
+            mpc.step([0.0, 0.0], &r[..79], 1.0),
+            Err(MpcError::ReferenceLength {
+                expected: 80,
+                got: 79
+            })
+        );
+        assert_eq!(
+            mpc.step([0.0, 0.0], &r, -0.1),
+            Err(MpcError::NegativeAlpha(-0.1))
+        );
+    }
+}

@@ -1,0 +1,266 @@
+//! One depth control step, assembled from the pure control core: estimator -> reference (with
+//! look-ahead, preview or online N) -> weight alpha(e) -> constrained MPC. Time comes in as vehicle
+//! time; nothing here reads a clock.
+
+use crate::control::estimator::{Differencing, EstimatorError, HeaveEstimator, Kalman, KalmanConfig};
+use crate::control::model::{DiscreteModel, HeaveModel};
+use crate::control::mpc::{Mpc, MpcConfig, MpcError, SolveStatus};
+use crate::control::reference::{
+    build_reference, AdapterConfig, DepthProfile, LookAheadAdapter, ReferenceError, ReferenceMode,
+};
+use crate::control::weight::{AlphaSchedule, WeightError};
+use crate::params::{EstimatorKind, Params};
+
+/// Why the controller could not be built or could not step.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ControllerError {
+    /// The model parameters do not discretise.
+    #[error("model: {0}")]
+    Model(String),
+    /// The MPC refused its configuration or its inputs.
+    #[error("mpc: {0}")]
+    Mpc(#[from] MpcError),
+    /// The weight schedule refused its parameters.
+    #[error("weight: {0}")]
+    Weight(#[from] WeightError),
+    /// The reference could not be built (non-finite profile).
+    #[error("reference: {0}")]
+    Reference(#[from] ReferenceError),
+    /// No depth estimate yet.
+    #[error("no depth estimate yet")]
+    NoEstimate,
+}
+
+/// The estimate the controller works from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// Vehicle time of the last accepted sample [s].
+    pub t: f64,
+    /// Depth [m].
+    pub depth: f64,
+    /// Heave speed [m/s, + down].
+    pub speed: f64,
+}
+
+/// What one control step produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutcome {
+    /// Vehicle time of the step [s].
+    pub t: f64,
+    /// Estimated depth and speed used.
+    pub estimate: Estimate,
+    /// Desired depth at t (before look-ahead).
+    pub z_d: f64,
+    /// First reference value handed to the MPC.
+    pub z_ref: f64,
+    /// Thrust to apply [N, + down].
+    pub u: f64,
+    /// Weight used.
+    pub alpha: f64,
+    /// Look-ahead steps used.
+    pub n: usize,
+    /// How the QP ended.
+    pub status: SolveStatus,
+}
+
+enum Estimator {
+    Differencing(Differencing),
+    Kalman(Kalman),
+}
+
+impl Estimator {
+    fn as_dyn(&mut self) -> &mut dyn HeaveEstimator {
+        match self {
+            Estimator::Differencing(e) => e,
+            Estimator::Kalman(e) => e,
+        }
+    }
+}
+
+/// Estimator, reference, weight and MPC for one parameter set. Rebuilt when a parameter that
+/// shapes the prediction changes; everything per step works in preallocated buffers.
+pub struct DepthController {
+    tc: f64,
+    mpc: Mpc,
+    schedule: AlphaSchedule,
+    reference_mode: ReferenceMode,
+    adapter: Option<LookAheadAdapter>,
+    estimator: Estimator,
+    reference: Vec<f64>,
+    estimate: Option<Estimate>,
+    next_step: Option<f64>,
+    u: f64,
+}
+
+impl DepthController {
+    /// Builds the controller from the parameters; `u_limit` is the thrust the vehicle can give at
+    /// its current pilot gain (the MPC uses the smaller of it and MPC_U_MAX).
+    pub fn new(params: &Params, u_limit: f64) -> Result<Self, ControllerError> {
+        let model = HeaveModel {
+            m_z: params.mdl_mz,
+            f: params.mdl_f,
+            f_q: params.mdl_fq,
+        };
+        let discrete: DiscreteModel = model
+            .discretize(params.mpc_tc, 0.0)
+            .map_err(|e| ControllerError::Model(e.to_string()))?;
+        let mpc = Mpc::new(&discrete, mpc_config(params, u_limit))?;
+        let schedule = AlphaSchedule::from_params(
+            params.mpc_alpha_scheduled,
+            params.mpc_alpha,
+            params.mpc_e1,
+            params.mpc_e2,
+        )?;
+        let reference_mode = ReferenceMode::from_params(params.ref_preview, params.ref_lookahead_n);
+        let adapter = if params.ref_n_adapt {
+            let cfg = AdapterConfig::new(params.mpc_tc, 0, 200.min(params.mpc_p * 2));
+            Some(
+                LookAheadAdapter::new(cfg, params.ref_lookahead_n)
+                    .map_err(|e| ControllerError::Model(e.to_string()))?,
+            )
+        } else {
+            None
+        };
+        let estimator = match params.est_mode {
+            EstimatorKind::Differencing => Estimator::Differencing(Differencing::new()),
+            EstimatorKind::Kalman => Estimator::Kalman(Kalman::new(KalmanConfig {
+                m_z: model.m_z,
+                f: model.f,
+                acc_noise: params.est_acc_noise,
+                depth_noise: params.est_depth_noise,
+                ..KalmanConfig::default()
+            })),
+        };
+        Ok(Self {
+            tc: params.mpc_tc,
+            mpc,
+            schedule,
+            reference_mode,
+            adapter,
+            estimator,
+            reference: vec![0.0; params.mpc_p],
+            estimate: None,
+            next_step: None,
+            u: 0.0,
+        })
+    }
+
+    /// Updates limits that need no rebuild (thrust limit after a pilot-gain change, envelope).
+    pub fn set_limits(&mut self, params: &Params, u_limit: f64) -> Result<(), ControllerError> {
+        let cfg = mpc_config(params, u_limit);
+        self.mpc.set_limits(cfg.u_max, cfg.du_max, cfg.max_depth)?;
+        Ok(())
+    }
+
+    /// Takes one depth sample. The estimator sees the thrust commanded last.
+    pub fn observe(&mut self, t: f64, depth: f64) -> Result<Estimate, EstimatorError> {
+        let e = self.estimator.as_dyn().update(t, depth, self.u)?;
+        let estimate = Estimate {
+            t,
+            depth: e.depth,
+            speed: e.speed,
+        };
+        self.estimate = Some(estimate);
+        Ok(estimate)
+    }
+
+    /// The latest estimate.
+    pub fn estimate(&self) -> Option<Estimate> {
+        self.estimate
+    }
+
+    /// Whether vehicle time `t` has reached the next control step.
+    pub fn is_due(&self, t: f64) -> bool {
+        match self.next_step {
+            None => true,
+            // A millisecond of slack: time_boot_ms is quantised.
+            Some(next) => t >= next - 1e-3,
+        }
+    }
+
+    fn advance_schedule(&mut self, t: f64) {
+        self.next_step = Some(match self.next_step {
+            Some(next) if t - next < self.tc => next + self.tc,
+            _ => t + self.tc,
+        });
+    }
+
+    /// Bumpless entry: the MPC continues from the current estimate and thrust `u_now`.
+    pub fn reset(&mut self, u_now: f64) {
+        let u_now = if u_now.is_finite() { u_now } else { 0.0 };
+        if let Some(e) = self.estimate {
+            // Non-finite values never reach here: the estimator refuses them.
+            let _ = self.mpc.reset([e.depth, e.speed], u_now);
+        }
+        if let Some(adapter) = &mut self.adapter {
+            adapter.reset(self.reference_mode.lookahead_steps());
+        }
+        self.u = u_now;
+    }
+
+    /// The thrust last commanded [N].
+    pub fn last_u(&self) -> f64 {
+        self.u
+    }
+
+    /// Records that the vehicle is being driven by something else (pilot, neutral) with thrust
+    /// `u`, so the estimator's model input stays right and the next entry is bumpless.
+    pub fn track_external(&mut self, t: f64, u: f64) {
+        self.u = if u.is_finite() { u } else { 0.0 };
+        self.advance_schedule(t);
+    }
+
+    /// One control step at vehicle time `t`, tracking `profile`. On error the previous thrust is
+    /// kept and nothing else changes.
+    pub fn step(&mut self, t: f64, profile: &dyn DepthProfile) -> Result<StepOutcome, ControllerError> {
+        let estimate = self.estimate.ok_or(ControllerError::NoEstimate)?;
+        let mode = match &self.adapter {
+            Some(adapter) => self.reference_mode_with(adapter.n()),
+            None => self.reference_mode,
+        };
+        let z_d = profile.depth_at(t);
+        let z_ref = build_reference(profile, mode, t, self.tc, &mut self.reference)?;
+        if !z_d.is_finite() {
+            return Err(ReferenceError::NonFiniteProfile { t, value: z_d }.into());
+        }
+        let alpha = self.schedule.alpha(z_ref - estimate.depth);
+        let out = self
+            .mpc
+            .step([estimate.depth, estimate.speed], &self.reference, alpha)?;
+        if let Some(adapter) = &mut self.adapter {
+            // A refused sample only skips one adaptation update.
+            let _ = adapter.update(t, estimate.depth, profile);
+        }
+        self.u = out.u;
+        self.advance_schedule(t);
+        Ok(StepOutcome {
+            t,
+            estimate,
+            z_d,
+            z_ref,
+            u: out.u,
+            alpha,
+            n: mode.lookahead_steps(),
+            status: out.status,
+        })
+    }
+
+    fn reference_mode_with(&self, n: usize) -> ReferenceMode {
+        match self.reference_mode {
+            // Online adaptation turns the setpoint mode into look-ahead with the adapted N.
+            ReferenceMode::Setpoint => ReferenceMode::LookAhead { n },
+            other => other.with_lookahead(n),
+        }
+    }
+}
+
+fn mpc_config(params: &Params, u_limit: f64) -> MpcConfig {
+    let u_max = params.mpc_u_max.min(u_limit).max(0.1);
+    MpcConfig {
+        p: params.mpc_p,
+        m: params.mpc_m.min(params.mpc_p),
+        u_max,
+        du_max: params.mpc_du_max,
+        max_depth: params.mpc_envelope.then_some(params.dp_max_depth),
+    }
+}

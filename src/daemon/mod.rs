@@ -1,0 +1,1003 @@
+//! The daemon's core, without sockets: it takes decoded frames from the ground-station and vehicle
+//! links plus the time, and returns the frames to send. The async shell ([`crate::run`]) only moves
+//! bytes, and the experiments drive the very same core in lockstep with the simulator.
+//!
+//! Two clocks come in. `wall` (seconds, monotonic) times link liveness, GCS timeouts and the
+//! heartbeat. Vehicle time (`time_boot_ms` of the depth message) clocks the control loop, so a run
+//! at 20x speed-up flies the same steps as one in real time.
+
+mod commands;
+mod telemetry;
+
+use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity, MavType};
+use mavlink::MavHeader;
+
+use crate::autopilot::{Latch, LatchEvent, Mode, TargetRamp};
+use crate::controller::{ControllerError, DepthController, StepOutcome};
+use crate::gcs;
+use crate::log::StepRecord;
+use crate::mission::{MissionProfile, MissionService};
+use crate::params::service::ParamService;
+use crate::params::{GcsFailsafeAction, ParamStore, Params};
+use crate::thrust::{ThrustMap, NEUTRAL_Z};
+use crate::vehicle::{self, DepthSample, DepthSource, PilotSticks, PressureModel, VehicleView};
+
+/// Which side a frame goes to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Link {
+    /// Every ground-station link.
+    Gcs,
+    /// The vehicle link.
+    Vehicle,
+}
+
+/// A message to send.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outgoing {
+    /// Where.
+    pub link: Link,
+    /// What.
+    pub message: MavMessage,
+}
+
+/// Our component id towards the GCS (the autopilot).
+pub const AUTOPILOT_COMPID: u8 = 1;
+/// Our component id towards the vehicle (as QGC: MAV_COMP_ID_MISSIONPLANNER).
+pub const PILOT_COMPID: u8 = 190;
+
+/// How often the MANUAL_CONTROL keep-alive goes to the vehicle, in vehicle or wall time [s].
+const MANUAL_CONTROL_PERIOD: f64 = 0.1;
+/// Samples of an unchanged depth before "frozen" may trip (with FS_DEPTH_TIMEOUT elapsed).
+const FROZEN_MIN_SAMPLES: u32 = 5;
+/// Metres below DP_MAX_DEPTH at which the max-depth failsafe clears.
+const MAX_DEPTH_CLEAR_MARGIN: f64 = 0.2;
+/// Depth at which SURFACE counts as surfaced and thrust goes neutral [m].
+const SURFACED_DEPTH: f64 = 0.05;
+/// Failsafe reminder interval [s].
+const FAILSAFE_REMINDER: f64 = 10.0;
+
+/// A mission being flown: its profile and the vehicle time it started.
+struct MissionRun {
+    profile: MissionProfile,
+    start: f64,
+    last_t: f64,
+    current_seq: u16,
+    complete: bool,
+}
+
+struct MissionClock<'a> {
+    profile: &'a MissionProfile,
+    start: f64,
+}
+
+impl crate::control::reference::DepthProfile for MissionClock<'_> {
+    fn depth_at(&self, t: f64) -> f64 {
+        self.profile.depth_at(t - self.start)
+    }
+}
+
+/// Latched failsafes.
+struct Failsafes {
+    gcs: Latch,
+    depth: Latch,
+    vehicle: Latch,
+    max_depth: Latch,
+}
+
+/// A command forwarded to the vehicle whose ACK we relay back.
+struct PendingVehicleCommand {
+    command: mavlink::dialects::ardupilotmega::MavCmd,
+    requester: (u8, u8),
+    deadline: f64,
+}
+
+/// Depth-sample freshness, for refusing depth modes and for the depth failsafe.
+struct DepthWatch {
+    last_wall: Option<f64>,
+    last_t: Option<f64>,
+    frozen_value: f64,
+    frozen_since: f64,
+    frozen_count: u32,
+    rejected: u64,
+}
+
+/// The daemon core. See the module docs.
+pub struct Daemon {
+    params: ParamStore,
+    snapshot: Params,
+    param_service: ParamService,
+    missions: MissionService,
+    view: VehicleView,
+    mode: Mode,
+    armed_seen: bool,
+    target: TargetRamp,
+    mission_run: Option<MissionRun>,
+    controller: Option<DepthController>,
+    controller_error: Option<String>,
+    built_generation: u64,
+    pilot: PilotSticks,
+    pilot_wall: Option<f64>,
+    last_pilot_vehicle_t: f64,
+    failsafes: Failsafes,
+    gcs_heartbeat_wall: Option<f64>,
+    next_heartbeat: f64,
+    next_param_stream: f64,
+    last_manual_control_wall: f64,
+    last_manual_control_t: f64,
+    vehicle_streams_requested_at: Option<f64>,
+    vehicle_mode_requested_at: f64,
+    pending_vehicle_command: Option<PendingVehicleCommand>,
+    depth_watch: DepthWatch,
+    last_z: i16,
+    last_step: Option<StepOutcome>,
+    last_solve_us: f64,
+    pressure_zero: Option<f64>,
+    wall_per_vehicle_second: f64,
+    steps: Vec<StepRecord>,
+    statustexts_sent: u64,
+    uid: u64,
+}
+
+impl Daemon {
+    /// A daemon with these parameters. `speedup` is how much faster than the wall clock vehicle
+    /// time runs (1 for real vehicles); wall-clock staleness checks are divided by it.
+    pub fn new(params: ParamStore, speedup: f64) -> Daemon {
+        let snapshot = params.snapshot();
+        let speedup = if speedup.is_finite() && speedup > 0.0 { speedup } else { 1.0 };
+        let mut daemon = Daemon {
+            param_service: ParamService::new(snapshot.sysid_thismav, AUTOPILOT_COMPID),
+            missions: MissionService::new(snapshot.sysid_thismav, AUTOPILOT_COMPID),
+            params,
+            view: VehicleView::new(),
+            mode: Mode::Manual,
+            armed_seen: false,
+            target: TargetRamp::hold(0.0, 0.0),
+            mission_run: None,
+            controller: None,
+            controller_error: None,
+            built_generation: u64::MAX,
+            pilot: PilotSticks::NEUTRAL,
+            pilot_wall: None,
+            last_pilot_vehicle_t: f64::NEG_INFINITY,
+            failsafes: Failsafes {
+                gcs: Latch::new(FAILSAFE_REMINDER),
+                depth: Latch::new(FAILSAFE_REMINDER),
+                vehicle: Latch::new(FAILSAFE_REMINDER),
+                max_depth: Latch::new(FAILSAFE_REMINDER),
+            },
+            gcs_heartbeat_wall: None,
+            next_heartbeat: f64::NEG_INFINITY,
+            next_param_stream: f64::NEG_INFINITY,
+            last_manual_control_wall: f64::NEG_INFINITY,
+            last_manual_control_t: f64::NEG_INFINITY,
+            vehicle_streams_requested_at: None,
+            vehicle_mode_requested_at: f64::NEG_INFINITY,
+            pending_vehicle_command: None,
+            depth_watch: DepthWatch {
+                last_wall: None,
+                last_t: None,
+                frozen_value: f64::NAN,
+                frozen_since: 0.0,
+                frozen_count: 0,
+                rejected: 0,
+            },
+            last_z: NEUTRAL_Z,
+            last_step: None,
+            last_solve_us: 0.0,
+            pressure_zero: None,
+            wall_per_vehicle_second: 1.0 / speedup,
+            steps: Vec::new(),
+            statustexts_sent: 0,
+            uid: 0x6470_696c_6f74_0001,
+            snapshot,
+        };
+        daemon.rebuild_controller_if_needed();
+        daemon
+    }
+
+    /// The parameter store (the shell persists it when its revision changes).
+    pub fn params(&self) -> &ParamStore {
+        &self.params
+    }
+
+    /// The mission service (the shell persists the accepted mission when it changes).
+    pub fn missions(&self) -> &MissionService {
+        &self.missions
+    }
+
+    /// Replaces the mission, e.g. from `--mission FILE`.
+    pub fn load_mission(&mut self, mission: crate::mission::Mission) {
+        self.missions.replace_mission(mission);
+    }
+
+    /// The current mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// Whether the vehicle reports itself armed.
+    pub fn armed(&self) -> bool {
+        self.view.armed
+    }
+
+    /// The last control step, if any.
+    pub fn last_step(&self) -> Option<&StepOutcome> {
+        self.last_step.as_ref()
+    }
+
+    /// The thrust last commanded [N] and the MANUAL_CONTROL.z it became.
+    pub fn last_command(&self) -> (f64, i16) {
+        (self.controller.as_ref().map_or(0.0, |c| c.last_u()), self.last_z)
+    }
+
+    /// Whether any failsafe is latched.
+    pub fn failsafe_active(&self) -> bool {
+        let f = &self.failsafes;
+        f.gcs.is_active() || f.depth.is_active() || f.vehicle.is_active() || f.max_depth.is_active()
+    }
+
+    /// The control steps since the last call, for the CSV log.
+    pub fn take_steps(&mut self) -> Vec<StepRecord> {
+        std::mem::take(&mut self.steps)
+    }
+
+    /// Number of STATUSTEXTs sent so far.
+    pub fn statustexts_sent(&self) -> u64 {
+        self.statustexts_sent
+    }
+
+    /// Depth samples refused by the estimator (NaN, spikes in time).
+    pub fn rejected_samples(&self) -> u64 {
+        self.depth_watch.rejected
+    }
+
+    /// A one-line live state: mode, arming, depth, target, thrust, failsafes.
+    pub fn status_line(&self) -> String {
+        let depth = self
+            .controller
+            .as_ref()
+            .and_then(|c| c.estimate())
+            .map_or("   -  ".to_string(), |e| format!("{:6.3}", e.depth));
+        let target = self
+            .last_step
+            .map_or("   -  ".to_string(), |s| format!("{:6.3}", s.z_d));
+        let (u, z) = self.last_command();
+        let mut line = format!(
+            "{:<8} {:<8} depth {depth} m  target {target} m  u {u:6.1} N  z {z:4}",
+            self.mode.name(),
+            if self.view.armed { "ARMED" } else { "disarmed" },
+        );
+        for (name, latch) in [
+            ("GCS", &self.failsafes.gcs),
+            ("DEPTH", &self.failsafes.depth),
+            ("VEHICLE", &self.failsafes.vehicle),
+            ("MAXDEPTH", &self.failsafes.max_depth),
+        ] {
+            if latch.is_active() {
+                line.push_str("  FS:");
+                line.push_str(name);
+            }
+        }
+        line
+    }
+
+    fn say(&mut self, out: &mut Vec<Outgoing>, severity: MavSeverity, text: &str) {
+        tracing::info!(target: "depthpilot", "{text}");
+        self.statustexts_sent += 1;
+        out.push(Outgoing {
+            link: Link::Gcs,
+            message: gcs::status_text(severity, text),
+        });
+    }
+
+    fn heartbeat_now(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
+        let failsafe = self.failsafe_active();
+        out.push(Outgoing {
+            link: Link::Gcs,
+            message: gcs::heartbeat(self.mode, self.view.armed, failsafe),
+        });
+        self.next_heartbeat = wall + 1.0;
+    }
+
+    fn thrust_map(&self) -> ThrustMap {
+        ThrustMap {
+            full_force: self.snapshot.thr_fmax,
+            pilot_gain: self.view.pilot_gain.unwrap_or(self.snapshot.thr_gain),
+            deadband: self.snapshot.thr_deadband,
+        }
+    }
+
+    fn depth_source(&self) -> DepthSource {
+        DepthSource::from_index(i64::from(self.snapshot.depth_source.value()))
+            .unwrap_or(DepthSource::GlobalPositionInt)
+    }
+
+    /// Rebuilds the controller after a parameter that shapes it changed; limits are refreshed
+    /// every time. A refused parameter set keeps the old controller.
+    fn rebuild_controller_if_needed(&mut self) {
+        self.snapshot = self.params.snapshot();
+        let u_limit = self.thrust_map().max_force();
+        let generation = self.params.revision();
+        if generation == self.built_generation {
+            return;
+        }
+        self.built_generation = generation;
+        match DepthController::new(&self.snapshot, u_limit) {
+            Ok(mut fresh) => {
+                if let Some(old) = &self.controller {
+                    if let Some(e) = old.estimate() {
+                        // Carry the estimate over so a rebuild mid-flight is bumpless.
+                        let _ = fresh.observe(e.t, e.depth);
+                    }
+                    fresh.reset(old.last_u());
+                }
+                self.controller = Some(fresh);
+                self.controller_error = None;
+            }
+            Err(e) => {
+                tracing::warn!("controller not rebuilt: {e}");
+                self.controller_error = Some(e.to_string());
+            }
+        }
+    }
+
+    fn fresh_depth(&self, wall: f64) -> bool {
+        let timeout = self.snapshot.fs_depth_timeout * self.wall_per_vehicle_second;
+        !self.failsafes.depth.is_active()
+            && self.controller.as_ref().and_then(|c| c.estimate()).is_some()
+            && self
+                .depth_watch
+                .last_wall
+                .is_some_and(|w| wall - w <= timeout.max(0.05))
+    }
+
+    fn current_depth(&self) -> Option<f64> {
+        self.controller
+            .as_ref()
+            .and_then(|c| c.estimate())
+            .map(|e| e.depth)
+    }
+
+    fn vehicle_time(&self) -> f64 {
+        self.view.vehicle_time.unwrap_or(0.0)
+    }
+
+    /// Enters `mode`. Depth modes need fresh depth telemetry; the entry is bumpless.
+    pub(crate) fn enter_mode(
+        &mut self,
+        wall: f64,
+        mode: Mode,
+        out: &mut Vec<Outgoing>,
+    ) -> Result<(), String> {
+        if mode.is_depth_mode() && !self.fresh_depth(wall) {
+            return Err(format!("{} refused: no fresh depth", mode.name()));
+        }
+        if mode.is_depth_mode() && self.controller.is_none() {
+            return Err(format!(
+                "{} refused: controller not built ({})",
+                mode.name(),
+                self.controller_error.as_deref().unwrap_or("bad params")
+            ));
+        }
+        if mode == Mode::Auto && self.missions.mission().total_without_home() == 0 {
+            return Err("AUTO refused: no mission".to_string());
+        }
+        let t = self.vehicle_time();
+        let depth = self.current_depth().unwrap_or(0.0);
+        match mode {
+            Mode::AltHold | Mode::Guided => self.target = TargetRamp::hold(depth, t),
+            Mode::Surface => {
+                self.target = TargetRamp::hold(depth, t);
+                self.target
+                    .retarget(0.0, t, self.snapshot.pilot_speed.max(self.snapshot.ref_vspeed));
+            }
+            Mode::Auto => self.start_mission(t, depth)?,
+            Mode::Manual => {}
+        }
+        if mode != Mode::Auto {
+            self.mission_run = None;
+        }
+        if mode.is_depth_mode() && !self.mode.is_depth_mode() {
+            let u_now = self.thrust_map().force_for_z(self.last_z);
+            if let Some(c) = &mut self.controller {
+                c.reset(u_now);
+            }
+        }
+        let changed = mode != self.mode;
+        self.mode = mode;
+        if changed {
+            self.say(out, MavSeverity::MAV_SEVERITY_INFO, &format!("Mode {}", mode.name()));
+        }
+        self.heartbeat_now(wall, out);
+        Ok(())
+    }
+
+    fn start_mission(&mut self, t: f64, depth: f64) -> Result<(), String> {
+        let profile = MissionProfile::build(self.missions.mission(), depth, self.snapshot.ref_vspeed)
+            .map_err(|e| format!("AUTO refused: {e}"))?;
+        let first = profile.current_seq(0.0).unwrap_or(1);
+        self.mission_run = Some(MissionRun {
+            profile,
+            start: t,
+            last_t: 0.0,
+            current_seq: first,
+            complete: false,
+        });
+        Ok(())
+    }
+
+    /// Input from a ground-station link.
+    pub fn on_gcs(&mut self, wall: f64, header: &MavHeader, message: &MavMessage, out: &mut Vec<Outgoing>) {
+        let sender = (header.system_id.min(255) as u8, header.component_id);
+        let our_gcs = sender.0 == self.snapshot.sysid_mygcs;
+        match message {
+            MavMessage::HEARTBEAT(hb) => {
+                if our_gcs && hb.mavtype == MavType::MAV_TYPE_GCS {
+                    self.gcs_heartbeat_wall = Some(wall);
+                }
+            }
+            MavMessage::MANUAL_CONTROL(mc) => {
+                // As ArduSub: only the configured GCS, only when addressed to us.
+                if our_gcs && mc.target == self.snapshot.sysid_thismav {
+                    self.pilot_input(wall, mc, out);
+                }
+            }
+            MavMessage::PARAM_REQUEST_LIST(_) | MavMessage::PARAM_REQUEST_READ(_) | MavMessage::PARAM_SET(_) => {
+                self.param_message(wall, message, out);
+            }
+            MavMessage::COMMAND_LONG(_) | MavMessage::COMMAND_INT(_) | MavMessage::SET_MODE(_) => {
+                self.command_message(wall, sender, message, out);
+            }
+            MavMessage::SET_POSITION_TARGET_GLOBAL_INT(_) | MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) => {
+                self.setpoint_message(wall, message, out);
+            }
+            MavMessage::FILE_TRANSFER_PROTOCOL(ftp) => {
+                if (ftp.target_system == 0 || ftp.target_system == self.snapshot.sysid_thismav)
+                    && (ftp.target_component == 0 || ftp.target_component == AUTOPILOT_COMPID)
+                {
+                    out.push(Outgoing {
+                        link: Link::Gcs,
+                        message: gcs::ftp_nak(ftp, sender.0, sender.1),
+                    });
+                }
+            }
+            _ => self.mission_message(wall, sender, message, out),
+        }
+    }
+
+    fn param_message(&mut self, wall: f64, message: &MavMessage, out: &mut Vec<Outgoing>) {
+        let reply = self.param_service.handle(&mut self.params, message);
+        if let Some(value) = reply.value {
+            out.push(Outgoing {
+                link: Link::Gcs,
+                message: MavMessage::PARAM_VALUE(value),
+            });
+        }
+        if let Some(status) = reply.status {
+            self.statustexts_sent += 1;
+            out.push(Outgoing {
+                link: Link::Gcs,
+                message: MavMessage::STATUSTEXT(status.to_mavlink()),
+            });
+        }
+        if reply.stream_started {
+            self.next_param_stream = wall;
+        }
+        if reply.changed.is_some() {
+            self.rebuild_controller_if_needed();
+        }
+    }
+
+    fn mission_message(&mut self, wall: f64, sender: (u8, u8), message: &MavMessage, out: &mut Vec<Outgoing>) {
+        let before = self.missions.mission().id();
+        for reply in self.missions.handle(wall, sender, message) {
+            out.push(Outgoing {
+                link: Link::Gcs,
+                message: reply.message,
+            });
+        }
+        if self.missions.mission().id() != before && self.mode == Mode::Auto {
+            // A new mission replaces the one being flown: hold depth instead of flying stale legs.
+            let _ = self.enter_mode(wall, Mode::AltHold, out);
+        }
+    }
+
+    fn pilot_input(
+        &mut self,
+        wall: f64,
+        mc: &mavlink::dialects::ardupilotmega::MANUAL_CONTROL_DATA,
+        out: &mut Vec<Outgoing>,
+    ) {
+        let axis = |v: i16, neutral: i16| if v == i16::MAX { neutral } else { v };
+        self.pilot = PilotSticks {
+            x: axis(mc.x, 0).clamp(-1000, 1000),
+            y: axis(mc.y, 0).clamp(-1000, 1000),
+            z: axis(mc.z, 500).clamp(0, 1000),
+            r: axis(mc.r, 0).clamp(-1000, 1000),
+            buttons: mc.buttons,
+        };
+        self.pilot_wall = Some(wall);
+        if self.mode == Mode::Manual && !self.streaming_suppressed() {
+            // Full control at once: pass the pilot's frame straight through.
+            self.send_manual_control(wall, self.pilot.z, out);
+        }
+    }
+
+    fn streaming_suppressed(&self) -> bool {
+        self.failsafes.gcs.is_active()
+            && self.snapshot.fs_gcs_enable == GcsFailsafeAction::StopStreaming
+    }
+
+    fn pilot_sticks(&self, wall: f64) -> PilotSticks {
+        match self.pilot_wall {
+            Some(w) if wall - w <= self.snapshot.fs_pilot_timeout => self.pilot,
+            _ => PilotSticks::NEUTRAL,
+        }
+    }
+
+    fn send_manual_control(&mut self, wall: f64, z: i16, out: &mut Vec<Outgoing>) {
+        let Some(target) = self.view.sysid else {
+            return;
+        };
+        let sticks = self.pilot_sticks(wall);
+        self.last_z = z;
+        self.last_manual_control_wall = wall;
+        self.last_manual_control_t = self.vehicle_time();
+        out.push(Outgoing {
+            link: Link::Vehicle,
+            message: vehicle::manual_control(target, sticks, z),
+        });
+    }
+
+    /// Input from the vehicle link.
+    pub fn on_vehicle(&mut self, wall: f64, header: &MavHeader, message: &MavMessage, out: &mut Vec<Outgoing>) {
+        let sender = (header.system_id.min(255) as u8, header.component_id);
+        if let Some(known) = self.view.sysid {
+            if sender.0 != known && !matches!(message, MavMessage::HEARTBEAT(_)) {
+                return;
+            }
+        }
+        let was_armed = self.view.armed;
+        let had_heartbeat = self.view.last_heartbeat;
+        let gain_before = self.view.pilot_gain;
+        let pressure = PressureModel {
+            surface_hpa: self.surface_pressure(message),
+            density: self.snapshot.depth_rho,
+        };
+        let sample = self
+            .view
+            .observe(wall, sender.0, sender.1, message, self.depth_source(), pressure);
+        match message {
+            MavMessage::HEARTBEAT(_) if self.view.last_heartbeat != had_heartbeat => {
+                self.vehicle_heartbeat(wall, had_heartbeat, was_armed, out);
+            }
+            MavMessage::COMMAND_ACK(ack) => self.relay_vehicle_ack(ack, out),
+            MavMessage::STATUSTEXT(_) | MavMessage::ATTITUDE(_) | MavMessage::SCALED_PRESSURE2(_) | MavMessage::BATTERY_STATUS(_) => {
+                out.push(Outgoing {
+                    link: Link::Gcs,
+                    message: message.clone(),
+                });
+            }
+            _ => {}
+        }
+        if self.view.pilot_gain != gain_before {
+            let (params, u_limit) = (self.snapshot.clone(), self.thrust_map().max_force());
+            if let Some(c) = &mut self.controller {
+                let _ = c.set_limits(&params, u_limit);
+            }
+        }
+        if let Some(sample) = sample {
+            self.depth_sample(wall, sample, out);
+        }
+        self.keep_alive_in_vehicle_time(wall, out);
+    }
+
+    fn surface_pressure(&mut self, message: &MavMessage) -> f64 {
+        if self.snapshot.depth_p0 > 0.0 {
+            return self.snapshot.depth_p0;
+        }
+        if let (None, MavMessage::SCALED_PRESSURE2(m)) = (self.pressure_zero, message) {
+            if m.press_abs.is_finite() && m.press_abs > 0.0 {
+                // DEPTH_P0 = 0: the first reading is the surface, as ArduSub calibrates at boot.
+                self.pressure_zero = Some(f64::from(m.press_abs));
+            }
+        }
+        self.pressure_zero.unwrap_or(1013.25)
+    }
+
+    fn vehicle_heartbeat(&mut self, wall: f64, previous: Option<f64>, was_armed: bool, out: &mut Vec<Outgoing>) {
+        let target = self.view.sysid.unwrap_or(1);
+        let reconnected = previous.is_none_or(|p| wall - p > self.snapshot.fs_veh_timeout);
+        if reconnected || self.vehicle_streams_requested_at.is_none() {
+            // (Re)connected: ask for the depth stream at the control rate and the pilot gain.
+            let interval_us = (1e6 / self.snapshot.depth_rate) as f32;
+            out.push(Outgoing {
+                link: Link::Vehicle,
+                message: vehicle::set_message_interval(target, self.depth_source().message_id(), interval_us),
+            });
+            out.push(Outgoing {
+                link: Link::Vehicle,
+                message: vehicle::gcs_heartbeat(),
+            });
+            self.vehicle_streams_requested_at = Some(wall);
+        }
+        if self.view.custom_mode != Some(vehicle::VEHICLE_MANUAL_MODE) && wall - self.vehicle_mode_requested_at >= 1.0 {
+            // depthpilot flies the vehicle through MANUAL_CONTROL: keep it in MANUAL.
+            out.push(Outgoing {
+                link: Link::Vehicle,
+                message: vehicle::set_manual_mode(target),
+            });
+            self.vehicle_mode_requested_at = wall;
+        }
+        if self.view.armed != was_armed {
+            if self.view.armed {
+                // Arming resets the MPC: it starts from the current state and neutral thrust.
+                if let Some(c) = &mut self.controller {
+                    c.reset(0.0);
+                }
+            }
+            self.armed_seen |= self.view.armed;
+            let text = if self.view.armed { "Armed" } else { "Disarmed" };
+            self.say(out, MavSeverity::MAV_SEVERITY_INFO, text);
+            self.heartbeat_now(wall, out);
+        }
+    }
+
+    fn relay_vehicle_ack(&mut self, ack: &mavlink::dialects::ardupilotmega::COMMAND_ACK_DATA, out: &mut Vec<Outgoing>) {
+        let Some(pending) = &self.pending_vehicle_command else {
+            return;
+        };
+        if pending.command != ack.command {
+            return;
+        }
+        let (sysid, compid) = pending.requester;
+        out.push(Outgoing {
+            link: Link::Gcs,
+            message: gcs::command_ack(ack.command, ack.result, sysid, compid),
+        });
+        self.pending_vehicle_command = None;
+    }
+
+    fn depth_sample(&mut self, wall: f64, sample: DepthSample, out: &mut Vec<Outgoing>) {
+        if !sample.depth.is_finite() {
+            self.depth_watch.rejected += 1;
+            return;
+        }
+        self.update_frozen_watch(sample);
+        let Some(controller) = &mut self.controller else {
+            return;
+        };
+        if controller.observe(sample.t, sample.depth).is_err() {
+            self.depth_watch.rejected += 1;
+            return;
+        }
+        self.depth_watch.last_wall = Some(wall);
+        self.depth_watch.last_t = Some(sample.t);
+        if controller.is_due(sample.t) {
+            self.control_step(wall, sample.t, out);
+        }
+    }
+
+    fn update_frozen_watch(&mut self, sample: DepthSample) {
+        let w = &mut self.depth_watch;
+        if sample.depth == w.frozen_value {
+            w.frozen_count += 1;
+        } else {
+            w.frozen_value = sample.depth;
+            w.frozen_since = sample.t;
+            w.frozen_count = 1;
+        }
+    }
+
+    fn depth_frozen(&self) -> bool {
+        let w = &self.depth_watch;
+        let last_t = w.last_t.unwrap_or(w.frozen_since);
+        w.frozen_count >= FROZEN_MIN_SAMPLES && last_t - w.frozen_since >= self.snapshot.fs_depth_timeout
+    }
+
+    fn control_step(&mut self, wall: f64, t: f64, out: &mut Vec<Outgoing>) {
+        let started = std::time::Instant::now();
+        let flying = self.mode.is_depth_mode() && self.view.armed && !self.failsafes.vehicle.is_active();
+        let surfaced = self.mode == Mode::Surface
+            && self.current_depth().is_some_and(|d| d <= SURFACED_DEPTH)
+            && self.target.depth_at(t) <= SURFACED_DEPTH;
+        if flying && matches!(self.mode, Mode::AltHold | Mode::Guided) {
+            self.move_target_with_stick(wall, t);
+        }
+        let outcome = if flying && !surfaced {
+            self.mpc_step(t)
+        } else {
+            None
+        };
+        let map = self.thrust_map();
+        let z = match (&outcome, self.mode) {
+            (Some(step), _) => map.z_for_force(step.u),
+            (None, Mode::Manual) => self.pilot_sticks(wall).z,
+            (None, _) => NEUTRAL_Z,
+        };
+        if outcome.is_none() {
+            let u = map.force_for_z(z);
+            if let Some(c) = &mut self.controller {
+                c.track_external(t, u);
+                if !flying {
+                    // Disarmed or manual: the next entry starts from here.
+                    c.reset(u);
+                }
+            }
+        }
+        self.last_solve_us = started.elapsed().as_secs_f64() * 1e6;
+        if !self.streaming_suppressed() {
+            self.send_manual_control(wall, z, out);
+        }
+        self.publish_step(t, outcome, out);
+        self.check_max_depth(wall, out);
+    }
+
+    /// ArduSub Depth Hold style: a z stick outside PILOT_Z_DZ moves the target at up to
+    /// PILOT_SPEED (stick up = shallower).
+    fn move_target_with_stick(&mut self, wall: f64, t: f64) {
+        let stick = i32::from(self.pilot_sticks(wall).z) - 500;
+        let deadband = i32::from(self.snapshot.pilot_z_dz).min(499);
+        if stick.abs() <= deadband {
+            return;
+        }
+        let fraction = f64::from(stick.abs() - deadband) / f64::from(500 - deadband);
+        let rate = -fraction.min(1.0) * self.snapshot.pilot_speed * f64::from(stick.signum());
+        let from = self.target.depth_at(t);
+        let to = (from + rate * self.snapshot.mpc_tc).clamp(0.0, self.snapshot.dp_max_depth);
+        self.target = TargetRamp::hold(to, t);
+    }
+
+    fn mpc_step(&mut self, t: f64) -> Option<StepOutcome> {
+        let controller = self.controller.as_mut()?;
+        let result = match (&self.mission_run, self.mode) {
+            (Some(run), Mode::Auto) => controller.step(
+                t,
+                &MissionClock {
+                    profile: &run.profile,
+                    start: run.start,
+                },
+            ),
+            _ => controller.step(t, &self.target),
+        };
+        match result {
+            Ok(step) => {
+                self.last_step = Some(step);
+                Some(step)
+            }
+            Err(ControllerError::NoEstimate) => None,
+            Err(e) => {
+                tracing::warn!("control step refused: {e}; previous thrust kept");
+                let u = controller.last_u();
+                self.last_step.map(|s| StepOutcome { u, ..s })
+            }
+        }
+    }
+
+    fn keep_alive_in_vehicle_time(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
+        let t = self.vehicle_time();
+        if self.mode == Mode::Manual
+            && t - self.last_manual_control_t >= MANUAL_CONTROL_PERIOD
+            && t > self.last_pilot_vehicle_t
+            && !self.streaming_suppressed()
+        {
+            self.last_pilot_vehicle_t = t;
+            let z = self.pilot_sticks(wall).z;
+            self.send_manual_control(wall, z, out);
+        }
+    }
+
+    /// Time passes: heartbeats, parameter streaming, mission timeouts, failsafes, keep-alives.
+    /// Call it often (every few milliseconds of wall time).
+    pub fn tick(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
+        if wall >= self.next_heartbeat {
+            self.heartbeat_now(wall, out);
+            self.once_a_second(out);
+        }
+        self.stream_params(wall, out);
+        for reply in self.missions.poll(wall) {
+            out.push(Outgoing {
+                link: Link::Gcs,
+                message: reply.message,
+            });
+        }
+        self.check_failsafes(wall, out);
+        if let Some(pending) = &self.pending_vehicle_command {
+            if wall > pending.deadline {
+                let (command, (sysid, compid)) = (pending.command, pending.requester);
+                out.push(Outgoing {
+                    link: Link::Gcs,
+                    message: gcs::command_ack(
+                        command,
+                        mavlink::dialects::ardupilotmega::MavResult::MAV_RESULT_FAILED,
+                        sysid,
+                        compid,
+                    ),
+                });
+                self.pending_vehicle_command = None;
+                self.say(out, MavSeverity::MAV_SEVERITY_WARNING, "Vehicle did not answer the command");
+            }
+        }
+        if self.view.sysid.is_some()
+            && wall - self.last_manual_control_wall >= MANUAL_CONTROL_PERIOD
+            && !self.streaming_suppressed()
+        {
+            // Wall-clock keep-alive for when vehicle telemetry pauses (dropouts).
+            let z = if self.mode == Mode::Manual {
+                self.pilot_sticks(wall).z
+            } else if self.failsafes.depth.is_active() || self.failsafes.vehicle.is_active() {
+                NEUTRAL_Z
+            } else {
+                self.last_z
+            };
+            self.send_manual_control(wall, z, out);
+        }
+    }
+
+    fn once_a_second(&mut self, out: &mut Vec<Outgoing>) {
+        out.push(Outgoing {
+            link: Link::Gcs,
+            message: gcs::sys_status(!self.failsafes.depth.is_active(), 0),
+        });
+        out.push(Outgoing {
+            link: Link::Gcs,
+            message: self.mission_current(),
+        });
+        if self.view.sysid.is_some() {
+            out.push(Outgoing {
+                link: Link::Vehicle,
+                message: vehicle::gcs_heartbeat(),
+            });
+        }
+    }
+
+    fn stream_params(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
+        let interval = crate::params::service::STREAM_INTERVAL_MS as f64 / 1000.0;
+        // Pace the list, but let a slow tick catch up with a few per call.
+        for _ in 0..8 {
+            if !self.param_service.streaming() || wall < self.next_param_stream {
+                return;
+            }
+            if let Some(value) = self.param_service.next_streamed(&self.params) {
+                out.push(Outgoing {
+                    link: Link::Gcs,
+                    message: MavMessage::PARAM_VALUE(value),
+                });
+            }
+            self.next_param_stream += interval;
+            if self.next_param_stream < wall - 1.0 {
+                self.next_param_stream = wall;
+            }
+        }
+    }
+
+    fn check_failsafes(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
+        // GCS heartbeat: only once a GCS has been heard, as ArduSub.
+        let gcs_lost = self.snapshot.fs_gcs_enable != GcsFailsafeAction::Disabled
+            && self
+                .gcs_heartbeat_wall
+                .is_some_and(|w| wall - w > self.snapshot.fs_gcs_timeout);
+        match self.failsafes.gcs.update(gcs_lost, wall) {
+            Some(LatchEvent::Tripped) => self.gcs_failsafe_action(wall, out),
+            Some(LatchEvent::Reminder) => {
+                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: GCS heartbeat lost")
+            }
+            Some(LatchEvent::Cleared) => {
+                self.say(out, MavSeverity::MAV_SEVERITY_INFO, "Failsafe cleared: GCS heartbeat back")
+            }
+            None => {}
+        }
+        // Depth: stale (no sample within FS_DEPTH_TIMEOUT of vehicle time) or frozen.
+        let stale_after = self.snapshot.fs_depth_timeout * self.wall_per_vehicle_second;
+        let stale = self.view.sysid.is_some()
+            && self.depth_watch.last_wall.is_some_and(|w| wall - w > stale_after.max(0.05));
+        let depth_bad = stale || self.depth_frozen();
+        match self.failsafes.depth.update(depth_bad, wall) {
+            Some(LatchEvent::Tripped) => {
+                let why = if stale { "stale" } else { "frozen" };
+                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, &format!("Failsafe: depth {why}, neutral thrust"));
+                if self.mode.is_depth_mode() {
+                    let _ = self.enter_mode(wall, Mode::Manual, out);
+                }
+                self.send_manual_control(wall, NEUTRAL_Z, out);
+            }
+            Some(LatchEvent::Reminder) => {
+                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: depth telemetry bad")
+            }
+            Some(LatchEvent::Cleared) => {
+                self.say(out, MavSeverity::MAV_SEVERITY_INFO, "Failsafe cleared: depth telemetry back")
+            }
+            None => {}
+        }
+        // Vehicle link: no heartbeat within FS_VEH_TIMEOUT (wall; the link layer reconnects).
+        let vehicle_lost = self
+            .view
+            .last_heartbeat
+            .is_some_and(|w| wall - w > self.snapshot.fs_veh_timeout);
+        match self.failsafes.vehicle.update(vehicle_lost, wall) {
+            Some(LatchEvent::Tripped) => {
+                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: vehicle link lost, neutral");
+                self.send_manual_control(wall, NEUTRAL_Z, out);
+            }
+            Some(LatchEvent::Reminder) => {
+                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: vehicle link lost")
+            }
+            Some(LatchEvent::Cleared) => {
+                if let Some(c) = &mut self.controller {
+                    c.reset(0.0);
+                }
+                self.say(out, MavSeverity::MAV_SEVERITY_INFO, "Failsafe cleared: vehicle link back")
+            }
+            None => {}
+        }
+    }
+
+    fn gcs_failsafe_action(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
+        let action = self.snapshot.fs_gcs_enable;
+        let text = match action {
+            GcsFailsafeAction::Disabled | GcsFailsafeAction::WarnOnly => "Failsafe: GCS heartbeat lost",
+            GcsFailsafeAction::StopStreaming => "Failsafe: GCS lost, pilot stream stopped",
+            GcsFailsafeAction::HoldDepth => "Failsafe: GCS lost, holding depth",
+            GcsFailsafeAction::Surface => "Failsafe: GCS lost, surfacing",
+        };
+        self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, text);
+        // The pilot is gone: drop its stick input.
+        self.pilot_wall = None;
+        let next = match action {
+            GcsFailsafeAction::HoldDepth if self.mode != Mode::Surface => Some(Mode::AltHold),
+            GcsFailsafeAction::Surface => Some(Mode::Surface),
+            _ => None,
+        };
+        if let Some(mode) = next {
+            if let Err(why) = self.enter_mode(wall, mode, out) {
+                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, &why);
+            }
+        }
+    }
+
+    fn check_max_depth(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
+        let Some(depth) = self.current_depth() else {
+            return;
+        };
+        let max = self.snapshot.dp_max_depth;
+        let condition = if self.failsafes.max_depth.is_active() {
+            depth > max - MAX_DEPTH_CLEAR_MARGIN
+        } else {
+            depth > max
+        };
+        match self.failsafes.max_depth.update(condition, wall) {
+            Some(LatchEvent::Tripped) => {
+                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: DP_MAX_DEPTH exceeded, surfacing");
+                if let Err(why) = self.enter_mode(wall, Mode::Surface, out) {
+                    self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, &why);
+                }
+            }
+            Some(LatchEvent::Reminder) => {
+                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: below DP_MAX_DEPTH")
+            }
+            Some(LatchEvent::Cleared) => {
+                self.say(out, MavSeverity::MAV_SEVERITY_INFO, "Failsafe cleared: above DP_MAX_DEPTH")
+            }
+            None => {}
+        }
+    }
+
+    /// Shutdown: neutral thrust to the vehicle, then the shell stops.
+    pub fn shutdown(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
+        self.mode = Mode::Manual;
+        self.pilot_wall = None;
+        self.send_manual_control(wall, NEUTRAL_Z, out);
+        self.say(out, MavSeverity::MAV_SEVERITY_WARNING, "depthpilot stopping: neutral thrust");
+    }
+
+    /// Whether `depth` is a target depthpilot accepts (finite, 0..DP_MAX_DEPTH).
+    pub(crate) fn valid_target(&self, depth: f64) -> bool {
+        depth.is_finite() && (0.0..=self.snapshot.dp_max_depth).contains(&depth)
+    }
+
+    /// Retargets the depth modes at vehicle time now; the ramp speed is REF_VSPEED.
+    pub(crate) fn retarget(&mut self, depth: f64) {
+        let t = self.vehicle_time();
+        self.target.retarget(depth, t, self.snapshot.ref_vspeed);
+    }
+}

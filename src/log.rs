@@ -1,0 +1,225 @@
+//! Run logs, written off the control path: a `.tlog` of both links and a CSV of every control step.
+//!
+//! The control loop hands records to a bounded channel and never waits; a writer thread owns the
+//! files, flushes them at least once a second and on shutdown. If the writer falls behind, records
+//! are dropped and counted rather than stalling control. A tlog record is pymavlink's format: an
+//! 8-byte big-endian timestamp in microseconds since the Unix epoch, then one raw MAVLink frame.
+
+use std::fs::File;
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Header of the per-step CSV; [`StepRecord`] writes its fields in this order.
+pub const STEP_CSV_HEADER: &str = "t,depth,speed,z_d,z_ref,u,alpha,n,solve_us,mode";
+
+/// One control step, as logged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepRecord {
+    /// Vehicle time [s].
+    pub t: f64,
+    /// Estimated depth [m].
+    pub depth: f64,
+    /// Estimated heave speed [m/s, + down].
+    pub speed: f64,
+    /// Desired depth before look-ahead [m].
+    pub z_d: f64,
+    /// Reference handed to the MPC (first element) [m].
+    pub z_ref: f64,
+    /// Commanded net vertical force [N, + down].
+    pub u: f64,
+    /// Weight alpha used this step.
+    pub alpha: f64,
+    /// Look-ahead steps in use.
+    pub n: usize,
+    /// Solve time [us].
+    pub solve_us: f64,
+    /// Mode name.
+    pub mode: &'static str,
+}
+
+impl StepRecord {
+    fn write_csv(&self, out: &mut impl Write) -> io::Result<()> {
+        writeln!(
+            out,
+            "{:.4},{:.5},{:.5},{:.5},{:.5},{:.4},{:.5},{},{:.2},{}",
+            self.t,
+            self.depth,
+            self.speed,
+            self.z_d,
+            self.z_ref,
+            self.u,
+            self.alpha,
+            self.n,
+            self.solve_us,
+            self.mode
+        )
+    }
+}
+
+enum Record {
+    Frame { unix_us: u64, bytes: Vec<u8> },
+    Step(StepRecord),
+}
+
+/// Handle to the writer thread of one run's logs.
+pub struct RunLog {
+    sender: Option<SyncSender<Record>>,
+    writer: Option<JoinHandle<io::Result<()>>>,
+    dropped: Arc<AtomicU64>,
+    tlog_path: PathBuf,
+    csv_path: PathBuf,
+}
+
+/// Capacity of the channel between the control path and the writer.
+const QUEUE_CAPACITY: usize = 16_384;
+const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
+
+impl RunLog {
+    /// Creates `<stem>.tlog` and `<stem>.csv` in `dir` (created if missing) and starts the writer.
+    pub fn create(dir: &Path, stem: &str) -> io::Result<RunLog> {
+        std::fs::create_dir_all(dir)?;
+        let tlog_path = dir.join(format!("{stem}.tlog"));
+        let csv_path = dir.join(format!("{stem}.csv"));
+        let tlog = BufWriter::new(File::create(&tlog_path)?);
+        let mut csv = BufWriter::new(File::create(&csv_path)?);
+        writeln!(csv, "{STEP_CSV_HEADER}")?;
+        csv.flush()?;
+        let (sender, receiver) = mpsc::sync_channel(QUEUE_CAPACITY);
+        let writer = std::thread::Builder::new()
+            .name("depthpilot-log".into())
+            .spawn(move || write_loop(receiver, tlog, csv))?;
+        Ok(RunLog {
+            sender: Some(sender),
+            writer: Some(writer),
+            dropped: Arc::new(AtomicU64::new(0)),
+            tlog_path,
+            csv_path,
+        })
+    }
+
+    /// Queues one raw frame for the tlog (never blocks).
+    pub fn frame(&self, unix_us: u64, bytes: &[u8]) {
+        self.offer(Record::Frame {
+            unix_us,
+            bytes: bytes.to_vec(),
+        });
+    }
+
+    /// Queues one control step for the CSV (never blocks).
+    pub fn step(&self, record: StepRecord) {
+        self.offer(Record::Step(record));
+    }
+
+    fn offer(&self, record: Record) {
+        if let Some(sender) = &self.sender {
+            if let Err(TrySendError::Full(_)) = sender.try_send(record) {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// Records dropped because the writer fell behind.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    /// Path of the tlog.
+    pub fn tlog_path(&self) -> &Path {
+        &self.tlog_path
+    }
+
+    /// Path of the step CSV.
+    pub fn csv_path(&self) -> &Path {
+        &self.csv_path
+    }
+
+    /// Flushes everything queued and stops the writer.
+    pub fn close(mut self) -> io::Result<()> {
+        self.finish()
+    }
+
+    fn finish(&mut self) -> io::Result<()> {
+        self.sender.take();
+        match self.writer.take() {
+            Some(writer) => writer
+                .join()
+                .unwrap_or_else(|_| Err(io::Error::other("log writer panicked"))),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for RunLog {
+    fn drop(&mut self) {
+        let _ = self.finish();
+    }
+}
+
+fn write_loop(
+    receiver: Receiver<Record>,
+    mut tlog: BufWriter<File>,
+    mut csv: BufWriter<File>,
+) -> io::Result<()> {
+    let mut last_flush = Instant::now();
+    loop {
+        match receiver.recv_timeout(FLUSH_INTERVAL) {
+            Ok(Record::Frame { unix_us, bytes }) => {
+                tlog.write_all(&unix_us.to_be_bytes())?;
+                tlog.write_all(&bytes)?;
+            }
+            Ok(Record::Step(step)) => step.write_csv(&mut csv)?,
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        if last_flush.elapsed() >= FLUSH_INTERVAL {
+            tlog.flush()?;
+            csv.flush()?;
+            last_flush = Instant::now();
+        }
+    }
+    tlog.flush()?;
+    csv.flush()?;
+    tlog.get_ref().sync_all()?;
+    csv.get_ref().sync_all()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn writes_tlog_records_and_step_csv() {
+        let dir = std::env::temp_dir().join(format!("depthpilot-log-test-{}", std::process::id()));
+        let log = RunLog::create(&dir, "run").unwrap();
+        log.frame(0x0102_0304_0506_0708, &[0xFD, 1, 2]);
+        log.step(StepRecord {
+            t: 1.5,
+            depth: 1.0,
+            speed: 0.01,
+            z_d: 2.0,
+            z_ref: 2.0,
+            u: 30.0,
+            alpha: 0.0,
+            n: 30,
+            solve_us: 1.25,
+            mode: "AUTO",
+        });
+        let (tlog, csv) = (log.tlog_path().to_owned(), log.csv_path().to_owned());
+        log.close().unwrap();
+        let bytes = std::fs::read(tlog).unwrap();
+        assert_eq!(bytes, [1, 2, 3, 4, 5, 6, 7, 8, 0xFD, 1, 2]);
+        let text = std::fs::read_to_string(csv).unwrap();
+        let mut lines = text.lines();
+        assert_eq!(lines.next(), Some(STEP_CSV_HEADER));
+        assert_eq!(
+            lines.next(),
+            Some("1.5000,1.00000,0.01000,2.00000,2.00000,30.0000,0.00000,30,1.25,AUTO")
+        );
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}

@@ -1,0 +1,124 @@
+//! The thrust map: net vertical force u [N, + down] to MANUAL_CONTROL.z and back.
+//!
+//! ArduSub in MANUAL turns `z` (0..1000, 500 neutral, above 500 = up) into a normalised vertical
+//! thrust `t = gain * (z - 500) / 500`. The thrusters ignore |t| below a deadband `db` and above it
+//! give `F_up = F_full * (|t| - db) / (1 - db)` (sign kept). The map inverts that chain, so the MPC
+//! can think in newtons: deadband compensation is the `db +` term, the pilot gain is read from the
+//! vehicle's NAMED_VALUE_FLOAT `PilotGain`.
+
+/// Parameters of the force <-> stick chain.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ThrustMap {
+    /// Net vertical force of all vertical thrusters at normalised thrust 1 [N].
+    pub full_force: f64,
+    /// ArduSub's pilot gain (JS_GAIN), 0 < gain <= 1.
+    pub pilot_gain: f64,
+    /// Thruster deadband in normalised thrust, 0 <= db < 1.
+    pub deadband: f64,
+}
+
+/// MANUAL_CONTROL.z that means "no vertical thrust".
+pub const NEUTRAL_Z: i16 = 500;
+
+impl ThrustMap {
+    /// Largest |u| the vehicle can produce at the current pilot gain [N].
+    pub fn max_force(&self) -> f64 {
+        if !self.is_valid() {
+            return 0.0;
+        }
+        (self.full_force * (self.pilot_gain - self.deadband) / (1.0 - self.deadband)).max(0.0)
+    }
+
+    fn is_valid(&self) -> bool {
+        self.full_force.is_finite()
+            && self.full_force > 0.0
+            && self.pilot_gain.is_finite()
+            && self.pilot_gain > 0.0
+            && self.deadband.is_finite()
+            && (0.0..1.0).contains(&self.deadband)
+    }
+
+    /// MANUAL_CONTROL.z for a net downward force `u_down` [N], clamped to 0..1000.
+    /// A non-finite force or an invalid map gives neutral.
+    pub fn z_for_force(&self, u_down: f64) -> i16 {
+        if !u_down.is_finite() || !self.is_valid() || u_down == 0.0 {
+            return NEUTRAL_Z;
+        }
+        let up = -u_down;
+        let magnitude = self.deadband + (1.0 - self.deadband) * up.abs() / self.full_force;
+        let thrust = magnitude.min(1.0).copysign(up);
+        let z = 500.0 + 500.0 * thrust / self.pilot_gain;
+        z.round().clamp(0.0, 1000.0) as i16
+    }
+
+    /// The net downward force [N] that MANUAL_CONTROL.z produces (the forward chain).
+    pub fn force_for_z(&self, z: i16) -> f64 {
+        if !self.is_valid() {
+            return 0.0;
+        }
+        let thrust = self.pilot_gain * (f64::from(z.clamp(0, 1000)) - 500.0) / 500.0;
+        let magnitude = ((thrust.abs() - self.deadband) / (1.0 - self.deadband)).max(0.0);
+        -(self.full_force * magnitude).copysign(thrust)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn map() -> ThrustMap {
+        ThrustMap {
+            full_force: 80.0,
+            pilot_gain: 0.5,
+            deadband: 0.062,
+        }
+    }
+
+    #[test]
+    fn neutral_and_direction() {
+        let m = map();
+        assert_eq!(m.z_for_force(0.0), 500);
+        assert!(m.z_for_force(10.0) < 500, "down force is below neutral");
+        assert!(m.z_for_force(-10.0) > 500, "up force is above neutral");
+        assert_eq!(m.z_for_force(f64::NAN), 500);
+        assert_eq!(m.z_for_force(f64::INFINITY), 500);
+    }
+
+    #[test]
+    fn deadband_is_compensated_at_the_edge() {
+        let m = map();
+        // The smallest force already jumps past the deadband: 500 - 62.
+        assert_eq!(m.z_for_force(1e-6), 438);
+        assert_eq!(m.z_for_force(-1e-6), 562);
+        assert_eq!(m.force_for_z(450), 0.0);
+        assert_eq!(m.force_for_z(550), 0.0);
+    }
+
+    #[test]
+    fn round_trip_within_one_stick_count() {
+        let m = map();
+        let step = m.full_force * 0.5 / 500.0 / (1.0 - m.deadband);
+        let mut u = -m.max_force();
+        while u <= m.max_force() {
+            let back = m.force_for_z(m.z_for_force(u));
+            assert!((back - u).abs() <= step, "u {u} back {back}");
+            u += 0.37;
+        }
+    }
+
+    #[test]
+    fn clamps_and_reports_max_force() {
+        let m = map();
+        assert_eq!(m.z_for_force(1e6), 0);
+        assert_eq!(m.z_for_force(-1e6), 1000);
+        let expected = 80.0 * (0.5 - 0.062) / (1.0 - 0.062);
+        assert!((m.max_force() - expected).abs() < 1e-12);
+        assert!((m.force_for_z(0) - expected).abs() < 1e-9);
+        let bad = ThrustMap {
+            pilot_gain: 0.0,
+            ..m
+        };
+        assert_eq!(bad.max_force(), 0.0);
+        assert_eq!(bad.z_for_force(5.0), 500);
+    }
+}
