@@ -2,7 +2,9 @@
 //! look-ahead, preview or online N) -> weight alpha(e) -> constrained MPC. Time comes in as vehicle
 //! time; nothing here reads a clock.
 
-use crate::control::estimator::{Differencing, EstimatorError, HeaveEstimator, Kalman, KalmanConfig};
+use crate::control::estimator::{
+    DifferencingEstimator, EstimatorError, HeaveEstimator, KalmanConfig, KalmanEstimator,
+};
 use crate::control::model::{DiscreteModel, HeaveModel};
 use crate::control::mpc::{Mpc, MpcConfig, MpcError, SolveStatus};
 use crate::control::reference::{
@@ -14,6 +16,9 @@ use crate::params::{EstimatorKind, Params};
 /// Why the controller could not be built or could not step.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ControllerError {
+    /// The estimator refused its configuration.
+    #[error("estimator: {0}")]
+    Estimator(#[from] EstimatorError),
     /// The model parameters do not discretise.
     #[error("model: {0}")]
     Model(String),
@@ -64,15 +69,16 @@ pub struct StepOutcome {
 }
 
 enum Estimator {
-    Differencing(Differencing),
-    Kalman(Kalman),
+    Differencing(DifferencingEstimator),
+    // Boxed: the filter's matrices would make every controller as large as the biggest variant.
+    Kalman(Box<KalmanEstimator>),
 }
 
 impl Estimator {
     fn as_dyn(&mut self) -> &mut dyn HeaveEstimator {
         match self {
             Estimator::Differencing(e) => e,
-            Estimator::Kalman(e) => e,
+            Estimator::Kalman(e) => e.as_mut(),
         }
     }
 }
@@ -121,15 +127,20 @@ impl DepthController {
         } else {
             None
         };
+        let stale_after = params.fs_depth_timeout;
         let estimator = match params.est_mode {
-            EstimatorKind::Differencing => Estimator::Differencing(Differencing::new()),
-            EstimatorKind::Kalman => Estimator::Kalman(Kalman::new(KalmanConfig {
-                m_z: model.m_z,
-                f: model.f,
-                acc_noise: params.est_acc_noise,
-                depth_noise: params.est_depth_noise,
-                ..KalmanConfig::default()
-            })),
+            EstimatorKind::Differencing => {
+                Estimator::Differencing(DifferencingEstimator::new(stale_after)?)
+            }
+            EstimatorKind::Kalman => {
+                let mut config = KalmanConfig::from_model(&model);
+                config.sigma_depth = params.est_depth_noise;
+                // EST_ACC_NOISE is the spread of unmodelled acceleration over one control
+                // period; as a force PSD that is (m_z sigma_a)^2 Tc.
+                config.q_force = (model.m_z * params.est_acc_noise).powi(2) * params.mpc_tc;
+                config.stale_after = stale_after;
+                Estimator::Kalman(Box::new(KalmanEstimator::new(config)?))
+            }
         };
         Ok(Self {
             tc: params.mpc_tc,
@@ -212,7 +223,11 @@ impl DepthController {
 
     /// One control step at vehicle time `t`, tracking `profile`. On error the previous thrust is
     /// kept and nothing else changes.
-    pub fn step(&mut self, t: f64, profile: &dyn DepthProfile) -> Result<StepOutcome, ControllerError> {
+    pub fn step(
+        &mut self,
+        t: f64,
+        profile: &dyn DepthProfile,
+    ) -> Result<StepOutcome, ControllerError> {
         let estimate = self.estimate.ok_or(ControllerError::NoEstimate)?;
         let mode = match &self.adapter {
             Some(adapter) => self.reference_mode_with(adapter.n()),

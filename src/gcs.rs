@@ -222,7 +222,12 @@ pub fn sys_status(depth_healthy: bool, drop_rate_comm: u16) -> MavMessage {
 }
 
 /// MISSION_CURRENT: `total` excludes home; `u16::MAX` when there is no mission.
-pub fn mission_current(seq: u16, items_without_home: Option<u16>, state: MissionState, mission_id: u32) -> MavMessage {
+pub fn mission_current(
+    seq: u16,
+    items_without_home: Option<u16>,
+    state: MissionState,
+    mission_id: u32,
+) -> MavMessage {
     MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
         seq,
         total: items_without_home.unwrap_or(u16::MAX),
@@ -309,7 +314,10 @@ mod tests {
         };
         assert_eq!(m.custom_mode, 2);
         assert_eq!(m.number_modes, 5);
-        assert_eq!(m.standard_mode, MavStandardMode::MAV_STANDARD_MODE_ALTITUDE_HOLD);
+        assert_eq!(
+            m.standard_mode,
+            MavStandardMode::MAV_STANDARD_MODE_ALTITUDE_HOLD
+        );
     }
 
     #[test]
@@ -354,7 +362,8 @@ mod tests {
 
     #[test]
     fn status_text_is_cut_to_fifty_chars() {
-        let MavMessage::STATUSTEXT(s) = status_text(MavSeverity::MAV_SEVERITY_INFO, &"x".repeat(80))
+        let MavMessage::STATUSTEXT(s) =
+            status_text(MavSeverity::MAV_SEVERITY_INFO, &"x".repeat(80))
         else {
             unreachable!()
         };

@@ -10,22 +10,24 @@
 //! - [`persist`]: atomic persistence of parameters and mission.
 //! - [`mission`]: mission items, validation, the depth profile z_d(t), QGC `.plan` / WPL 110 files.
 //! - [`params`]: the one parameter table, its MAVLink encoding, config file and persistence.
+//! - [`cli`]: the `depthpilot run` command line: arguments, config, start-up, signals.
 //! - [`autopilot`]: modes and latched failsafes (pure state).
 //! - [`gcs`]: what a ground station sees of depthpilot: identity, modes, ACKs, status text.
 //! - [`log`]: tlog and per-step CSV, written by a thread off the control path.
 //! - [`thrust`]: net vertical force <-> MANUAL_CONTROL.z (pilot gain, deadband).
 //! - [`vehicle`]: the vehicle as seen from its telemetry, and the pilot messages sent to it.
 
+pub mod autopilot;
+pub mod cli;
 pub mod control;
-// pending: pub mod controller;
-// pending: pub mod daemon;
+pub mod controller;
+pub mod daemon;
+pub mod gcs;
+pub mod lockstep;
+pub mod log;
 pub mod mission;
 pub mod params;
-// pending: pub mod persist;
-// pending: pub mod run;
-pub mod autopilot;
-pub mod gcs;
-// pending: pub mod lockstep;
-pub mod log;
+pub mod persist;
+pub mod run;
 pub mod thrust;
 pub mod vehicle;

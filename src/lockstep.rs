@@ -70,7 +70,8 @@ impl Lockstep {
         };
         self.gcs_sequence = self.gcs_sequence.wrapping_add(1);
         let wall = self.time();
-        self.daemon.on_gcs(wall, &header, message, &mut self.outgoing);
+        self.daemon
+            .on_gcs(wall, &header, message, &mut self.outgoing);
         self.flush();
     }
 

@@ -84,7 +84,11 @@ async fn spawn_link(
     tokio::spawn(async move {
         loop {
             for event in link.link.take_events() {
-                if incoming.send(Incoming::Event { link: index, event }).await.is_err() {
+                if incoming
+                    .send(Incoming::Event { link: index, event })
+                    .await
+                    .is_err()
+                {
                     return;
                 }
             }
@@ -154,16 +158,29 @@ pub async fn run(
     shutdown: impl Future<Output = ()>,
 ) -> Result<(), String> {
     let snapshot = params.snapshot();
-    let mut daemon = Daemon::new(params, if options.vehicle == LinkAddress::Sim { options.speedup } else { 1.0 });
+    let mut daemon = Daemon::new(
+        params,
+        if options.vehicle == LinkAddress::Sim {
+            options.speedup
+        } else {
+            1.0
+        },
+    );
     if let Some(mission) = options.mission.clone() {
         daemon.load_mission(mission);
     }
     let (incoming_tx, mut incoming) = mpsc::channel::<Incoming>(4096);
     let mut gcs_links = Vec::new();
     for (i, address) in options.gcs.iter().enumerate() {
-        let handle = spawn_link(i + 1, address.clone(), snapshot.sysid_thismav, AUTOPILOT_COMPID, incoming_tx.clone())
-            .await
-            .map_err(|e| format!("cannot open GCS link {address}: {e}"))?;
+        let handle = spawn_link(
+            i + 1,
+            address.clone(),
+            snapshot.sysid_thismav,
+            AUTOPILOT_COMPID,
+            incoming_tx.clone(),
+        )
+        .await
+        .map_err(|e| format!("cannot open GCS link {address}: {e}"))?;
         println!("GCS link {address} open (a ground station can attach there)");
         gcs_links.push(handle);
     }
@@ -178,11 +195,20 @@ pub async fn run(
             last: Instant::now(),
             bytes: Vec::new(),
         });
-        println!("vehicle: embedded simulator (sim:) at {}x real time", options.speedup);
+        println!(
+            "vehicle: embedded simulator (sim:) at {}x real time",
+            options.speedup
+        );
     } else {
-        let handle = spawn_link(VEHICLE, options.vehicle.clone(), snapshot.sysid_mygcs, PILOT_COMPID, incoming_tx.clone())
-            .await
-            .map_err(|e| format!("cannot open vehicle link {}: {e}", options.vehicle))?;
+        let handle = spawn_link(
+            VEHICLE,
+            options.vehicle.clone(),
+            snapshot.sysid_mygcs,
+            PILOT_COMPID,
+            incoming_tx.clone(),
+        )
+        .await
+        .map_err(|e| format!("cannot open vehicle link {}: {e}", options.vehicle))?;
         println!("vehicle link {} open", options.vehicle);
         vehicle_link = Some(handle);
     }
@@ -190,8 +216,13 @@ pub async fn run(
     let log = match &options.log_dir {
         Some(dir) => {
             let stem = format!("depthpilot-{}", unix_us() / 1_000_000);
-            let log = RunLog::create(dir, &stem).map_err(|e| format!("cannot create logs in {}: {e}", dir.display()))?;
-            println!("logging to {} and {}", log.tlog_path().display(), log.csv_path().display());
+            let log = RunLog::create(dir, &stem)
+                .map_err(|e| format!("cannot create logs in {}: {e}", dir.display()))?;
+            println!(
+                "logging to {} and {}",
+                log.tlog_path().display(),
+                log.csv_path().display()
+            );
             Some(log)
         }
         None => None,
@@ -270,11 +301,25 @@ pub async fn run(
                 }
             }
         }
-        send_all(&mut out, &mut embedded, &mut vehicle_link, &mut gcs_links, log.as_ref()).await;
+        send_all(
+            &mut out,
+            &mut embedded,
+            &mut vehicle_link,
+            &mut gcs_links,
+            log.as_ref(),
+        )
+        .await;
     }
     // Shutdown: neutral thrust first, then a clean stop.
     daemon.shutdown(wall(Instant::now()), &mut out);
-    send_all(&mut out, &mut embedded, &mut vehicle_link, &mut gcs_links, log.as_ref()).await;
+    send_all(
+        &mut out,
+        &mut embedded,
+        &mut vehicle_link,
+        &mut gcs_links,
+        log.as_ref(),
+    )
+    .await;
     // Give link tasks a moment to put the last frames on the wire.
     tokio::time::sleep(Duration::from_millis(100)).await;
     persist.save_if_changed(&daemon);

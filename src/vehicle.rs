@@ -136,14 +136,20 @@ impl VehicleView {
             self.vehicle_time = Some(t);
         }
         match message {
-            MavMessage::HEARTBEAT(hb) if sender_compid == 1 && hb.mavtype != MavType::MAV_TYPE_GCS => {
+            MavMessage::HEARTBEAT(hb)
+                if sender_compid == 1 && hb.mavtype != MavType::MAV_TYPE_GCS =>
+            {
                 self.sysid = Some(sender_sysid);
-                self.armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                self.armed = hb
+                    .base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
                 self.custom_mode = Some(hb.custom_mode);
                 self.last_heartbeat = Some(wall);
                 None
             }
-            MavMessage::NAMED_VALUE_FLOAT(nv) if nv.name.to_str().map(|s| s.trim_end_matches('\0')) == Ok("PilotGain") => {
+            MavMessage::NAMED_VALUE_FLOAT(nv)
+                if nv.name.to_str().map(|s| s.trim_end_matches('\0')) == Ok("PilotGain") =>
+            {
                 let gain = f64::from(nv.value);
                 if gain.is_finite() && gain > 0.0 && gain <= 1.0 {
                     self.pilot_gain = Some(gain);
@@ -288,7 +294,9 @@ pub fn set_message_interval(target: u8, message_id: u32, interval_us: f32) -> Ma
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mavlink::dialects::ardupilotmega::{GLOBAL_POSITION_INT_DATA, SCALED_PRESSURE2_DATA, VFR_HUD_DATA};
+    use mavlink::dialects::ardupilotmega::{
+        GLOBAL_POSITION_INT_DATA, SCALED_PRESSURE2_DATA, VFR_HUD_DATA,
+    };
 
     const PRESSURE: PressureModel = PressureModel {
         surface_hpa: 1013.25,
@@ -306,7 +314,13 @@ mod tests {
         let s = view
             .observe(0.0, 1, 1, &gpi, DepthSource::GlobalPositionInt, PRESSURE)
             .unwrap();
-        assert_eq!(s, DepthSample { t: 12.5, depth: 1.234 });
+        assert_eq!(
+            s,
+            DepthSample {
+                t: 12.5,
+                depth: 1.234
+            }
+        );
         // Not the configured source: no sample, but vehicle time advances.
         assert!(view
             .observe(0.0, 1, 1, &gpi, DepthSource::VfrHud, PRESSURE)
@@ -318,7 +332,13 @@ mod tests {
         let s = view
             .observe(0.0, 1, 1, &hud, DepthSource::VfrHud, PRESSURE)
             .unwrap();
-        assert_eq!(s, DepthSample { t: 12.5, depth: 2.5 });
+        assert_eq!(
+            s,
+            DepthSample {
+                t: 12.5,
+                depth: 2.5
+            }
+        );
         let sp2 = MavMessage::SCALED_PRESSURE2(SCALED_PRESSURE2_DATA {
             time_boot_ms: 13_000,
             press_abs: (1013.25 + 98.0665) as f32,
@@ -348,7 +368,14 @@ mod tests {
         assert!(view.armed);
         assert_eq!(view.custom_mode, Some(19));
         let mut other = VehicleView::new();
-        other.observe(3.0, 255, 190, &gcs_heartbeat(), DepthSource::VfrHud, PRESSURE);
+        other.observe(
+            3.0,
+            255,
+            190,
+            &gcs_heartbeat(),
+            DepthSource::VfrHud,
+            PRESSURE,
+        );
         assert_eq!(other.sysid, None);
     }
 }

@@ -63,19 +63,31 @@ fn clarabel_solve(qp: &DenseQp) -> (SolverStatus, Vec<f64>, f64) {
     }
     let a = CscMatrix::from(&a_rows);
     let cones = [NonnegativeConeT(b.len())];
-    let settings = DefaultSettingsBuilder::default()
-        .verbose(false)
-        .tol_gap_abs(1e-10)
-        .tol_gap_rel(1e-10)
-        .tol_feas(1e-10)
-        .tol_ktratio(1e-8)
-        .max_iter(400)
-        .build()
-        .unwrap();
-    let mut solver = DefaultSolver::new(&p, &qp.g, &a, &b, &cones, settings);
-    solver.solve();
+    // Tight tolerances without equilibration first (equilibration struggles with the wide
+    // envelope bounds far from the solution), clarabel's defaults as the second opinion.
+    let mut solver = None;
+    for (tol, equilibrate) in [(1e-10, false), (1e-8, false), (1e-8, true), (1e-6, true)] {
+        let settings = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .tol_gap_abs(tol)
+            .tol_gap_rel(tol)
+            .tol_feas(tol)
+            .equilibrate_enable(equilibrate)
+            .max_iter(400)
+            .build()
+            .unwrap();
+        let mut s = DefaultSolver::new(&p, &qp.g, &a, &b, &cones, settings);
+        s.solve();
+        let done = s.solution.status == SolverStatus::Solved;
+        solver = Some((s, tol, equilibrate));
+        if done {
+            break;
+        }
+    }
+    let (solver, tol, equilibrate) = solver.unwrap();
     let x = solver.solution.x.clone();
     let obj = qp.objective(&x);
+    eprintln!("clarabel tol {tol} equilibrate {equilibrate}");
     (solver.solution.status, x, obj)
 }
 
@@ -244,17 +256,18 @@ fn check_step(
 
     // Clarabel on the same QP: same optimum.
     let (status, xc, obj_c) = clarabel_solve(qp);
+    let obj = qp.objective(x);
     prop_assert!(
         matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved),
-        "clarabel status {status:?}"
+        "clarabel status {status:?} on {qp:?} x {x:?} xc {xc:?} {:?}",
+        out.status
     );
-    let obj = qp.objective(x);
     let diff: Vec<f64> = x.iter().zip(&xc).map(|(a, b)| a - b).collect();
     let xmax = x.iter().fold(1.0f64, |m, v| m.max(v.abs()));
     // Agreement in the metric the problem defines (H-norm) and in the applied first increment.
     prop_assert!(
         h_norm(qp, &diff) <= 1e-6 * xmax.sqrt(),
-        "H-norm distance {} (x = {x:?}, clarabel {xc:?})",
+        "H-norm distance {} (x = {x:?}, clarabel {xc:?}) obj {obj} {obj_c}",
         h_norm(qp, &diff)
     );
     prop_assert!(

@@ -1028,13 +1028,25 @@ mod tests {
     #[test]
     fn bad_addresses_are_refused_with_a_reason() {
         let cases: [(&str, AddressProblem); 9] = [
-            ("127.0.0.1:5760", AddressProblem::UnknownScheme("127.0.0.1".into())),
+            (
+                "127.0.0.1:5760",
+                AddressProblem::UnknownScheme("127.0.0.1".into()),
+            ),
             ("nonsense", AddressProblem::MissingScheme),
-            ("ftp:1.2.3.4:21", AddressProblem::UnknownScheme("ftp".into())),
+            (
+                "ftp:1.2.3.4:21",
+                AddressProblem::UnknownScheme("ftp".into()),
+            ),
             ("udpin:5760", AddressProblem::MissingPort),
-            ("tcpin:127.0.0.1:99999", AddressProblem::BadPort("99999".into())),
+            (
+                "tcpin:127.0.0.1:99999",
+                AddressProblem::BadPort("99999".into()),
+            ),
             ("tcpout::5760", AddressProblem::EmptyHost),
-            ("serial:/dev/ttyUSB0:fast", AddressProblem::BadBaud("fast".into())),
+            (
+                "serial:/dev/ttyUSB0:fast",
+                AddressProblem::BadBaud("fast".into()),
+            ),
             ("serial::57600", AddressProblem::EmptyDevice),
             ("sim:extra", AddressProblem::SimArgument),
         ];
@@ -1047,7 +1059,10 @@ mod tests {
         let unresolved = "tcpout:no-such-host.invalid:5760"
             .parse::<LinkAddress>()
             .unwrap_err();
-        assert!(matches!(unresolved.problem, AddressProblem::Unresolvable(_)));
+        assert!(matches!(
+            unresolved.problem,
+            AddressProblem::Unresolvable(_)
+        ));
     }
 
     #[test]

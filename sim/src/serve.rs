@@ -4,7 +4,8 @@
 //! simulator is advanced by `tick * speedup` of simulated time, in fixed steps of at most
 //! `max_step_s`, and whatever it produced is sent. Received bytes are handed to it as they
 //! arrive, so they are in before the next step. A client that disconnects does not stop the
-//! simulation; the link accepts the next one (as ArduSub SITL does).
+//! simulation; the link accepts the next one (as ArduSub SITL does). While the simulator says
+//! its link is down (the `SIM_LINK_*` fault) the socket is really closed, and reopened after.
 
 use std::future::Future;
 use std::io;
@@ -12,7 +13,7 @@ use std::time::Duration;
 
 use tokio::time::{Instant, MissedTickBehavior};
 
-use crate::link::{ByteLink, LinkEvent};
+use crate::link::{ByteLink, LinkAddress, LinkEvent};
 
 /// The lockstep face `serve` drives: simulated time goes forward only when told.
 pub trait Lockstep {
@@ -24,6 +25,34 @@ pub trait Lockstep {
     fn advance(&mut self, dt_s: f64);
     /// Encoded frames produced since the last call.
     fn drain_output(&mut self) -> Vec<u8>;
+    /// False while a link-closed fault is active: the transport is then closed for real.
+    fn link_up(&self) -> bool {
+        true
+    }
+    /// A different peer is at the other end now: drop partial input of the old one.
+    fn peer_changed(&mut self) {}
+}
+
+impl Lockstep for crate::Simulator {
+    fn time_s(&self) -> f64 {
+        crate::Simulator::time_s(self)
+    }
+    fn receive_bytes(&mut self, bytes: &[u8]) {
+        crate::Simulator::receive_bytes(self, bytes);
+    }
+    fn advance(&mut self, dt_s: f64) {
+        crate::Simulator::advance(self, dt_s);
+    }
+    fn drain_output(&mut self) -> Vec<u8> {
+        crate::Simulator::drain_output(self)
+    }
+    fn link_up(&self) -> bool {
+        crate::Simulator::link_up(self)
+    }
+    fn peer_changed(&mut self) {
+        // As when a TCP client of ArduSub SITL reconnects: the vehicle flies on.
+        self.restart();
+    }
 }
 
 /// How fast to run.
@@ -81,7 +110,7 @@ impl ServeConfig {
 /// Returns `Err` only when the link's local endpoint fails for good (e.g. a serial device gone).
 pub async fn serve<S: Lockstep>(
     sim: &mut S,
-    mut link: ByteLink,
+    link: ByteLink,
     config: &ServeConfig,
     shutdown: impl Future<Output = ()>,
 ) -> io::Result<()> {
@@ -89,6 +118,8 @@ pub async fn serve<S: Lockstep>(
         .validate()
         .map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, e.to_string()))?;
     tokio::pin!(shutdown);
+    let reopen_at = reopen_address(&link);
+    let mut link = Some(link);
     let mut ticker = tokio::time::interval(config.tick);
     ticker.set_missed_tick_behavior(MissedTickBehavior::Delay);
     let mut buf = vec![0u8; 8192];
@@ -98,14 +129,17 @@ pub async fn serve<S: Lockstep>(
         tokio::select! {
             biased;
             () = &mut shutdown => return Ok(()),
-            received = link.recv(&mut buf) => match received {
+            received = recv_if_open(&mut link, &mut buf) => match received {
                 Ok(n) => {
                     consecutive_errors = 0;
+                    if let Some(open) = link.as_mut() {
+                        handle_events(open, sim);
+                    }
                     sim.receive_bytes(&buf[..n]);
                 }
                 Err(e) => {
                     consecutive_errors += 1;
-                    tracing::warn!("receive on {}: {e}", link.address());
+                    tracing::warn!("receive on {reopen_at}: {e}");
                     if consecutive_errors >= 50 {
                         return Err(e);
                     }
@@ -117,20 +151,56 @@ pub async fn serve<S: Lockstep>(
                     sim.advance(config.max_step_s);
                 }
                 let out = sim.drain_output();
-                if let Err(e) = link.send(&out).await {
-                    tracing::warn!("send on {}: {e}", link.address());
+                match (&mut link, sim.link_up()) {
+                    (Some(open), true) => {
+                        if let Err(e) = open.send(&out).await {
+                            tracing::warn!("send on {reopen_at}: {e}");
+                        }
+                        handle_events(open, sim);
+                    }
+                    (Some(_), false) => {
+                        tracing::info!("link fault: closing {reopen_at}");
+                        link = None;
+                    }
+                    (None, true) => match ByteLink::open(&reopen_at).await {
+                        Ok(open) => {
+                            tracing::info!("link fault over: reopened {reopen_at}");
+                            link = Some(open);
+                        }
+                        Err(e) => tracing::warn!("reopen {reopen_at}: {e}; retrying"),
+                    },
+                    (None, false) => {}
                 }
-                log_events(&mut link);
             }
         }
     }
 }
 
-fn log_events(link: &mut ByteLink) {
+/// Where to reopen after a link fault: a listener comes back on the port it actually bound.
+fn reopen_address(link: &ByteLink) -> LinkAddress {
+    match (link.address(), link.local_addr()) {
+        (LinkAddress::TcpIn(_), Some(bound)) => LinkAddress::TcpIn(bound),
+        (LinkAddress::UdpIn(_), Some(bound)) => LinkAddress::UdpIn(bound),
+        (other, _) => other.clone(),
+    }
+}
+
+async fn recv_if_open(link: &mut Option<ByteLink>, buf: &mut [u8]) -> io::Result<usize> {
+    match link {
+        Some(open) => open.recv(buf).await,
+        None => std::future::pending().await,
+    }
+}
+
+/// Logs link events; a peer that came or went means a fresh byte stream for the simulator.
+fn handle_events<S: Lockstep>(link: &mut ByteLink, sim: &mut S) {
     for event in link.take_events() {
         match event {
             LinkEvent::ConnectFailed { .. } => tracing::debug!("{event}"),
-            _ => tracing::info!("{event}"),
+            LinkEvent::Up { .. } | LinkEvent::Down { .. } => {
+                tracing::info!("{event}");
+                sim.peer_changed();
+            }
         }
     }
 }
@@ -158,7 +228,9 @@ impl PacedClock {
     }
 
     fn steps_due(&mut self, now: Instant) -> u64 {
-        let wall = now.saturating_duration_since(self.last).min(self.max_catch_up);
+        let wall = now
+            .saturating_duration_since(self.last)
+            .min(self.max_catch_up);
         self.last = now;
         self.owed_s += wall.as_secs_f64() * self.speedup;
         let steps = (self.owed_s / self.step_s).floor();
@@ -172,12 +244,13 @@ mod tests {
     use super::*;
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
-    /// Echoes received bytes and counts steps.
+    /// Echoes received bytes and counts steps; its link is down in `down_s`.
     #[derive(Default)]
     struct Echo {
         time_s: f64,
         steps: u64,
         out: Vec<u8>,
+        down_s: Option<(f64, f64)>,
     }
 
     impl Lockstep for Echo {
@@ -193,6 +266,9 @@ mod tests {
         }
         fn drain_output(&mut self) -> Vec<u8> {
             std::mem::take(&mut self.out)
+        }
+        fn link_up(&self) -> bool {
+            !matches!(self.down_s, Some((a, b)) if self.time_s >= a && self.time_s < b)
         }
     }
 
@@ -263,5 +339,53 @@ mod tests {
         assert!(sim.steps > 0);
         let quanta = sim.time_s / 0.005;
         assert!((quanta - quanta.round()).abs() < 1e-6);
+    }
+
+    #[tokio::test]
+    async fn a_link_fault_closes_the_socket_and_reopens_it() {
+        let link = ByteLink::open(&"tcpin:127.0.0.1:0".parse().unwrap())
+            .await
+            .unwrap();
+        let port = link.local_addr().unwrap().port();
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(async move {
+            let mut sim = Echo {
+                down_s: Some((3.0, 4.0)),
+                ..Echo::default()
+            };
+            let config = ServeConfig {
+                speedup: 10.0,
+                ..ServeConfig::default()
+            };
+            serve(&mut sim, link, &config, async {
+                let _ = stop_rx.await;
+            })
+            .await
+        });
+        // Connected before the fault (sim t < 3 s = 300 ms wall): the fault must cut us off.
+        let mut client = tokio::net::TcpStream::connect(("127.0.0.1", port))
+            .await
+            .unwrap();
+        let mut byte = [0u8; 1];
+        let cut = tokio::time::timeout(Duration::from_secs(5), client.read(&mut byte)).await;
+        assert!(matches!(cut, Ok(Ok(0)) | Ok(Err(_))), "{cut:?}");
+        // After the window the port listens again.
+        let mut again = None;
+        for _ in 0..100 {
+            if let Ok(c) = tokio::net::TcpStream::connect(("127.0.0.1", port)).await {
+                again = Some(c);
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let mut again = again.expect("listener reopened");
+        again.write_all(&[7]).await.unwrap();
+        tokio::time::timeout(Duration::from_secs(5), again.read_exact(&mut byte))
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(byte, [7]);
+        stop_tx.send(()).unwrap();
+        server.await.unwrap().unwrap();
     }
 }

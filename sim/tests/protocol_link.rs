@@ -36,7 +36,10 @@ async fn tcpin_serves_one_client_then_the_next() {
     first.write_all(b"hello").await.unwrap();
     assert_eq!(recv_some(&mut link).await, b"hello");
     let events = link.take_events();
-    assert!(matches!(events.as_slice(), [LinkEvent::Up { .. }]), "{events:?}");
+    assert!(
+        matches!(events.as_slice(), [LinkEvent::Up { .. }]),
+        "{events:?}"
+    );
     link.send(b"back").await.unwrap();
     let mut got = [0u8; 4];
     first.read_exact(&mut got).await.unwrap();

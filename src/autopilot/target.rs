@@ -32,7 +32,11 @@ impl TargetRamp {
             from,
             to,
             t0: t,
-            speed: if speed.is_finite() && speed > 0.0 { speed } else { 0.0 },
+            speed: if speed.is_finite() && speed > 0.0 {
+                speed
+            } else {
+                0.0
+            },
         };
     }
 

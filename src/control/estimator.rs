@@ -43,17 +43,16 @@
 //! measurement; the estimate's `age` is the time since the last accepted sample, and `stale` is
 //! set once `age > stale_after`. During long gaps the covariance is bounded: a diagonal entry
 //! above its cap is brought to the cap by scaling its row and column (a congruence with a
-//! diagonal matrix, so `P` stays positive semi-definite).
+//! diagonal matrix, so `P` stays positive semi-definite). A gap is propagated for at most
+//! `reinit_after` seconds, and the first sample after a longer gap re-initialises depth and speed
+//! from the measurement (keeping the disturbance estimate).
 
-use depthpilot_sim_free::*;
 use thiserror::Error;
 
-/// Nalgebra aliases, kept private so the public API is plain `f64`.
-mod depthpilot_sim_free {
-    pub(super) type M3 = nalgebra::Matrix3<f64>;
-    pub(super) type V3 = nalgebra::Vector3<f64>;
-    pub(super) type M6 = nalgebra::SMatrix<f64, 6, 6>;
-}
+// Private nalgebra aliases: the public API is plain f64.
+type M3 = nalgebra::Matrix3<f64>;
+type V3 = nalgebra::Vector3<f64>;
+type M6 = nalgebra::SMatrix<f64, 6, 6>;
 
 /// One estimate of the vertical state.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -120,6 +119,18 @@ fn check_finite(t: f64, depth: f64, u: f64) -> Result<(), EstimatorError> {
     }
 }
 
+fn check_finite_predict(t: f64, u: f64) -> Result<(), EstimatorError> {
+    if t.is_finite() && u.is_finite() {
+        Ok(())
+    } else {
+        Err(EstimatorError::NonFinite {
+            t,
+            depth: f64::NAN,
+            u,
+        })
+    }
+}
+
 fn check_increasing(t: f64, previous: Option<f64>) -> Result<(), EstimatorError> {
     match previous {
         Some(previous) if t <= previous => Err(EstimatorError::NonMonotonicTime { t, previous }),
@@ -145,7 +156,9 @@ impl DifferencingEstimator {
     /// An estimator whose estimates are flagged stale `stale_after` seconds after a sample.
     pub fn new(stale_after: f64) -> Result<Self, EstimatorError> {
         if !(stale_after.is_finite() && stale_after > 0.0) {
-            return Err(EstimatorError::InvalidConfig("stale_after must be finite and > 0"));
+            return Err(EstimatorError::InvalidConfig(
+                "stale_after must be finite and > 0",
+            ));
         }
         Ok(Self {
             stale_after,
@@ -178,11 +191,17 @@ impl HeaveEstimator for DifferencingEstimator {
         };
         self.last = Some((t, depth, speed));
         self.now = Some(t);
-        Ok(self.at(t).expect("sample just stored"))
+        Ok(Estimate {
+            depth,
+            speed,
+            disturbance: None,
+            age: 0.0,
+            stale: false,
+        })
     }
 
     fn predict(&mut self, t: f64, u: f64) -> Result<Estimate, EstimatorError> {
-        check_finite(t, 0.0, u)?;
+        check_finite_predict(t, u)?;
         if self.last.is_none() {
             return Err(EstimatorError::NotInitialised);
         }
@@ -231,6 +250,9 @@ pub struct KalmanConfig {
     pub stale_after: f64,
     /// Longest single propagation step [s]; longer steps are split.
     pub max_substep: f64,
+    /// Gaps longer than this [s] are not propagated beyond it, and the next sample after such a
+    /// gap re-initialises depth and speed (the disturbance estimate is kept).
+    pub reinit_after: f64,
 }
 
 impl KalmanConfig {
@@ -249,6 +271,7 @@ impl KalmanConfig {
             max_sigma: [10.0, 2.0, 100.0],
             stale_after: 1.0,
             max_substep: 0.5,
+            reinit_after: 30.0,
         }
     }
 
@@ -260,20 +283,33 @@ impl KalmanConfig {
     fn validate(&self) -> Result<(), EstimatorError> {
         let pos = |x: f64| x.is_finite() && x > 0.0;
         let nonneg = |x: f64| x.is_finite() && x >= 0.0;
-        let checks: [(bool, &'static str); 10] = [
+        let checks: [(bool, &'static str); 11] = [
             (pos(self.m_z), "m_z must be finite and > 0"),
             (pos(self.f), "f must be finite and > 0"),
             (pos(self.sigma_depth), "sigma_depth must be finite and > 0"),
             (nonneg(self.q_force), "q_force must be finite and >= 0"),
-            (nonneg(self.q_disturbance), "q_disturbance must be finite and >= 0"),
-            (pos(self.initial_speed_sigma), "initial_speed_sigma must be > 0"),
+            (
+                nonneg(self.q_disturbance),
+                "q_disturbance must be finite and >= 0",
+            ),
+            (
+                pos(self.initial_speed_sigma),
+                "initial_speed_sigma must be > 0",
+            ),
             (
                 self.initial_disturbance.is_finite() && pos(self.initial_disturbance_sigma),
                 "initial disturbance and its sigma must be finite (sigma > 0)",
             ),
-            (self.max_sigma.iter().all(|&s| pos(s)), "max_sigma must be > 0"),
+            (
+                self.max_sigma.iter().all(|&s| pos(s)),
+                "max_sigma must be > 0",
+            ),
             (pos(self.stale_after), "stale_after must be finite and > 0"),
             (pos(self.max_substep), "max_substep must be finite and > 0"),
+            (
+                pos(self.reinit_after),
+                "reinit_after must be finite and > 0",
+            ),
         ];
         match checks.iter().find(|(ok, _)| !ok) {
             Some(&(_, why)) => Err(EstimatorError::InvalidConfig(why)),
@@ -397,9 +433,10 @@ impl KalmanEstimator {
     /// Propagates state and covariance by `dt` with force `u`, in sub-steps of at most
     /// `max_substep`, then applies the covariance caps.
     fn propagate(&mut self, dt: f64, u: f64) {
-        let pieces = (dt / self.config.max_substep).ceil().max(1.0);
-        // A gap so long that the count overflows is covered by the caps anyway.
-        let pieces = pieces.min(1e6) as usize;
+        // Beyond `reinit_after` the model carries no information worth the exponentials, and an
+        // unbounded step would overflow them.
+        let dt = dt.min(self.config.reinit_after);
+        let pieces = (dt / self.config.max_substep).ceil().max(1.0) as usize;
         let h = dt / pieces as f64;
         let m = self.cached_step(h);
         let mut x = self.x;
@@ -445,13 +482,15 @@ impl HeaveEstimator for KalmanEstimator {
         check_increasing(t, self.now)?;
         let c = self.config;
         let r = c.sigma_depth * c.sigma_depth;
-        if self.now.is_none() {
-            self.x = V3::new(depth, 0.0, c.initial_disturbance);
-            self.p = M3::from_diagonal(&V3::new(
-                r,
-                c.initial_speed_sigma.powi(2),
-                c.initial_disturbance_sigma.powi(2),
-            ));
+        let after_long_gap = self.now.is_some() && t - self.last_measurement > c.reinit_after;
+        if self.now.is_none() || after_long_gap {
+            let (d, d_var) = if after_long_gap {
+                (self.x[2], self.p[(2, 2)])
+            } else {
+                (c.initial_disturbance, c.initial_disturbance_sigma.powi(2))
+            };
+            self.x = V3::new(depth, 0.0, d);
+            self.p = M3::from_diagonal(&V3::new(r, c.initial_speed_sigma.powi(2), d_var));
         } else {
             self.propagate(t - self.now.unwrap_or(t), u);
             // Scalar measurement of depth: K = P H^T / (H P H^T + R), Joseph-form covariance.
@@ -470,7 +509,7 @@ impl HeaveEstimator for KalmanEstimator {
     }
 
     fn predict(&mut self, t: f64, u: f64) -> Result<Estimate, EstimatorError> {
-        check_finite(t, 0.0, u)?;
+        check_finite_predict(t, u)?;
         let Some(now) = self.now else {
             return Err(EstimatorError::NotInitialised);
         };
@@ -512,7 +551,6 @@ mod tests {
 
     /// One simulated run: true states, noisy samples, and the force held before each sample.
     struct Run {
-        times: Vec<f64>,
         truth: Vec<HeaveState>,
         measured: Vec<f64>,
         forces: Vec<f64>,
@@ -525,7 +563,6 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut s = HeaveState { z: 1.0, v: 0.0 };
         let mut run = Run {
-            times: times.to_vec(),
             truth: Vec::new(),
             measured: Vec::new(),
             forces: Vec::new(),
@@ -559,15 +596,16 @@ mod tests {
         let run = simulate(&times, d, 1, force_profile);
         let mut kf = KalmanEstimator::new(paper_config()).unwrap();
         let mut last = Vec::new();
-        for k in 0..times.len() {
-            let e = kf.update(times[k], run.measured[k], run.forces[k]).unwrap();
-            if times[k] >= 90.0 {
+        for (k, &t) in times.iter().enumerate() {
+            let e = kf.update(t, run.measured[k], run.forces[k]).unwrap();
+            if t >= 90.0 {
                 last.push(e.disturbance.unwrap());
             }
         }
         let mean = last.iter().sum::<f64>() / last.len() as f64;
         assert!((mean - d).abs() < 1.0, "mean disturbance estimate {mean}");
         let spread = rms(last.iter().map(|x| x - mean));
+        eprintln!("disturbance: true {d} N, estimate mean {mean:.3} N, spread {spread:.3} N");
         assert!(spread < 1.5, "disturbance estimate spread {spread} N");
     }
 
@@ -578,18 +616,24 @@ mod tests {
         let mut kf = KalmanEstimator::new(paper_config()).unwrap();
         let mut diff = DifferencingEstimator::new(1.0).unwrap();
         let (mut kf_err, mut diff_err) = (Vec::new(), Vec::new());
-        for k in 0..times.len() {
-            let a = kf.update(times[k], run.measured[k], run.forces[k]).unwrap();
-            let b = diff.update(times[k], run.measured[k], run.forces[k]).unwrap();
-            if times[k] >= 20.0 {
+        for (k, &t) in times.iter().enumerate() {
+            let a = kf.update(t, run.measured[k], run.forces[k]).unwrap();
+            let b = diff.update(t, run.measured[k], run.forces[k]).unwrap();
+            if t >= 20.0 {
                 kf_err.push(a.speed - run.truth[k].v);
                 diff_err.push(b.speed - run.truth[k].v);
             }
         }
         let (kf_rms, diff_rms) = (rms(kf_err.into_iter()), rms(diff_err.into_iter()));
         eprintln!("speed rms error: kalman {kf_rms:.5} m/s, differencing {diff_rms:.5} m/s");
-        assert!(diff_rms > 0.03, "differencing noise should be ~0.042, got {diff_rms}");
-        assert!(kf_rms < 0.2 * diff_rms, "kalman {kf_rms} vs differencing {diff_rms}");
+        assert!(
+            diff_rms > 0.03,
+            "differencing noise should be ~0.042, got {diff_rms}"
+        );
+        assert!(
+            kf_rms < 0.2 * diff_rms,
+            "kalman {kf_rms} vs differencing {diff_rms}"
+        );
     }
 
     #[test]
@@ -652,8 +696,7 @@ mod tests {
         let mut sigma_before_gap = 0.0;
         let mut worst_gap_error: f64 = 0.0;
         let mut worst_after: f64 = 0.0;
-        for k in 0..times.len() {
-            let t = times[k];
+        for (k, &t) in times.iter().enumerate() {
             let in_gap = (30.0..33.0).contains(&t);
             if in_gap {
                 // 3 s without depth: predict with the known command.
@@ -673,10 +716,14 @@ mod tests {
             }
             if (32.85..32.95).contains(&t) {
                 let e = kf.estimate().unwrap();
-                assert!(e.stale && (e.age - 2.9).abs() < 1e-9, "{e:?}");
+                // The last sample before the gap was at 29.9 s.
+                assert!(e.stale && (e.age - 3.0).abs() < 1e-9, "{e:?}");
                 assert!(kf.sigmas().unwrap()[0] > 3.0 * sigma_before_gap);
             }
         }
+        eprintln!(
+            "3 s dropout: worst depth error {worst_gap_error:.4} m, after {worst_after:.4} m"
+        );
         // With the model and the command the 3 s gap costs centimetres, not decimetres.
         assert!(worst_gap_error < 0.05, "gap error {worst_gap_error}");
         assert!(worst_after < 0.01, "error after recovery {worst_after}");
@@ -689,8 +736,14 @@ mod tests {
         for i in 0..3 {
             assert!(s[i].is_finite() && s[i] <= cfg[i] * (1.0 + 1e-12), "{s:?}");
         }
+        // The sample after a gap longer than reinit_after re-initialises depth and speed.
         let recovered = kf.update(10_000.1, 2.0, 0.0).unwrap();
-        assert!((recovered.depth - 2.0).abs() < 0.01, "{recovered:?}");
+        assert_eq!((recovered.depth, recovered.speed), (2.0, 0.0));
+        assert!(!recovered.stale);
+        // An absurd gap neither overflows nor produces NaN.
+        let e = kf.predict(1e300, 50.0).unwrap();
+        assert!(e.depth.is_finite() && e.speed.is_finite() && e.disturbance.unwrap().is_finite());
+        assert!(kf.sigmas().unwrap().iter().all(|s| s.is_finite()));
     }
 
     #[test]
@@ -704,14 +757,15 @@ mod tests {
         let run = simulate(&times, 3.0, 5, force_profile);
         let mut kf = KalmanEstimator::new(paper_config()).unwrap();
         let (mut z_err, mut v_err) = (Vec::new(), Vec::new());
-        for k in 0..times.len() {
-            let e = kf.update(times[k], run.measured[k], run.forces[k]).unwrap();
-            if times[k] > 20.0 {
+        for (k, &t) in times.iter().enumerate() {
+            let e = kf.update(t, run.measured[k], run.forces[k]).unwrap();
+            if t > 20.0 {
                 z_err.push(e.depth - run.truth[k].z);
                 v_err.push(e.speed - run.truth[k].v);
             }
         }
         let (z_rms, v_rms) = (rms(z_err.into_iter()), rms(v_err.into_iter()));
+        eprintln!("irregular dt: depth rms {z_rms:.5} m, speed rms {v_rms:.5} m/s");
         assert!(z_rms < 0.003, "depth rms {z_rms}");
         assert!(v_rms < 0.008, "speed rms {v_rms}");
     }

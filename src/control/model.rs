@@ -198,8 +198,16 @@ mod tests {
             f_q: 0.0,
         };
         let dm = model.discretize(TC, 0.0).unwrap();
-        assert!((dm.b[0] - 9.4307e-5).abs() < 0.00005e-5, "B1 = {:e}", dm.b[0]);
-        assert!((dm.b[1] - 1.0838e-3).abs() < 0.00005e-3, "B2 = {:e}", dm.b[1]);
+        assert!(
+            (dm.b[0] - 9.4307e-5).abs() < 0.00005e-5,
+            "B1 = {:e}",
+            dm.b[0]
+        );
+        assert!(
+            (dm.b[1] - 1.0838e-3).abs() < 0.00005e-3,
+            "B2 = {:e}",
+            dm.b[1]
+        );
     }
 
     fn max_rel_change(a: &DiscreteModel, b: &DiscreteModel) -> f64 {
@@ -260,7 +268,10 @@ mod tests {
     #[test]
     fn bad_parameters_are_refused() {
         let m = HeaveModel::uvic1();
-        assert_eq!(m.discretize(f64::NAN, 0.0), Err(ModelError::NonFinite("tc")));
+        assert_eq!(
+            m.discretize(f64::NAN, 0.0),
+            Err(ModelError::NonFinite("tc"))
+        );
         assert_eq!(
             m.discretize(TC, f64::INFINITY),
             Err(ModelError::NonFinite("v_lin"))

@@ -623,8 +623,8 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
     use super::super::model::HeaveModel;
+    use super::*;
 
     fn paper_mpc(cfg: MpcConfig) -> Mpc {
         let dm = HeaveModel::uvic1().discretize(0.166667, 0.0).unwrap();

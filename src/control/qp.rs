@@ -342,10 +342,7 @@ impl QpSolver {
         }
         let rows = qp.rows;
         for i in 0..rows {
-            if qp.lo[i].is_nan()
-                || qp.hi[i].is_nan()
-                || qp.row(i).iter().any(|v| !v.is_finite())
-            {
+            if qp.lo[i].is_nan() || qp.hi[i].is_nan() || qp.row(i).iter().any(|v| !v.is_finite()) {
                 return Err(QpError::NonFinite);
             }
         }
@@ -619,7 +616,10 @@ impl QpSolver {
                 let s_hi = hi - v;
                 if s_hi < -self.feas_tol * (1.0 + hi.abs()) && s_hi < best {
                     best = s_hi;
-                    pick = Some(Act { row: i, upper: true });
+                    pick = Some(Act {
+                        row: i,
+                        upper: true,
+                    });
                 }
             }
             let Some(p) = pick else {
@@ -748,7 +748,10 @@ mod tests {
         qp.hi[..3].copy_from_slice(&[1.0, 1.0, f64::INFINITY]);
         let (info, x) = solve(&qp);
         assert_eq!(info.status, QpStatus::Optimal);
-        assert!((x[0] - 1.0).abs() < 1e-12 && (x[1] + 0.5).abs() < 1e-12, "{x:?}");
+        assert!(
+            (x[0] - 1.0).abs() < 1e-12 && (x[1] + 0.5).abs() < 1e-12,
+            "{x:?}"
+        );
     }
 
     #[test]

@@ -659,9 +659,8 @@ impl LookAheadAdapter {
         self.last_t = Some(t);
         let slope = (after - before) / (2.0 * h);
         let error = z_d - depth;
-        let informative = slope.abs() >= c.min_slope
-            && slope.abs() <= c.max_slope
-            && error.abs() <= c.max_error;
+        let informative =
+            slope.abs() >= c.min_slope && slope.abs() <= c.max_slope && error.abs() <= c.max_error;
         if !informative {
             // Old evidence still fades with time, so a hold does not freeze a stale estimate.
             for row in self.s_mat.iter_mut() {
@@ -728,15 +727,34 @@ mod tests {
         let r = build_reference(&profile, ReferenceMode::Setpoint, 1.0, 0.5, &mut out).unwrap();
         assert_eq!(out, [2.0; 4]);
         assert_eq!(r, 2.0);
-        build_reference(&profile, ReferenceMode::LookAhead { n: 3 }, 1.0, 0.5, &mut out).unwrap();
+        build_reference(
+            &profile,
+            ReferenceMode::LookAhead { n: 3 },
+            1.0,
+            0.5,
+            &mut out,
+        )
+        .unwrap();
         assert_eq!(out, [5.0; 4]);
-        let r =
-            build_reference(&profile, ReferenceMode::Preview { n: 2 }, 1.0, 0.5, &mut out).unwrap();
+        let r = build_reference(
+            &profile,
+            ReferenceMode::Preview { n: 2 },
+            1.0,
+            0.5,
+            &mut out,
+        )
+        .unwrap();
         // r_i = 2 (1 + (i + 2) 0.5), i = 1..4.
         assert_eq!(out, [5.0, 6.0, 7.0, 8.0]);
         assert_eq!(r, 5.0);
-        let r =
-            build_reference(&profile, ReferenceMode::Preview { n: 0 }, 0.0, 0.5, &mut out).unwrap();
+        let r = build_reference(
+            &profile,
+            ReferenceMode::Preview { n: 0 },
+            0.0,
+            0.5,
+            &mut out,
+        )
+        .unwrap();
         assert_eq!(out, [1.0, 2.0, 3.0, 4.0]);
         assert_eq!(r, 1.0);
     }
@@ -746,7 +764,13 @@ mod tests {
         let mut out = [0.0; 3];
         let nan_later = |t: f64| if t > 1.2 { f64::NAN } else { 1.0 };
         assert!(matches!(
-            build_reference(&nan_later, ReferenceMode::Preview { n: 0 }, 1.0, 0.1, &mut out),
+            build_reference(
+                &nan_later,
+                ReferenceMode::Preview { n: 0 },
+                1.0,
+                0.1,
+                &mut out
+            ),
             Err(ReferenceError::NonFiniteProfile { .. })
         ));
         assert!(build_reference(&nan_later, ReferenceMode::Setpoint, 1.0, 0.1, &mut out).is_ok());
@@ -777,7 +801,10 @@ mod tests {
 
     #[test]
     fn mode_helpers() {
-        assert_eq!(ReferenceMode::from_params(false, 0), ReferenceMode::Setpoint);
+        assert_eq!(
+            ReferenceMode::from_params(false, 0),
+            ReferenceMode::Setpoint
+        );
         assert_eq!(
             ReferenceMode::from_params(false, 30),
             ReferenceMode::LookAhead { n: 30 }
@@ -822,7 +849,8 @@ mod tests {
             for p in &est.peaks {
                 assert!((p.dt - lag).abs() < 0.2, "{p:?}");
                 let periods_from_deep_peak = (p.t3 - 50.0) / 200.0;
-                let at_deep_peak = (periods_from_deep_peak - periods_from_deep_peak.round()).abs() < 1e-6;
+                let at_deep_peak =
+                    (periods_from_deep_peak - periods_from_deep_peak.round()).abs() < 1e-6;
                 assert_eq!(p.deep, at_deep_peak, "{p:?}");
             }
         }

@@ -171,7 +171,10 @@ mod tests {
             let e = i as f64 * 1e-4;
             let a = s.alpha(e);
             assert!(a <= prev + 1e-15, "not non-increasing at e = {e}");
-            assert!((prev - a).abs() < 2.0 * 1e-4 / 0.2 + 1e-12, "jump at e = {e}");
+            assert!(
+                (prev - a).abs() < 2.0 * 1e-4 / 0.2 + 1e-12,
+                "jump at e = {e}"
+            );
             assert!((0.0..=2.0).contains(&a));
             prev = a;
         }

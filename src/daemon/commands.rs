@@ -1,6 +1,10 @@
 //! The command service (COMMAND_LONG / COMMAND_INT / SET_MODE) and depth setpoints
 //! (SET_POSITION_TARGET_*). Every command addressed to us gets exactly one COMMAND_ACK.
 
+// SET_MODE, REQUEST_AUTOPILOT_CAPABILITIES and the *_INT frames are deprecated, but ground
+// stations and scripts still send them.
+#![allow(deprecated)]
+
 use mavlink::dialects::ardupilotmega::{
     MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, MavSeverity, PositionTargetTypemask,
 };
@@ -8,6 +12,7 @@ use mavlink::dialects::ardupilotmega::{
 use super::{Daemon, Link, Outgoing, PendingVehicleCommand, AUTOPILOT_COMPID};
 use crate::autopilot::Mode;
 use crate::gcs;
+use crate::mission::transfer::MissionEvent;
 use crate::vehicle;
 
 /// How long a command forwarded to the vehicle may wait for the vehicle's ACK [s]; QGC gives up
@@ -25,11 +30,19 @@ struct Command {
 }
 
 impl Daemon {
-    pub(super) fn command_message(&mut self, wall: f64, sender: (u8, u8), message: &MavMessage, out: &mut Vec<Outgoing>) {
+    pub(super) fn command_message(
+        &mut self,
+        wall: f64,
+        sender: (u8, u8),
+        message: &MavMessage,
+        out: &mut Vec<Outgoing>,
+    ) {
         let command = match message {
             MavMessage::COMMAND_LONG(c) => Command {
                 command: c.command,
-                params: [c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7],
+                params: [
+                    c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+                ],
                 target_system: c.target_system,
                 target_component: c.target_component,
                 frame: None,
@@ -37,7 +50,9 @@ impl Daemon {
             MavMessage::COMMAND_INT(c) => Command {
                 command: c.command,
                 // x and y are scaled integers; no command we take uses them as numbers.
-                params: [c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z],
+                params: [
+                    c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
+                ],
                 target_system: c.target_system,
                 target_component: c.target_component,
                 frame: Some(c.frame),
@@ -45,7 +60,8 @@ impl Daemon {
             MavMessage::SET_MODE(m) => {
                 // No acknowledgement exists for SET_MODE; a refusal is told by STATUSTEXT.
                 if m.target_system == self.snapshot.sysid_thismav {
-                    let result = self.set_mode_from(wall, m.base_mode.bits().into(), m.custom_mode, out);
+                    let result =
+                        self.set_mode_from(wall, m.base_mode.bits().into(), m.custom_mode, out);
                     if result != MavResult::MAV_RESULT_ACCEPTED {
                         tracing::debug!("SET_MODE {} refused: {result:?}", m.custom_mode);
                     }
@@ -69,7 +85,13 @@ impl Daemon {
     }
 
     /// Runs one command; None when the ACK comes later (forwarded to the vehicle).
-    fn execute(&mut self, wall: f64, sender: (u8, u8), c: &Command, out: &mut Vec<Outgoing>) -> Option<MavResult> {
+    fn execute(
+        &mut self,
+        wall: f64,
+        sender: (u8, u8),
+        c: &Command,
+        out: &mut Vec<Outgoing>,
+    ) -> Option<MavResult> {
         let p = c.params;
         Some(match c.command {
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => return self.arm_disarm(wall, sender, p, out),
@@ -87,14 +109,21 @@ impl Daemon {
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => self.set_message_interval(p),
             MavCmd::MAV_CMD_DO_CHANGE_ALTITUDE => self.change_altitude(c, out),
             MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT => {
-                let result = self.missions.set_current(p[0]);
-                if result == MavResult::MAV_RESULT_ACCEPTED {
-                    out.push(Outgoing {
-                        link: Link::Gcs,
-                        message: self.mission_current(),
-                    });
+                if !(p[0].is_finite()
+                    && p[0] >= 0.0
+                    && p[0] <= f32::from(u16::MAX)
+                    && p[0].fract() == 0.0)
+                {
+                    return Some(MavResult::MAV_RESULT_DENIED);
                 }
-                result
+                let event = self.missions.set_current(p[0] as u16);
+                let accepted = matches!(event, MissionEvent::SetCurrent { .. });
+                self.mission_event(wall, event, out);
+                if accepted {
+                    MavResult::MAV_RESULT_ACCEPTED
+                } else {
+                    MavResult::MAV_RESULT_DENIED
+                }
             }
             MavCmd::MAV_CMD_NAV_LAND | MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => {
                 self.mode_result(wall, Mode::Surface, out)
@@ -103,19 +132,33 @@ impl Daemon {
         })
     }
 
-    fn arm_disarm(&mut self, wall: f64, sender: (u8, u8), p: [f32; 7], out: &mut Vec<Outgoing>) -> Option<MavResult> {
+    fn arm_disarm(
+        &mut self,
+        wall: f64,
+        sender: (u8, u8),
+        p: [f32; 7],
+        out: &mut Vec<Outgoing>,
+    ) -> Option<MavResult> {
         if p[0] != 0.0 && p[0] != 1.0 {
             return Some(MavResult::MAV_RESULT_DENIED);
         }
         let Some(target) = self.view.sysid else {
-            self.say(out, MavSeverity::MAV_SEVERITY_WARNING, "Arming refused: no vehicle");
+            self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "Arming refused: no vehicle",
+            );
             return Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
         };
         if self.pending_vehicle_command.is_some() {
             return Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
         }
         if p[0] == 1.0 && self.mode.is_depth_mode() && !self.fresh_depth(wall) {
-            self.say(out, MavSeverity::MAV_SEVERITY_WARNING, "Arming refused: no fresh depth");
+            self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "Arming refused: no fresh depth",
+            );
             return Some(MavResult::MAV_RESULT_DENIED);
         }
         // The vehicle decides; its ACK is relayed to the requester.
@@ -132,14 +175,24 @@ impl Daemon {
     }
 
     /// DO_SET_MODE / SET_MODE: ArduSub takes only custom modes.
-    fn set_mode_from(&mut self, wall: f64, base_mode: u32, custom_mode: u32, out: &mut Vec<Outgoing>) -> MavResult {
+    fn set_mode_from(
+        &mut self,
+        wall: f64,
+        base_mode: u32,
+        custom_mode: u32,
+        out: &mut Vec<Outgoing>,
+    ) -> MavResult {
         if base_mode & MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as u32 == 0 {
             return MavResult::MAV_RESULT_FAILED;
         }
         match Mode::from_custom_mode(custom_mode) {
             Some(mode) => self.mode_result(wall, mode, out),
             None => {
-                self.say(out, MavSeverity::MAV_SEVERITY_WARNING, &format!("Mode {custom_mode} not supported"));
+                self.say(
+                    out,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("Mode {custom_mode} not supported"),
+                );
                 MavResult::MAV_RESULT_UNSUPPORTED
             }
         }
@@ -158,20 +211,35 @@ impl Daemon {
     fn mission_start(&mut self, wall: f64, p: [f32; 7], out: &mut Vec<Outgoing>) -> MavResult {
         // As ArduSub: whole missions only, and armed.
         if p[0] != 0.0 || p[1] != 0.0 {
-            self.say(out, MavSeverity::MAV_SEVERITY_WARNING, "Mission start: only whole missions");
+            self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "Mission start: only whole missions",
+            );
             return MavResult::MAV_RESULT_DENIED;
         }
         if !self.view.armed {
-            self.say(out, MavSeverity::MAV_SEVERITY_WARNING, "Mission start refused: disarmed");
+            self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "Mission start refused: disarmed",
+            );
             return MavResult::MAV_RESULT_DENIED;
         }
         self.mode_result(wall, Mode::Auto, out)
     }
 
-    fn request_message(&mut self, sender: (u8, u8), p: [f32; 7], out: &mut Vec<Outgoing>) -> Option<MavResult> {
+    fn request_message(
+        &mut self,
+        sender: (u8, u8),
+        p: [f32; 7],
+        out: &mut Vec<Outgoing>,
+    ) -> Option<MavResult> {
         let id = p[0];
         let message = match id as u32 {
-            _ if !id.is_finite() || id < 0.0 || id.fract() != 0.0 => return Some(MavResult::MAV_RESULT_DENIED),
+            _ if !id.is_finite() || id < 0.0 || id.fract() != 0.0 => {
+                return Some(MavResult::MAV_RESULT_DENIED)
+            }
             0 => gcs::heartbeat(self.mode, self.view.armed, self.failsafe_active()),
             1 => gcs::sys_status(!self.failsafes.depth.is_active(), 0),
             42 => self.mission_current(),
@@ -182,13 +250,18 @@ impl Daemon {
                 let index = p[1];
                 if index == 0.0 {
                     out.push(ack_first(MavCmd::MAV_CMD_REQUEST_MESSAGE, sender));
-                    out.extend((1..=Mode::ALL.len()).filter_map(gcs::available_mode).map(|message| Outgoing {
-                        link: Link::Gcs,
-                        message,
-                    }));
+                    out.extend((1..=Mode::ALL.len()).filter_map(gcs::available_mode).map(
+                        |message| Outgoing {
+                            link: Link::Gcs,
+                            message,
+                        },
+                    ));
                     return None;
                 }
-                match (index >= 1.0 && index.fract() == 0.0).then(|| gcs::available_mode(index as usize)).flatten() {
+                match (index >= 1.0 && index.fract() == 0.0)
+                    .then(|| gcs::available_mode(index as usize))
+                    .flatten()
+                {
                     Some(m) => m,
                     None => return Some(MavResult::MAV_RESULT_DENIED),
                 }
@@ -196,7 +269,10 @@ impl Daemon {
             _ => return Some(MavResult::MAV_RESULT_UNSUPPORTED),
         };
         out.push(ack_first(MavCmd::MAV_CMD_REQUEST_MESSAGE, sender));
-        out.push(Outgoing { link: Link::Gcs, message });
+        out.push(Outgoing {
+            link: Link::Gcs,
+            message,
+        });
         None
     }
 
@@ -219,7 +295,10 @@ impl Daemon {
         if let Some(frame) = c.frame {
             if !matches!(
                 frame,
-                MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT | MavFrame::MAV_FRAME_GLOBAL | MavFrame::MAV_FRAME_GLOBAL_INT
+                MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
+                    | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+                    | MavFrame::MAV_FRAME_GLOBAL
+                    | MavFrame::MAV_FRAME_GLOBAL_INT
             ) {
                 return MavResult::MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME;
             }
@@ -232,32 +311,59 @@ impl Daemon {
     }
 
     /// Validates and applies a depth target for ALT_HOLD / GUIDED.
-    fn accept_depth_target(&mut self, depth: f64, what: &str, out: &mut Vec<Outgoing>) -> Result<(), MavResult> {
+    fn accept_depth_target(
+        &mut self,
+        depth: f64,
+        what: &str,
+        out: &mut Vec<Outgoing>,
+    ) -> Result<(), MavResult> {
         if !matches!(self.mode, Mode::AltHold | Mode::Guided) {
-            self.say(out, MavSeverity::MAV_SEVERITY_WARNING, &format!("{what} needs ALT_HOLD or GUIDED"));
+            self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &format!("{what} needs ALT_HOLD or GUIDED"),
+            );
             return Err(MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
         }
         if !self.valid_target(depth) {
             let max = self.snapshot.dp_max_depth;
-            self.say(out, MavSeverity::MAV_SEVERITY_WARNING, &format!("{what} refused: depth {depth:.2} not in 0..{max:.1}"));
+            self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &format!("{what} refused: depth {depth:.2} not in 0..{max:.1}"),
+            );
             return Err(MavResult::MAV_RESULT_DENIED);
         }
         self.retarget(depth);
         Ok(())
     }
 
-    pub(super) fn setpoint_message(&mut self, _wall: f64, message: &MavMessage, out: &mut Vec<Outgoing>) {
+    pub(super) fn setpoint_message(
+        &mut self,
+        _wall: f64,
+        message: &MavMessage,
+        out: &mut Vec<Outgoing>,
+    ) {
         let (target_system, type_mask, depth, what) = match message {
             MavMessage::SET_POSITION_TARGET_GLOBAL_INT(m) => {
                 // ArduSub: alt above home, negative = depth; only z is used for depth.
-                (m.target_system, m.type_mask, -f64::from(m.alt), "Position target")
+                (
+                    m.target_system,
+                    m.type_mask,
+                    -f64::from(m.alt),
+                    "Position target",
+                )
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) => {
                 let depth = match m.coordinate_frame {
                     MavFrame::MAV_FRAME_LOCAL_NED => f64::from(m.z),
                     MavFrame::MAV_FRAME_LOCAL_OFFSET_NED => self.target.target() + f64::from(m.z),
                     _ => {
-                        self.say(out, MavSeverity::MAV_SEVERITY_WARNING, "Position target: frame not supported");
+                        self.say(
+                            out,
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            "Position target: frame not supported",
+                        );
                         return;
                     }
                 };

@@ -6,6 +6,9 @@
 //! heartbeat. Vehicle time (`time_boot_ms` of the depth message) clocks the control loop, so a run
 //! at 20x speed-up flies the same steps as one in real time.
 
+// SET_MODE is deprecated but ground stations still send it.
+#![allow(deprecated)]
+
 mod commands;
 mod telemetry;
 
@@ -13,10 +16,12 @@ use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity, MavType};
 use mavlink::MavHeader;
 
 use crate::autopilot::{Latch, LatchEvent, Mode, TargetRamp};
+use crate::control::reference::DepthProfile;
 use crate::controller::{ControllerError, DepthController, StepOutcome};
 use crate::gcs;
 use crate::log::StepRecord;
-use crate::mission::{MissionProfile, MissionService};
+use crate::mission::transfer::{MissionEvent, MissionService, Reply, TransferConfig};
+use crate::mission::{MissionLimits, MissionProfile};
 use crate::params::service::ParamService;
 use crate::params::{GcsFailsafeAction, ParamStore, Params};
 use crate::thrust::{ThrustMap, NEUTRAL_Z};
@@ -70,7 +75,7 @@ struct MissionClock<'a> {
     start: f64,
 }
 
-impl crate::control::reference::DepthProfile for MissionClock<'_> {
+impl DepthProfile for MissionClock<'_> {
     fn depth_at(&self, t: f64) -> f64 {
         self.profile.depth_at(t - self.start)
     }
@@ -127,6 +132,7 @@ pub struct Daemon {
     vehicle_streams_requested_at: Option<f64>,
     vehicle_mode_requested_at: f64,
     pending_vehicle_command: Option<PendingVehicleCommand>,
+    mission_start_seq: u16,
     depth_watch: DepthWatch,
     last_z: i16,
     last_step: Option<StepOutcome>,
@@ -143,10 +149,19 @@ impl Daemon {
     /// time runs (1 for real vehicles); wall-clock staleness checks are divided by it.
     pub fn new(params: ParamStore, speedup: f64) -> Daemon {
         let snapshot = params.snapshot();
-        let speedup = if speedup.is_finite() && speedup > 0.0 { speedup } else { 1.0 };
+        let speedup = if speedup.is_finite() && speedup > 0.0 {
+            speedup
+        } else {
+            1.0
+        };
         let mut daemon = Daemon {
             param_service: ParamService::new(snapshot.sysid_thismav, AUTOPILOT_COMPID),
-            missions: MissionService::new(snapshot.sysid_thismav, AUTOPILOT_COMPID),
+            missions: MissionService::new(TransferConfig {
+                own: (snapshot.sysid_thismav, AUTOPILOT_COMPID),
+                limits: mission_limits(&snapshot),
+                ..TransferConfig::default()
+            }),
+            mission_start_seq: 1,
             params,
             view: VehicleView::new(),
             mode: Mode::Manual,
@@ -207,7 +222,9 @@ impl Daemon {
 
     /// Replaces the mission, e.g. from `--mission FILE`.
     pub fn load_mission(&mut self, mission: crate::mission::Mission) {
-        self.missions.replace_mission(mission);
+        // Only refused while an upload runs, which cannot be the case before the links open.
+        let _ = self.missions.replace_mission(mission);
+        self.mission_start_seq = 1;
     }
 
     /// The current mode.
@@ -227,7 +244,10 @@ impl Daemon {
 
     /// The thrust last commanded [N] and the MANUAL_CONTROL.z it became.
     pub fn last_command(&self) -> (f64, i16) {
-        (self.controller.as_ref().map_or(0.0, |c| c.last_u()), self.last_z)
+        (
+            self.controller.as_ref().map_or(0.0, |c| c.last_u()),
+            self.last_z,
+        )
     }
 
     /// Whether any failsafe is latched.
@@ -344,7 +364,11 @@ impl Daemon {
     fn fresh_depth(&self, wall: f64) -> bool {
         let timeout = self.snapshot.fs_depth_timeout * self.wall_per_vehicle_second;
         !self.failsafes.depth.is_active()
-            && self.controller.as_ref().and_then(|c| c.estimate()).is_some()
+            && self
+                .controller
+                .as_ref()
+                .and_then(|c| c.estimate())
+                .is_some()
             && self
                 .depth_watch
                 .last_wall
@@ -388,8 +412,11 @@ impl Daemon {
             Mode::AltHold | Mode::Guided => self.target = TargetRamp::hold(depth, t),
             Mode::Surface => {
                 self.target = TargetRamp::hold(depth, t);
-                self.target
-                    .retarget(0.0, t, self.snapshot.pilot_speed.max(self.snapshot.ref_vspeed));
+                self.target.retarget(
+                    0.0,
+                    t,
+                    self.snapshot.pilot_speed.max(self.snapshot.ref_vspeed),
+                );
             }
             Mode::Auto => self.start_mission(t, depth)?,
             Mode::Manual => {}
@@ -406,15 +433,24 @@ impl Daemon {
         let changed = mode != self.mode;
         self.mode = mode;
         if changed {
-            self.say(out, MavSeverity::MAV_SEVERITY_INFO, &format!("Mode {}", mode.name()));
+            self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_INFO,
+                &format!("Mode {}", mode.name()),
+            );
         }
         self.heartbeat_now(wall, out);
         Ok(())
     }
 
     fn start_mission(&mut self, t: f64, depth: f64) -> Result<(), String> {
-        let profile = MissionProfile::build(self.missions.mission(), depth, self.snapshot.ref_vspeed)
-            .map_err(|e| format!("AUTO refused: {e}"))?;
+        let profile = MissionProfile::build_from(
+            self.missions.mission(),
+            self.mission_start_seq,
+            depth,
+            self.snapshot.ref_vspeed,
+        )
+        .map_err(|e| format!("AUTO refused: {e}"))?;
         let first = profile.current_seq(0.0).unwrap_or(1);
         self.mission_run = Some(MissionRun {
             profile,
@@ -427,7 +463,13 @@ impl Daemon {
     }
 
     /// Input from a ground-station link.
-    pub fn on_gcs(&mut self, wall: f64, header: &MavHeader, message: &MavMessage, out: &mut Vec<Outgoing>) {
+    pub fn on_gcs(
+        &mut self,
+        wall: f64,
+        header: &MavHeader,
+        message: &MavMessage,
+        out: &mut Vec<Outgoing>,
+    ) {
         let sender = (header.system_id.min(255) as u8, header.component_id);
         let our_gcs = sender.0 == self.snapshot.sysid_mygcs;
         match message {
@@ -442,13 +484,16 @@ impl Daemon {
                     self.pilot_input(wall, mc, out);
                 }
             }
-            MavMessage::PARAM_REQUEST_LIST(_) | MavMessage::PARAM_REQUEST_READ(_) | MavMessage::PARAM_SET(_) => {
+            MavMessage::PARAM_REQUEST_LIST(_)
+            | MavMessage::PARAM_REQUEST_READ(_)
+            | MavMessage::PARAM_SET(_) => {
                 self.param_message(wall, message, out);
             }
             MavMessage::COMMAND_LONG(_) | MavMessage::COMMAND_INT(_) | MavMessage::SET_MODE(_) => {
                 self.command_message(wall, sender, message, out);
             }
-            MavMessage::SET_POSITION_TARGET_GLOBAL_INT(_) | MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) => {
+            MavMessage::SET_POSITION_TARGET_GLOBAL_INT(_)
+            | MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) => {
                 self.setpoint_message(wall, message, out);
             }
             MavMessage::FILE_TRANSFER_PROTOCOL(ftp) => {
@@ -485,21 +530,104 @@ impl Daemon {
         }
         if reply.changed.is_some() {
             self.rebuild_controller_if_needed();
+            self.missions.set_limits(mission_limits(&self.snapshot));
         }
     }
 
-    fn mission_message(&mut self, wall: f64, sender: (u8, u8), message: &MavMessage, out: &mut Vec<Outgoing>) {
-        let before = self.missions.mission().id();
-        for reply in self.missions.handle(wall, sender, message) {
+    fn mission_message(
+        &mut self,
+        wall: f64,
+        sender: (u8, u8),
+        message: &MavMessage,
+        out: &mut Vec<Outgoing>,
+    ) {
+        let reply = self.missions.handle(wall, sender, message);
+        self.mission_reply(wall, reply, out);
+    }
+
+    fn mission_reply(&mut self, wall: f64, reply: Reply, out: &mut Vec<Outgoing>) {
+        for o in reply.out {
             out.push(Outgoing {
                 link: Link::Gcs,
-                message: reply.message,
+                message: o.msg,
             });
         }
-        if self.missions.mission().id() != before && self.mode == Mode::Auto {
-            // A new mission replaces the one being flown: hold depth instead of flying stale legs.
-            let _ = self.enter_mode(wall, Mode::AltHold, out);
+        for event in reply.events {
+            self.mission_event(wall, event, out);
         }
+    }
+
+    pub(crate) fn mission_event(
+        &mut self,
+        wall: f64,
+        event: MissionEvent,
+        out: &mut Vec<Outgoing>,
+    ) {
+        match event {
+            MissionEvent::Changed { .. } => {
+                self.mission_start_seq = 1;
+                self.say(
+                    out,
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    &format!(
+                        "Mission accepted: {} items",
+                        self.missions.mission().total_without_home()
+                    ),
+                );
+                if self.mode == Mode::Auto {
+                    // A new mission replaces the one being flown: hold depth, not stale legs.
+                    let _ = self.enter_mode(wall, Mode::AltHold, out);
+                }
+                out.push(Outgoing {
+                    link: Link::Gcs,
+                    message: self.mission_current(),
+                });
+            }
+            MissionEvent::UploadRefused { refusal, .. } => {
+                let text = format!("Mission refused: item {} {}", refusal.seq, refusal.reason);
+                self.say(out, MavSeverity::MAV_SEVERITY_WARNING, &text);
+            }
+            MissionEvent::UploadCancelled { reason, .. } => {
+                self.say(
+                    out,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("Mission upload cancelled: {reason}"),
+                );
+            }
+            MissionEvent::UploadDenied { from, busy_with } => {
+                let text = format!(
+                    "Mission upload from {} denied: {} is uploading",
+                    from.0, busy_with.0
+                );
+                self.say(out, MavSeverity::MAV_SEVERITY_WARNING, &text);
+            }
+            MissionEvent::SetCurrent { seq } => {
+                self.mission_start_seq = seq;
+                if self.mode == Mode::Auto {
+                    let t = self.vehicle_time();
+                    let depth = self.current_depth().unwrap_or(0.0);
+                    if let Err(why) = self.start_mission(t, depth) {
+                        self.say(out, MavSeverity::MAV_SEVERITY_WARNING, &why);
+                    }
+                }
+                out.push(Outgoing {
+                    link: Link::Gcs,
+                    message: self.mission_current(),
+                });
+            }
+            MissionEvent::SetCurrentRefused { reason, .. } => {
+                self.say(
+                    out,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("Set current refused: {reason}"),
+                );
+            }
+        }
+    }
+
+    /// The first item the next mission start flies from.
+    pub(crate) fn mission_start_seq(&self) -> u16 {
+        self.mission_start_seq
     }
 
     fn pilot_input(
@@ -550,7 +678,13 @@ impl Daemon {
     }
 
     /// Input from the vehicle link.
-    pub fn on_vehicle(&mut self, wall: f64, header: &MavHeader, message: &MavMessage, out: &mut Vec<Outgoing>) {
+    pub fn on_vehicle(
+        &mut self,
+        wall: f64,
+        header: &MavHeader,
+        message: &MavMessage,
+        out: &mut Vec<Outgoing>,
+    ) {
         let sender = (header.system_id.min(255) as u8, header.component_id);
         if let Some(known) = self.view.sysid {
             if sender.0 != known && !matches!(message, MavMessage::HEARTBEAT(_)) {
@@ -564,15 +698,23 @@ impl Daemon {
             surface_hpa: self.surface_pressure(message),
             density: self.snapshot.depth_rho,
         };
-        let sample = self
-            .view
-            .observe(wall, sender.0, sender.1, message, self.depth_source(), pressure);
+        let sample = self.view.observe(
+            wall,
+            sender.0,
+            sender.1,
+            message,
+            self.depth_source(),
+            pressure,
+        );
         match message {
             MavMessage::HEARTBEAT(_) if self.view.last_heartbeat != had_heartbeat => {
                 self.vehicle_heartbeat(wall, had_heartbeat, was_armed, out);
             }
             MavMessage::COMMAND_ACK(ack) => self.relay_vehicle_ack(ack, out),
-            MavMessage::STATUSTEXT(_) | MavMessage::ATTITUDE(_) | MavMessage::SCALED_PRESSURE2(_) | MavMessage::BATTERY_STATUS(_) => {
+            MavMessage::STATUSTEXT(_)
+            | MavMessage::ATTITUDE(_)
+            | MavMessage::SCALED_PRESSURE2(_)
+            | MavMessage::BATTERY_STATUS(_) => {
                 out.push(Outgoing {
                     link: Link::Gcs,
                     message: message.clone(),
@@ -581,7 +723,7 @@ impl Daemon {
             _ => {}
         }
         if self.view.pilot_gain != gain_before {
-            let (params, u_limit) = (self.snapshot.clone(), self.thrust_map().max_force());
+            let (params, u_limit) = (self.snapshot, self.thrust_map().max_force());
             if let Some(c) = &mut self.controller {
                 let _ = c.set_limits(&params, u_limit);
             }
@@ -605,7 +747,13 @@ impl Daemon {
         self.pressure_zero.unwrap_or(1013.25)
     }
 
-    fn vehicle_heartbeat(&mut self, wall: f64, previous: Option<f64>, was_armed: bool, out: &mut Vec<Outgoing>) {
+    fn vehicle_heartbeat(
+        &mut self,
+        wall: f64,
+        previous: Option<f64>,
+        was_armed: bool,
+        out: &mut Vec<Outgoing>,
+    ) {
         let target = self.view.sysid.unwrap_or(1);
         let reconnected = previous.is_none_or(|p| wall - p > self.snapshot.fs_veh_timeout);
         if reconnected || self.vehicle_streams_requested_at.is_none() {
@@ -613,7 +761,11 @@ impl Daemon {
             let interval_us = (1e6 / self.snapshot.depth_rate) as f32;
             out.push(Outgoing {
                 link: Link::Vehicle,
-                message: vehicle::set_message_interval(target, self.depth_source().message_id(), interval_us),
+                message: vehicle::set_message_interval(
+                    target,
+                    self.depth_source().message_id(),
+                    interval_us,
+                ),
             });
             out.push(Outgoing {
                 link: Link::Vehicle,
@@ -621,7 +773,9 @@ impl Daemon {
             });
             self.vehicle_streams_requested_at = Some(wall);
         }
-        if self.view.custom_mode != Some(vehicle::VEHICLE_MANUAL_MODE) && wall - self.vehicle_mode_requested_at >= 1.0 {
+        if self.view.custom_mode != Some(vehicle::VEHICLE_MANUAL_MODE)
+            && wall - self.vehicle_mode_requested_at >= 1.0
+        {
             // depthpilot flies the vehicle through MANUAL_CONTROL: keep it in MANUAL.
             out.push(Outgoing {
                 link: Link::Vehicle,
@@ -643,7 +797,11 @@ impl Daemon {
         }
     }
 
-    fn relay_vehicle_ack(&mut self, ack: &mavlink::dialects::ardupilotmega::COMMAND_ACK_DATA, out: &mut Vec<Outgoing>) {
+    fn relay_vehicle_ack(
+        &mut self,
+        ack: &mavlink::dialects::ardupilotmega::COMMAND_ACK_DATA,
+        out: &mut Vec<Outgoing>,
+    ) {
         let Some(pending) = &self.pending_vehicle_command else {
             return;
         };
@@ -692,12 +850,14 @@ impl Daemon {
     fn depth_frozen(&self) -> bool {
         let w = &self.depth_watch;
         let last_t = w.last_t.unwrap_or(w.frozen_since);
-        w.frozen_count >= FROZEN_MIN_SAMPLES && last_t - w.frozen_since >= self.snapshot.fs_depth_timeout
+        w.frozen_count >= FROZEN_MIN_SAMPLES
+            && last_t - w.frozen_since >= self.snapshot.fs_depth_timeout
     }
 
     fn control_step(&mut self, wall: f64, t: f64, out: &mut Vec<Outgoing>) {
         let started = std::time::Instant::now();
-        let flying = self.mode.is_depth_mode() && self.view.armed && !self.failsafes.vehicle.is_active();
+        let flying =
+            self.mode.is_depth_mode() && self.view.armed && !self.failsafes.vehicle.is_active();
         let surfaced = self.mode == Mode::Surface
             && self.current_depth().is_some_and(|d| d <= SURFACED_DEPTH)
             && self.target.depth_at(t) <= SURFACED_DEPTH;
@@ -795,12 +955,8 @@ impl Daemon {
             self.once_a_second(out);
         }
         self.stream_params(wall, out);
-        for reply in self.missions.poll(wall) {
-            out.push(Outgoing {
-                link: Link::Gcs,
-                message: reply.message,
-            });
-        }
+        let reply = self.missions.poll(wall);
+        self.mission_reply(wall, reply, out);
         self.check_failsafes(wall, out);
         if let Some(pending) = &self.pending_vehicle_command {
             if wall > pending.deadline {
@@ -815,7 +971,11 @@ impl Daemon {
                     ),
                 });
                 self.pending_vehicle_command = None;
-                self.say(out, MavSeverity::MAV_SEVERITY_WARNING, "Vehicle did not answer the command");
+                self.say(
+                    out,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "Vehicle did not answer the command",
+                );
             }
         }
         if self.view.sysid.is_some()
@@ -879,34 +1039,49 @@ impl Daemon {
                 .is_some_and(|w| wall - w > self.snapshot.fs_gcs_timeout);
         match self.failsafes.gcs.update(gcs_lost, wall) {
             Some(LatchEvent::Tripped) => self.gcs_failsafe_action(wall, out),
-            Some(LatchEvent::Reminder) => {
-                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: GCS heartbeat lost")
-            }
-            Some(LatchEvent::Cleared) => {
-                self.say(out, MavSeverity::MAV_SEVERITY_INFO, "Failsafe cleared: GCS heartbeat back")
-            }
+            Some(LatchEvent::Reminder) => self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Failsafe: GCS heartbeat lost",
+            ),
+            Some(LatchEvent::Cleared) => self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_INFO,
+                "Failsafe cleared: GCS heartbeat back",
+            ),
             None => {}
         }
         // Depth: stale (no sample within FS_DEPTH_TIMEOUT of vehicle time) or frozen.
         let stale_after = self.snapshot.fs_depth_timeout * self.wall_per_vehicle_second;
         let stale = self.view.sysid.is_some()
-            && self.depth_watch.last_wall.is_some_and(|w| wall - w > stale_after.max(0.05));
+            && self
+                .depth_watch
+                .last_wall
+                .is_some_and(|w| wall - w > stale_after.max(0.05));
         let depth_bad = stale || self.depth_frozen();
         match self.failsafes.depth.update(depth_bad, wall) {
             Some(LatchEvent::Tripped) => {
                 let why = if stale { "stale" } else { "frozen" };
-                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, &format!("Failsafe: depth {why}, neutral thrust"));
+                self.say(
+                    out,
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    &format!("Failsafe: depth {why}, neutral thrust"),
+                );
                 if self.mode.is_depth_mode() {
                     let _ = self.enter_mode(wall, Mode::Manual, out);
                 }
                 self.send_manual_control(wall, NEUTRAL_Z, out);
             }
-            Some(LatchEvent::Reminder) => {
-                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: depth telemetry bad")
-            }
-            Some(LatchEvent::Cleared) => {
-                self.say(out, MavSeverity::MAV_SEVERITY_INFO, "Failsafe cleared: depth telemetry back")
-            }
+            Some(LatchEvent::Reminder) => self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Failsafe: depth telemetry bad",
+            ),
+            Some(LatchEvent::Cleared) => self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_INFO,
+                "Failsafe cleared: depth telemetry back",
+            ),
             None => {}
         }
         // Vehicle link: no heartbeat within FS_VEH_TIMEOUT (wall; the link layer reconnects).
@@ -916,17 +1091,27 @@ impl Daemon {
             .is_some_and(|w| wall - w > self.snapshot.fs_veh_timeout);
         match self.failsafes.vehicle.update(vehicle_lost, wall) {
             Some(LatchEvent::Tripped) => {
-                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: vehicle link lost, neutral");
+                self.say(
+                    out,
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Failsafe: vehicle link lost, neutral",
+                );
                 self.send_manual_control(wall, NEUTRAL_Z, out);
             }
-            Some(LatchEvent::Reminder) => {
-                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: vehicle link lost")
-            }
+            Some(LatchEvent::Reminder) => self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Failsafe: vehicle link lost",
+            ),
             Some(LatchEvent::Cleared) => {
                 if let Some(c) = &mut self.controller {
                     c.reset(0.0);
                 }
-                self.say(out, MavSeverity::MAV_SEVERITY_INFO, "Failsafe cleared: vehicle link back")
+                self.say(
+                    out,
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "Failsafe cleared: vehicle link back",
+                )
             }
             None => {}
         }
@@ -935,7 +1120,9 @@ impl Daemon {
     fn gcs_failsafe_action(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
         let action = self.snapshot.fs_gcs_enable;
         let text = match action {
-            GcsFailsafeAction::Disabled | GcsFailsafeAction::WarnOnly => "Failsafe: GCS heartbeat lost",
+            GcsFailsafeAction::Disabled | GcsFailsafeAction::WarnOnly => {
+                "Failsafe: GCS heartbeat lost"
+            }
             GcsFailsafeAction::StopStreaming => "Failsafe: GCS lost, pilot stream stopped",
             GcsFailsafeAction::HoldDepth => "Failsafe: GCS lost, holding depth",
             GcsFailsafeAction::Surface => "Failsafe: GCS lost, surfacing",
@@ -967,17 +1154,25 @@ impl Daemon {
         };
         match self.failsafes.max_depth.update(condition, wall) {
             Some(LatchEvent::Tripped) => {
-                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: DP_MAX_DEPTH exceeded, surfacing");
+                self.say(
+                    out,
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Failsafe: DP_MAX_DEPTH exceeded, surfacing",
+                );
                 if let Err(why) = self.enter_mode(wall, Mode::Surface, out) {
                     self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, &why);
                 }
             }
-            Some(LatchEvent::Reminder) => {
-                self.say(out, MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: below DP_MAX_DEPTH")
-            }
-            Some(LatchEvent::Cleared) => {
-                self.say(out, MavSeverity::MAV_SEVERITY_INFO, "Failsafe cleared: above DP_MAX_DEPTH")
-            }
+            Some(LatchEvent::Reminder) => self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Failsafe: below DP_MAX_DEPTH",
+            ),
+            Some(LatchEvent::Cleared) => self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_INFO,
+                "Failsafe cleared: above DP_MAX_DEPTH",
+            ),
             None => {}
         }
     }
@@ -987,7 +1182,11 @@ impl Daemon {
         self.mode = Mode::Manual;
         self.pilot_wall = None;
         self.send_manual_control(wall, NEUTRAL_Z, out);
-        self.say(out, MavSeverity::MAV_SEVERITY_WARNING, "depthpilot stopping: neutral thrust");
+        self.say(
+            out,
+            MavSeverity::MAV_SEVERITY_WARNING,
+            "depthpilot stopping: neutral thrust",
+        );
     }
 
     /// Whether `depth` is a target depthpilot accepts (finite, 0..DP_MAX_DEPTH).
@@ -999,5 +1198,12 @@ impl Daemon {
     pub(crate) fn retarget(&mut self, depth: f64) {
         let t = self.vehicle_time();
         self.target.retarget(depth, t, self.snapshot.ref_vspeed);
+    }
+}
+
+fn mission_limits(params: &Params) -> MissionLimits {
+    MissionLimits {
+        max_depth: params.dp_max_depth,
+        ..MissionLimits::default()
     }
 }

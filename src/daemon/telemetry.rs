@@ -1,6 +1,8 @@
 //! Per-step telemetry to the ground station and mission progress.
 
-use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity, MissionState, MISSION_ITEM_REACHED_DATA};
+use mavlink::dialects::ardupilotmega::{
+    MavMessage, MavSeverity, MissionState, MISSION_ITEM_REACHED_DATA,
+};
 
 use super::{Daemon, Link, Outgoing};
 use crate::autopilot::Mode;
@@ -11,7 +13,12 @@ use crate::log::StepRecord;
 impl Daemon {
     /// GLOBAL_POSITION_INT, VFR_HUD, ALTITUDE and the DP_* named values for one step, plus the
     /// step's CSV record and mission progress.
-    pub(super) fn publish_step(&mut self, t: f64, outcome: Option<StepOutcome>, out: &mut Vec<Outgoing>) {
+    pub(super) fn publish_step(
+        &mut self,
+        t: f64,
+        outcome: Option<StepOutcome>,
+        out: &mut Vec<Outgoing>,
+    ) {
         let Some(estimate) = self.controller.as_ref().and_then(|c| c.estimate()) else {
             return;
         };
@@ -28,7 +35,10 @@ impl Daemon {
             gcs::vfr_hud(report, gcs::throttle_percent(u, u_max)),
             gcs::altitude(report),
         ] {
-            out.push(Outgoing { link: Link::Gcs, message });
+            out.push(Outgoing {
+                link: Link::Gcs,
+                message,
+            });
         }
         let (z_d, z_ref, alpha, n) = match outcome {
             Some(s) => (s.z_d, s.z_ref, s.alpha, s.n),
@@ -86,7 +96,11 @@ impl Daemon {
                 link: Link::Gcs,
                 message: MavMessage::MISSION_ITEM_REACHED(MISSION_ITEM_REACHED_DATA { seq }),
             });
-            self.say(out, MavSeverity::MAV_SEVERITY_INFO, &format!("Reached waypoint #{seq}"));
+            self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_INFO,
+                &format!("Reached waypoint #{seq}"),
+            );
         }
         if changed {
             out.push(Outgoing {
@@ -95,7 +109,11 @@ impl Daemon {
             });
         }
         if announce_complete {
-            self.say(out, MavSeverity::MAV_SEVERITY_INFO, "Mission complete, holding depth");
+            self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_INFO,
+                "Mission complete, holding depth",
+            );
         }
     }
 
@@ -105,10 +123,15 @@ impl Daemon {
         let total = mission.total_without_home();
         let items = (total > 0).then_some(total);
         let (seq, state) = match (&self.mission_run, self.mode) {
-            (Some(run), Mode::Auto) if run.complete => (total, MissionState::MISSION_STATE_COMPLETE),
+            (Some(run), Mode::Auto) if run.complete => {
+                (total, MissionState::MISSION_STATE_COMPLETE)
+            }
             (Some(run), Mode::Auto) => (run.current_seq, MissionState::MISSION_STATE_ACTIVE),
             _ if total == 0 => (0, MissionState::MISSION_STATE_NO_MISSION),
-            _ => (self.missions.current_seq(), MissionState::MISSION_STATE_NOT_STARTED),
+            _ => (
+                self.mission_start_seq(),
+                MissionState::MISSION_STATE_NOT_STARTED,
+            ),
         };
         gcs::mission_current(seq, items, state, mission.id())
     }

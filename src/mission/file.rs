@@ -76,14 +76,21 @@ fn is_positional(command: u16) -> bool {
 
 /// Parses a QGC `.plan` into unvalidated items (home first).
 pub fn parse_plan(text: &str) -> Result<Vec<MissionItem>, MissionFileError> {
-    let root: Value = serde_json::from_str(text).map_err(|e| MissionFileError::Json(e.to_string()))?;
+    let root: Value =
+        serde_json::from_str(text).map_err(|e| MissionFileError::Json(e.to_string()))?;
     if root.get("fileType").and_then(Value::as_str) != Some("Plan") {
         return Err(plan_err("fileType is not \"Plan\""));
     }
-    let mission = root.get("mission").ok_or_else(|| plan_err("no \"mission\" object"))?;
+    let mission = root
+        .get("mission")
+        .ok_or_else(|| plan_err("no \"mission\" object"))?;
     match mission.get("version").and_then(Value::as_u64) {
         Some(2) => {}
-        other => return Err(plan_err(format!("mission version {other:?} not supported (need 2)"))),
+        other => {
+            return Err(plan_err(format!(
+                "mission version {other:?} not supported (need 2)"
+            )))
+        }
     }
     let home = mission
         .get("plannedHomePosition")
@@ -97,8 +104,10 @@ pub fn parse_plan(text: &str) -> Result<Vec<MissionItem>, MissionFileError> {
         return Err(plan_err("plannedHomePosition has a non-number"));
     }
     let mut home_item = MissionItem::home();
-    home_item.x = MissionItem::xy_to_int(h[0], frame::GLOBAL).ok_or_else(|| plan_err("home latitude out of range"))?;
-    home_item.y = MissionItem::xy_to_int(h[1], frame::GLOBAL).ok_or_else(|| plan_err("home longitude out of range"))?;
+    home_item.x = MissionItem::xy_to_int(h[0], frame::GLOBAL)
+        .ok_or_else(|| plan_err("home latitude out of range"))?;
+    home_item.y = MissionItem::xy_to_int(h[1], frame::GLOBAL)
+        .ok_or_else(|| plan_err("home longitude out of range"))?;
     home_item.z = h[2];
     let list = mission
         .get("items")
@@ -114,7 +123,11 @@ pub fn parse_plan(text: &str) -> Result<Vec<MissionItem>, MissionFileError> {
         let at = |m: &str| plan_err(format!("item {}: {m}", i + 1));
         match it.get("type").and_then(Value::as_str) {
             Some("SimpleItem") => {}
-            Some(other) => return Err(at(&format!("item type {other:?} not supported (only SimpleItem)"))),
+            Some(other) => {
+                return Err(at(&format!(
+                    "item type {other:?} not supported (only SimpleItem)"
+                )))
+            }
             None => return Err(at("no \"type\"")),
         }
         let command = it
@@ -127,7 +140,10 @@ pub fn parse_plan(text: &str) -> Result<Vec<MissionItem>, MissionFileError> {
             .and_then(Value::as_u64)
             .and_then(|f| u8::try_from(f).ok())
             .ok_or_else(|| at("no valid \"frame\""))?;
-        let autocontinue = it.get("autoContinue").and_then(Value::as_bool).unwrap_or(true);
+        let autocontinue = it
+            .get("autoContinue")
+            .and_then(Value::as_bool)
+            .unwrap_or(true);
         let params = it
             .get("params")
             .and_then(Value::as_array)
@@ -163,9 +179,8 @@ pub fn parse_plan(text: &str) -> Result<Vec<MissionItem>, MissionFileError> {
     Ok(items)
 }
 
-/// Prints a mission as a QGC `.plan` (vehicle type submarine, ArduPilot firmware).
-pub fn plan_to_string(mission: &Mission) -> String {
-    let all = mission.items();
+/// Prints items (home first) as a QGC `.plan` (vehicle type submarine, ArduPilot firmware).
+pub fn plan_to_string(all: &[MissionItem]) -> String {
     let home = all.first().copied().unwrap_or_else(MissionItem::home);
     let items: Vec<Value> = all
         .iter()
@@ -204,7 +219,7 @@ pub fn plan_to_string(mission: &Mission) -> String {
             "globalPlanAltitudeMode": 1,
             "cruiseSpeed": 1,
             "hoverSpeed": 1,
-            "plannedHomePosition": [json_num(home.x_float()), json_num(home.y_float()), json_num(home.z)],
+            "plannedHomePosition": [json_num(f64::from(home.x) / 1e7), json_num(f64::from(home.y) / 1e7), json_num(home.z)],
             "items": items,
         }
     });
@@ -241,18 +256,24 @@ pub fn parse_wpl(text: &str) -> Result<Vec<MissionItem>, MissionFileError> {
         }
         let int = |k: usize, name: &str, max: u64| -> Result<u64, MissionFileError> {
             // MAVProxy writes integers; accept "3.0" too.
-            let v: f64 = f[k].parse().map_err(|_| wpl_err(n, format!("{name} {:?} is not a number", f[k])))?;
+            let v: f64 = f[k]
+                .parse()
+                .map_err(|_| wpl_err(n, format!("{name} {:?} is not a number", f[k])))?;
             if v.fract() != 0.0 || v < 0.0 || v > max as f64 {
                 return Err(wpl_err(n, format!("{name} {:?} out of range", f[k])));
             }
             Ok(v as u64)
         };
         let real = |k: usize, name: &str| -> Result<f64, MissionFileError> {
-            f[k].parse::<f64>().map_err(|_| wpl_err(n, format!("{name} {:?} is not a number", f[k])))
+            f[k].parse::<f64>()
+                .map_err(|_| wpl_err(n, format!("{name} {:?} is not a number", f[k])))
         };
         let seq = int(0, "seq", u64::from(u16::MAX))? as u16;
         if usize::from(seq) != items.len() {
-            return Err(wpl_err(n, format!("seq {seq} out of order (expected {})", items.len())));
+            return Err(wpl_err(
+                n,
+                format!("seq {seq} out of order (expected {})", items.len()),
+            ));
         }
         let frame_no = int(2, "frame", 255)? as u8;
         let x = real(8, "x")?;
@@ -261,7 +282,8 @@ pub fn parse_wpl(text: &str) -> Result<Vec<MissionItem>, MissionFileError> {
             if v.is_nan() {
                 return Ok(0);
             }
-            MissionItem::xy_to_int(v, frame_no).ok_or_else(|| wpl_err(n, format!("{name} out of range")))
+            MissionItem::xy_to_int(v, frame_no)
+                .ok_or_else(|| wpl_err(n, format!("{name} out of range")))
         };
         items.push(MissionItem {
             seq,
@@ -281,10 +303,10 @@ pub fn parse_wpl(text: &str) -> Result<Vec<MissionItem>, MissionFileError> {
     Ok(items)
 }
 
-/// Prints a mission as `QGC WPL 110` (tab separated, shortest exact decimals, home first).
-pub fn wpl_to_string(mission: &Mission) -> String {
+/// Prints items (home first) as `QGC WPL 110` (tab separated, shortest exact decimals).
+pub fn wpl_to_string(items: &[MissionItem]) -> String {
     let mut s = String::from("QGC WPL 110\n");
-    for it in mission.items() {
+    for it in items {
         s.push_str(&format!(
             "{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\n",
             it.seq,
@@ -320,8 +342,8 @@ pub fn parse_mission(text: &str, limits: &MissionLimits) -> Result<Mission, Miss
 /// Prints a mission in `format`.
 pub fn mission_to_string(mission: &Mission, format: MissionFormat) -> String {
     match format {
-        MissionFormat::Plan => plan_to_string(mission),
-        MissionFormat::Wpl => wpl_to_string(mission),
+        MissionFormat::Plan => plan_to_string(mission.items()),
+        MissionFormat::Wpl => wpl_to_string(mission.items()),
     }
 }
 

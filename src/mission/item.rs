@@ -340,10 +340,18 @@ pub fn validate_item(item: &MissionItem, limits: &MissionLimits) -> Result<(), M
     use MavMissionResult as R;
     let seq = item.seq;
     if item.mav_cmd().is_none() {
-        return refuse(seq, R::MAV_MISSION_UNSUPPORTED, format!("unknown command {}", item.command));
+        return refuse(
+            seq,
+            R::MAV_MISSION_UNSUPPORTED,
+            format!("unknown command {}", item.command),
+        );
     }
     if item.mav_frame().is_none() {
-        return refuse(seq, R::MAV_MISSION_UNSUPPORTED_FRAME, format!("unknown frame {}", item.frame));
+        return refuse(
+            seq,
+            R::MAV_MISSION_UNSUPPORTED_FRAME,
+            format!("unknown frame {}", item.frame),
+        );
     }
     if seq == 0 {
         // Home: ArduPilot overwrites it with the vehicle's home; nothing here executes it.
@@ -352,38 +360,68 @@ pub fn validate_item(item: &MissionItem, limits: &MissionLimits) -> Result<(), M
     let hold_ok = |v: f64| v.is_finite() && (0.0..=MAX_HOLD_S).contains(&v);
     match item.command {
         cmd::NAV_WAYPOINT | cmd::NAV_LOITER_TIME => {
-            if item.frame != frame::GLOBAL_RELATIVE_ALT && item.frame != frame::GLOBAL_RELATIVE_ALT_INT
+            if item.frame != frame::GLOBAL_RELATIVE_ALT
+                && item.frame != frame::GLOBAL_RELATIVE_ALT_INT
             {
                 return refuse(
                     seq,
                     R::MAV_MISSION_UNSUPPORTED_FRAME,
-                    format!("frame {} not supported for depth: use 3 or 6 (relative to the surface)", item.frame),
+                    format!(
+                        "frame {} not supported for depth: use 3 or 6 (relative to the surface)",
+                        item.frame
+                    ),
                 );
             }
             if !hold_ok(item.param1) {
-                return refuse(seq, R::MAV_MISSION_INVALID_PARAM1, format!("hold time {} s invalid", item.param1));
+                return refuse(
+                    seq,
+                    R::MAV_MISSION_INVALID_PARAM1,
+                    format!("hold time {} s invalid", item.param1),
+                );
             }
             let depth = -item.z;
             if !depth.is_finite() || depth < 0.0 {
-                return refuse(seq, R::MAV_MISSION_INVALID_PARAM7, format!("depth {depth} m is above the surface or not a number"));
+                return refuse(
+                    seq,
+                    R::MAV_MISSION_INVALID_PARAM7,
+                    format!("depth {depth} m is above the surface or not a number"),
+                );
             }
             if depth > limits.max_depth {
                 return refuse(
                     seq,
                     R::MAV_MISSION_INVALID_PARAM7,
-                    format!("depth {depth} m deeper than DP_MAX_DEPTH {} m", limits.max_depth),
+                    format!(
+                        "depth {depth} m deeper than DP_MAX_DEPTH {} m",
+                        limits.max_depth
+                    ),
                 );
             }
         }
         cmd::NAV_DELAY => {
             if !hold_ok(item.param1) {
-                return refuse(seq, R::MAV_MISSION_INVALID_PARAM1, format!("delay {} s invalid (time of day not supported)", item.param1));
+                return refuse(
+                    seq,
+                    R::MAV_MISSION_INVALID_PARAM1,
+                    format!(
+                        "delay {} s invalid (time of day not supported)",
+                        item.param1
+                    ),
+                );
             }
         }
         cmd::DO_CHANGE_SPEED => {
             let kind = item.param1;
-            if !(kind == 0.0 || kind == 1.0 || kind == SPEED_TYPE_CLIMB || kind == SPEED_TYPE_DESCENT) {
-                return refuse(seq, R::MAV_MISSION_INVALID_PARAM1, format!("speed type {kind} invalid"));
+            if !(kind == 0.0
+                || kind == 1.0
+                || kind == SPEED_TYPE_CLIMB
+                || kind == SPEED_TYPE_DESCENT)
+            {
+                return refuse(
+                    seq,
+                    R::MAV_MISSION_INVALID_PARAM1,
+                    format!("speed type {kind} invalid"),
+                );
             }
             let v = item.param2;
             let sentinel = v == SPEED_NO_CHANGE || v == SPEED_DEFAULT;
@@ -391,13 +429,20 @@ pub fn validate_item(item: &MissionItem, limits: &MissionLimits) -> Result<(), M
                 return refuse(
                     seq,
                     R::MAV_MISSION_INVALID_PARAM2,
-                    format!("speed {v} m/s invalid (0..{} m/s, -1 or -2)", limits.max_vspeed),
+                    format!(
+                        "speed {v} m/s invalid (0..{} m/s, -1 or -2)",
+                        limits.max_vspeed
+                    ),
                 );
             }
         }
         cmd::NAV_RETURN_TO_LAUNCH | cmd::NAV_LAND => {}
         other => {
-            return refuse(seq, R::MAV_MISSION_UNSUPPORTED, format!("command {other} not supported"));
+            return refuse(
+                seq,
+                R::MAV_MISSION_UNSUPPORTED,
+                format!("command {other} not supported"),
+            );
         }
     }
     Ok(())

@@ -8,7 +8,9 @@
 //! A sin(w t) errs by at most A w^2 dt^2 / 8 = 0.5 (pi/100)^2 2^2 / 8 = 0.25 mm for dt = 2 s
 //! (under the 1 mm target; dt = 4 s would give 0.99 mm); depths are rounded to 1 um.
 
-use super::item::{Mission, MissionItem, MissionLimits, MissionRefusal, SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT};
+use super::item::{
+    Mission, MissionItem, MissionLimits, MissionRefusal, SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT,
+};
 
 /// Sample spacing of the sinusoid mission, s.
 pub const SINUSOID_SPACING_S: f64 = 2.0;
@@ -73,8 +75,9 @@ impl Builder {
     }
 }
 
-fn round_to(v: f64, step: f64) -> f64 {
-    (v / step).round() * step
+/// Rounds to 1 um; dividing the integer count makes the f64 the one "x.xxxxxx" parses to.
+fn round_um(v: f64) -> f64 {
+    (v * 1e6).round() / 1e6
 }
 
 /// Rounds to 10 significant digits so files stay readable; leg times then err by < 1e-9 dt.
@@ -106,15 +109,19 @@ pub fn triangle_mission() -> Result<Mission, MissionRefusal> {
 /// The paper's sinusoid over `duration_s`, as waypoints every `spacing_s` seconds.
 pub fn sinusoid_mission(duration_s: f64, spacing_s: f64) -> Result<Mission, MissionRefusal> {
     let legs = (duration_s / spacing_s).round().max(0.0) as usize;
-    let mut prev = round_to(sinusoid_depth(0.0), 1e-6);
+    let mut prev = round_um(sinusoid_depth(0.0));
     let mut b = Builder::new(prev);
     for k in 1..=legs {
-        let z = round_to(sinusoid_depth(k as f64 * spacing_s), 1e-6);
+        let z = round_um(sinusoid_depth(k as f64 * spacing_s));
         let dz = z - prev;
         if dz == 0.0 {
             b.waypoint(z, spacing_s);
         } else {
-            let kind = if dz > 0.0 { SPEED_TYPE_DESCENT } else { SPEED_TYPE_CLIMB };
+            let kind = if dz > 0.0 {
+                SPEED_TYPE_DESCENT
+            } else {
+                SPEED_TYPE_CLIMB
+            };
             b.speed(kind, round_significant(dz.abs() / spacing_s));
             b.waypoint(z, 0.0);
         }

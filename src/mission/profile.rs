@@ -6,7 +6,9 @@
 //! start; before t = 0 it is that depth, after the end it is the last depth. Segments are built
 //! once; a query is a binary search with no allocation.
 
-use super::item::{cmd, Mission, MissionItem, SPEED_DEFAULT, SPEED_NO_CHANGE, SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT};
+use super::item::{
+    cmd, Mission, MissionItem, SPEED_DEFAULT, SPEED_NO_CHANGE, SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT,
+};
 
 /// A linear piece of the profile with non-zero duration.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -154,7 +156,11 @@ impl MissionProfile {
         let idx = self.segments.partition_point(|s| s.t0 <= t);
         if idx == 0 {
             // Only zero-duration legs, or none: the depth has already jumped to the end.
-            return if self.segments.is_empty() { self.end_depth } else { self.start_depth };
+            return if self.segments.is_empty() {
+                self.end_depth
+            } else {
+                self.start_depth
+            };
         }
         let s = &self.segments[idx - 1];
         if t >= s.t1 {
@@ -229,5 +235,11 @@ fn apply_speed(item: &MissionItem, default_vspeed: f64, climb: &mut f64, descent
         *climb = new;
     } else if item.param1 == SPEED_TYPE_DESCENT {
         *descent = new;
+    }
+}
+
+impl crate::control::reference::DepthProfile for MissionProfile {
+    fn depth_at(&self, t: f64) -> f64 {
+        MissionProfile::depth_at(self, t)
     }
 }

@@ -133,7 +133,12 @@ pub struct MissionService {
     last_finished: Option<Finished>,
 }
 
-fn ack(to: Peer, result: MavMissionResult, mission_type: MavMissionType, opaque_id: u32) -> MavMessage {
+fn ack(
+    to: Peer,
+    result: MavMissionResult,
+    mission_type: MavMissionType,
+    opaque_id: u32,
+) -> MavMessage {
     MavMessage::MISSION_ACK(MISSION_ACK_DATA {
         target_system: to.0,
         target_component: to.1,
@@ -225,7 +230,10 @@ impl MissionService {
             return refuse("no mission".into());
         }
         let Some(item) = self.mission.items().get(usize::from(seq)) else {
-            return refuse(format!("item {seq} beyond the mission's {} items", self.mission.len()));
+            return refuse(format!(
+                "item {seq} beyond the mission's {} items",
+                self.mission.len()
+            ));
         };
         if seq == 0 || !item.is_nav() {
             return refuse(format!("item {seq} is not a waypoint / nav item"));
@@ -254,38 +262,58 @@ impl MissionService {
             return r;
         }
         match msg {
-            MavMessage::MISSION_COUNT(d) if self.addressed_to_us(d.target_system, d.target_component) => {
+            MavMessage::MISSION_COUNT(d)
+                if self.addressed_to_us(d.target_system, d.target_component) =>
+            {
                 self.on_count(now, from, d.count, d.mission_type, &mut r)
             }
-            MavMessage::MISSION_ITEM_INT(d) if self.addressed_to_us(d.target_system, d.target_component) => {
+            MavMessage::MISSION_ITEM_INT(d)
+                if self.addressed_to_us(d.target_system, d.target_component) =>
+            {
                 let item = Ok(MissionItem::from_mavlink_int(d));
                 self.on_item(now, from, d.seq, d.mission_type, item, &mut r)
             }
-            MavMessage::MISSION_ITEM(d) if self.addressed_to_us(d.target_system, d.target_component) => {
+            MavMessage::MISSION_ITEM(d)
+                if self.addressed_to_us(d.target_system, d.target_component) =>
+            {
                 let item = MissionItem::from_mavlink_float(d);
                 self.on_item(now, from, d.seq, d.mission_type, item, &mut r)
             }
-            MavMessage::MISSION_REQUEST_LIST(d) if self.addressed_to_us(d.target_system, d.target_component) => {
+            MavMessage::MISSION_REQUEST_LIST(d)
+                if self.addressed_to_us(d.target_system, d.target_component) =>
+            {
                 let msg = if d.mission_type == MISSION {
                     count_msg(from, self.mission.len() as u16, MISSION, self.mission.id())
                 } else if d.mission_type == MavMissionType::MAV_MISSION_TYPE_ALL {
-                    ack(from, MavMissionResult::MAV_MISSION_UNSUPPORTED, d.mission_type, 0)
+                    ack(
+                        from,
+                        MavMissionResult::MAV_MISSION_UNSUPPORTED,
+                        d.mission_type,
+                        0,
+                    )
                 } else {
                     // Fence / rally: none, reported as an empty plan (QGC's expectation).
                     count_msg(from, 0, d.mission_type, 0)
                 };
                 r.send(from, msg);
             }
-            MavMessage::MISSION_REQUEST_INT(d) if self.addressed_to_us(d.target_system, d.target_component) => {
+            MavMessage::MISSION_REQUEST_INT(d)
+                if self.addressed_to_us(d.target_system, d.target_component) =>
+            {
                 self.on_request(from, d.seq, d.mission_type, true, &mut r)
             }
-            MavMessage::MISSION_REQUEST(d) if self.addressed_to_us(d.target_system, d.target_component) => {
+            MavMessage::MISSION_REQUEST(d)
+                if self.addressed_to_us(d.target_system, d.target_component) =>
+            {
                 let int = self.cfg.legacy_request_answer_int;
                 self.on_request(from, d.seq, d.mission_type, int, &mut r)
             }
-            MavMessage::MISSION_ACK(d) if self.addressed_to_us(d.target_system, d.target_component) => {
+            MavMessage::MISSION_ACK(d)
+                if self.addressed_to_us(d.target_system, d.target_component) =>
+            {
                 // The end of a download, or the uploading GCS giving up.
-                if d.mission_type == MISSION && self.upload.as_ref().is_some_and(|u| u.from == from) {
+                if d.mission_type == MISSION && self.upload.as_ref().is_some_and(|u| u.from == from)
+                {
                     self.upload = None;
                     r.events.push(MissionEvent::UploadCancelled {
                         from,
@@ -293,10 +321,14 @@ impl MissionService {
                     });
                 }
             }
-            MavMessage::MISSION_CLEAR_ALL(d) if self.addressed_to_us(d.target_system, d.target_component) => {
+            MavMessage::MISSION_CLEAR_ALL(d)
+                if self.addressed_to_us(d.target_system, d.target_component) =>
+            {
                 self.on_clear(from, d.mission_type, &mut r)
             }
-            MavMessage::MISSION_SET_CURRENT(d) if self.addressed_to_us(d.target_system, d.target_component) => {
+            MavMessage::MISSION_SET_CURRENT(d)
+                if self.addressed_to_us(d.target_system, d.target_component) =>
+            {
                 r.events.push(self.set_current(d.seq));
             }
             _ => {}
@@ -316,7 +348,15 @@ impl MissionService {
         if now - up.last_rx >= self.cfg.upload_timeout_s {
             let from = up.from;
             self.upload = None;
-            r.send(from, ack(from, MavMissionResult::MAV_MISSION_OPERATION_CANCELLED, MISSION, 0));
+            r.send(
+                from,
+                ack(
+                    from,
+                    MavMissionResult::MAV_MISSION_OPERATION_CANCELLED,
+                    MISSION,
+                    0,
+                ),
+            );
             r.events.push(MissionEvent::UploadCancelled {
                 from,
                 reason: "timed out waiting for mission items",
@@ -329,7 +369,14 @@ impl MissionService {
         r
     }
 
-    fn on_count(&mut self, now: f64, from: Peer, count: u16, mission_type: MavMissionType, r: &mut Reply) {
+    fn on_count(
+        &mut self,
+        now: f64,
+        from: Peer,
+        count: u16,
+        mission_type: MavMissionType,
+        r: &mut Reply,
+    ) {
         use MavMissionResult as R;
         if mission_type != MISSION {
             // Fence / rally: only "nothing" can be stored.
@@ -398,7 +445,12 @@ impl MissionService {
     fn refuse_upload(&mut self, from: Peer, refusal: MissionRefusal, r: &mut Reply) {
         self.upload = None;
         let count = usize::from(refusal.seq) + 1;
-        self.finish(from, count.min(usize::from(u16::MAX)) as u16, refusal.result, r);
+        self.finish(
+            from,
+            count.min(usize::from(u16::MAX)) as u16,
+            refusal.result,
+            r,
+        );
         r.events.push(MissionEvent::UploadRefused { from, refusal });
     }
 
@@ -468,7 +520,14 @@ impl MissionService {
         }
     }
 
-    fn on_request(&mut self, from: Peer, seq: u16, mission_type: MavMissionType, int: bool, r: &mut Reply) {
+    fn on_request(
+        &mut self,
+        from: Peer,
+        seq: u16,
+        mission_type: MavMissionType,
+        int: bool,
+        r: &mut Reply,
+    ) {
         let item = if mission_type == MISSION {
             self.mission.items().get(usize::from(seq))
         } else {
@@ -477,7 +536,12 @@ impl MissionService {
         let msg = match item {
             Some(it) if int => MavMessage::MISSION_ITEM_INT(it.to_mavlink_int(from, MISSION)),
             Some(it) => MavMessage::MISSION_ITEM(it.to_mavlink_float(from, MISSION)),
-            None => ack(from, MavMissionResult::MAV_MISSION_INVALID_SEQUENCE, mission_type, 0),
+            None => ack(
+                from,
+                MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
+                mission_type,
+                0,
+            ),
         };
         r.send(from, msg);
     }

@@ -86,8 +86,12 @@ pub fn save_state(store: &ParamStore, path: &Path) -> io::Result<()> {
     write_atomic(path, state_text(store).as_bytes())
 }
 
-/// Parse state-file text into entries; `Err` when the whole file must be ignored.
-pub fn parse_state(text: &str) -> Result<(Vec<(ParamId, f64)>, Vec<String>), String> {
+/// Parameter assignments, in the order given.
+pub type Assignments = Vec<(ParamId, f64)>;
+
+/// Parse state-file text into entries and per-entry warnings; `Err` when the whole file must be
+/// ignored (torn, tampered, not TOML).
+pub fn parse_state(text: &str) -> Result<(Assignments, Vec<String>), String> {
     let Some(pos) = text.rfind(CHECKSUM_PREFIX) else {
         return Err("no checksum line (torn or not written by depthpilot)".into());
     };
@@ -130,7 +134,9 @@ pub fn load_state(store: &mut ParamStore, path: &Path) -> Vec<String> {
         Ok(x) => x,
         Err(why) => return vec![format!("state file {shown} ignored: {why}")],
     };
-    warnings.iter_mut().for_each(|w| *w = format!("state file {shown}: {w}"));
+    warnings
+        .iter_mut()
+        .for_each(|w| *w = format!("state file {shown}: {w}"));
     // One by one so a single bad value does not drop the others; cross-parameter rules are
     // checked against what is already applied, then retried once for order dependence.
     let mut deferred = Vec::new();
@@ -233,7 +239,7 @@ pub enum ConfigError {
 #[derive(Debug, Clone, Default)]
 pub struct ConfigFile {
     /// Parameter assignments in file order.
-    pub params: Vec<(ParamId, f64)>,
+    pub params: Assignments,
     /// Top-level keys listed in `own_keys`, untouched.
     pub rest: toml::Table,
 }
@@ -243,10 +249,16 @@ pub struct ConfigFile {
 pub fn parse_config(text: &str, path: &str, own_keys: &[&str]) -> Result<ConfigFile, ConfigError> {
     let table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Syntax {
         path: path.to_string(),
-        message: e.to_string().lines().next().unwrap_or("").trim().to_string(),
+        message: e
+            .to_string()
+            .lines()
+            .next()
+            .unwrap_or("")
+            .trim()
+            .to_string(),
     })?;
     let mut out = ConfigFile::default();
-    let mut push = |out: &mut ConfigFile, key: &str, shown: String, value: &toml::Value| {
+    let push = |out: &mut ConfigFile, key: &str, shown: String, value: &toml::Value| {
         let Some(id) = find(key) else {
             return Err(ConfigError::UnknownKey {
                 key: shown,

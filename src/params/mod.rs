@@ -27,7 +27,10 @@ use std::fmt;
 
 use thiserror::Error;
 
-pub use table::{ParamId, Params, PARAM_COUNT, TABLE};
+pub use table::{
+    DepthSource, EstimatorKind, FromParamValue, GcsFailsafeAction, ParamId, Params, PARAM_COUNT,
+    TABLE,
+};
 
 /// How a parameter travels in MAVLink (`MAV_PARAM_TYPE`); integers use C-cast encoding.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -183,7 +186,8 @@ pub enum ParamError {
 }
 
 fn suggestion_suffix(s: Option<&'static str>) -> String {
-    s.map(|s| format!(" (did you mean {s}?)")).unwrap_or_default()
+    s.map(|s| format!(" (did you mean {s}?)"))
+        .unwrap_or_default()
 }
 
 fn units_suffix(units: &str) -> String {
@@ -315,7 +319,8 @@ pub fn validate(id: ParamId, value: f64) -> Result<f64, ParamError> {
         ParamKind::Int32 => (def.min, def.max),
         ParamKind::Real32 => (f64::from(def.min as f32), f64::from(def.max as f32)),
     };
-    if !(min..=max).contains(&stored) || (stored.is_infinite()) {
+    // An f64 beyond f32's range rounds to infinity and fails here too.
+    if !(min..=max).contains(&stored) {
         return Err(ParamError::OutOfRange {
             name: def.name,
             value,
@@ -367,6 +372,7 @@ pub struct ParamStore {
     group_generation: [u64; Group::COUNT],
     rebuild_generation: u64,
     revision: u64,
+    stored_revision: u64,
 }
 
 impl Default for ParamStore {
@@ -380,7 +386,11 @@ impl ParamStore {
     pub fn new() -> Self {
         let mut values = [0.0; PARAM_COUNT];
         for (v, d) in values.iter_mut().zip(TABLE.iter()) {
-            *v = d.default;
+            // Stored in wire precision, like every later write.
+            *v = match d.kind {
+                ParamKind::Int32 => d.default,
+                ParamKind::Real32 => f64::from(d.default as f32),
+            };
         }
         Self {
             values,
@@ -389,6 +399,7 @@ impl ParamStore {
             group_generation: [0; Group::COUNT],
             rebuild_generation: 0,
             revision: 0,
+            stored_revision: 0,
         }
     }
 
@@ -464,6 +475,9 @@ impl ParamStore {
     fn commit(&mut self, id: ParamId, stored: f64, source: Source) {
         let i = id.index();
         if matches!(source, Source::Gcs | Source::State) {
+            if self.stored[i].map(f64::to_bits) != Some(stored.to_bits()) {
+                self.stored_revision += 1;
+            }
             self.stored[i] = Some(stored);
         }
         self.sources[i] = source;
@@ -499,6 +513,12 @@ impl ParamStore {
         self.revision
     }
 
+    /// Number of changes to the persisted entries (a ground-station write of a value equal to the
+    /// current one still counts when it was not persisted yet); save the state file when it moves.
+    pub fn stored_revision(&self) -> u64 {
+        self.stored_revision
+    }
+
     /// The entries the state file holds, in table order.
     pub fn stored_entries(&self) -> impl Iterator<Item = (ParamId, f64)> + '_ {
         self.stored
@@ -510,6 +530,7 @@ impl ParamStore {
     /// Forget all persisted values (the next save writes an empty state). Current values stay.
     pub fn clear_stored(&mut self) {
         self.stored = [None; PARAM_COUNT];
+        self.stored_revision += 1;
     }
 }
 

@@ -31,12 +31,13 @@ pub struct StatusText {
 
 impl StatusText {
     /// The MAVLink message (text NUL-padded to 50 bytes).
+    // The update fills the MAVLink 2 extension fields (id, chunk_seq) when that feature is on.
+    #[allow(clippy::needless_update)]
     pub fn to_mavlink(&self) -> STATUSTEXT_DATA {
         STATUSTEXT_DATA {
             severity: self.severity,
             text: self.text.as_str().into(),
-            id: 0,
-            chunk_seq: 0,
+            ..STATUSTEXT_DATA::DEFAULT
         }
     }
 }
@@ -217,11 +218,7 @@ impl ParamService {
     }
 }
 
-fn refusal(
-    value: Option<PARAM_VALUE_DATA>,
-    text: String,
-    err: Option<ParamError>,
-) -> ParamReply {
+fn refusal(value: Option<PARAM_VALUE_DATA>, text: String, err: Option<ParamError>) -> ParamReply {
     ParamReply {
         value,
         status: Some(StatusText {

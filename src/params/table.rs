@@ -206,7 +206,7 @@ param_table! {
     THR_GAIN => thr_gain: f64 { Real32, default 0.5, range 0.1, 1.0, units "", Thrust, rebuild false,
         "Pilot gain of the vehicle, used until it publishes NAMED_VALUE_FLOAT PilotGain (ArduSub default 0.5)." }
     THR_FMAX => thr_fmax: f64 { Real32, default 64.0, range 1.0, 2000.0, units "N", Thrust, rebuild false,
-        "Net vertical force at full-scale normalised thrust (gain 1, z = 1000); z = 500 + 500 u / (gain FMAX)." }
+        "Net vertical force at normalised thrust 1: force = THR_FMAX * gain * (z - 500) / 500, up for z > 500." }
     THR_DEADBAND => thr_deadband: f64 { Real32, default 0.0625, range 0.0, 0.5, units "", Thrust, rebuild false,
         "Thruster deadband as normalised thrust (SITL: 438 < z < 562 at gain 0.5); compensated by the map." }
     // --- Depth telemetry ---

@@ -138,16 +138,15 @@ class Vehicle:
         )
         self.conn.mav.srcSystem = saved
 
-    def fly_for(self, sim_seconds, senders=(), samples=None):
-        """Runs for sim_seconds of sim time; each sender is called ~25 times per sim second.
-        samples: list of offsets [s]; returns {offset: (depth, vz)} observed at those times."""
+    def fly_for(self, sim_seconds, senders=()):
+        """Runs for sim_seconds of sim time, calling each sender ~25 times per sim second.
+        Returns the depth series [(t from start [s], depth [m])] seen on the way."""
         start = self.time_s
         deadline = self.wall_limit(sim_seconds)
         period = 0.04 / self.speedup
         next_send = 0.0
-        pending = sorted(samples or [])
-        seen = {}
-        max_depth = self.depth
+        series = []
+        last = None
         while self.time_s - start < sim_seconds:
             if time.monotonic() > deadline:
                 raise CheckFailed("sim time stopped advancing (wall timeout)")
@@ -157,10 +156,27 @@ class Vehicle:
                     send()
                 next_send = now + period
             self.pump(wait=min(period, 0.005))
-            max_depth = max(max_depth, self.depth)
-            while pending and self.time_s - start >= pending[0]:
-                seen[pending.pop(0)] = (self.depth, self.vz)
-        return seen, max_depth
+            sample = (self.time_s - start, self.depth)
+            if sample != last:
+                series.append(sample)
+                last = sample
+        return Series(series)
+
+
+class Series:
+    """Depth samples; averages over windows so 3 mm sensor noise does not decide a check."""
+
+    def __init__(self, samples):
+        self.samples = samples
+
+    def mean(self, t_from, t_to):
+        window = [d for t, d in self.samples if t_from <= t <= t_to]
+        if not window:
+            raise CheckFailed("no depth samples in [%.1f, %.1f] s" % (t_from, t_to))
+        return sum(window) / len(window)
+
+    def max(self):
+        return max(d for _, d in self.samples)
 
 
 def is_armed(heartbeat):
@@ -199,9 +215,8 @@ def run(v):
     check(v.heartbeat.custom_mode == MODE_MANUAL, "HEARTBEAT custom_mode is MANUAL (19)")
 
     # Ignored input: the real pilot holds neutral while an impostor sysid and a wrong target
-    # push down. Were either obeyed, the vehicle would descend.
-    start = v.depth
-    _, max_depth = v.fly_for(
+    # push down. Were either obeyed, the vehicle would descend (~2 cm/s at defaults).
+    trace = v.fly_for(
         6.0,
         senders=[
             lambda: v.manual_control(500),
@@ -209,30 +224,29 @@ def run(v):
             lambda: v.manual_control(300, target=v.sysid + 1),
         ],
     )
-    print("ignored: depth %.3f -> %.3f (max %.3f), vz %.3f" % (start, v.depth, max_depth, v.vz))
+    start, end = trace.mean(0.0, 0.5), trace.mean(5.0, 6.0)
+    print("ignored: depth %.3f -> %.3f m (max %.3f)" % (start, end, trace.max()))
     check(is_armed(v.heartbeat), "still armed while the pilot streams neutral input")
     check(
-        max_depth < start + 0.02 and v.vz < 0.02,
+        trace.max() < start + 0.03 and end < start + 0.01,
         "MANUAL_CONTROL from sysid 1 / to another target is ignored",
     )
 
-    # Obeyed input: z=300 from the GCS sysid to our target.
-    start = v.depth
-    _, _ = v.fly_for(8.0, senders=[lambda: v.manual_control(300)])
-    print("descend: depth %.3f -> %.3f, vz %.3f m/s" % (start, v.depth, v.vz))
-    check(v.depth > start + 0.05 and v.vz > 0.01, "MANUAL_CONTROL z=300 from sysid 255 descends")
+    # Obeyed input: z=300 from the GCS sysid to our target. At the defaults (40 N thrusters,
+    # gain 0.5, deadband 0.06, 2 N buoyant) that is ~4 N net down, ~1.8 cm/s.
+    trace = v.fly_for(8.0, senders=[lambda: v.manual_control(300)])
+    start, end = trace.mean(0.0, 0.5), trace.mean(7.0, 8.0)
+    print("descend: depth %.3f -> %.3f m" % (start, end))
+    check(end > start + 0.05, "MANUAL_CONTROL z=300 from sysid 255 descends")
 
     # Silence: the last input holds until the 3 s pilot timeout, then thrust goes neutral and
     # the buoyant vehicle stops descending and rises.
-    seen, max_depth = v.fly_for(7.0, samples=[2.0, 7.0])
-    d2, vz2 = seen[2.0]
-    d7, vz7 = seen[7.0]
-    print(
-        "silence: +2 s depth %.3f vz %.3f; +7 s depth %.3f vz %.3f; max %.3f"
-        % (d2, vz2, d7, vz7, max_depth)
-    )
-    check(vz2 > 0.01, "before the 3 s pilot timeout the last input still holds")
-    check(vz7 < 0.0 and d7 < max_depth - 0.01, "after 3 s of silence thrust is neutral")
+    trace = v.fly_for(8.0)
+    held = trace.mean(2.0, 2.5) - trace.mean(0.0, 0.5)
+    after = trace.mean(7.5, 8.0) - trace.mean(4.5, 5.0)
+    print("silence: first 2 s %+.3f m, from 4.5 s to 8 s %+.3f m" % (held, after))
+    check(held > 0.01, "before the 3 s pilot timeout the last input still holds")
+    check(after < -0.005, "after 3 s of silence thrust is neutral (the vehicle rises)")
 
     # Unknown commands.
     for command in (31010, 42999):

@@ -1,0 +1,231 @@
+//! Command-line front of `depthpilot run` (and the default command): arguments, configuration,
+//! start-up, signals. Exit codes: 0 success, 2 bad arguments or configuration, 1 runtime failure.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use depthpilot_sim::link::LinkAddress;
+use depthpilot_sim::SimConfig;
+
+use crate::mission::{file::load_mission_file, MissionLimits};
+use crate::params::file::{load_config, parse_param_arg, startup_store};
+use crate::persist::{MISSION_FILE, PARAMS_FILE};
+use crate::run::{run, RunOptions};
+
+/// The address forms every link accepts, for `--help`.
+pub const ADDRESS_HELP: &str = "Link addresses:
+  udpin:HOST:PORT     listen for UDP (answers the last sender)
+  udpout:HOST:PORT    send UDP to HOST:PORT (QGroundControl listens on udpout:127.0.0.1:14550)
+  tcpin:HOST:PORT     accept TCP clients (one at a time; the next is accepted when it leaves)
+  tcpout:HOST:PORT    connect over TCP, reconnecting when the link drops (alias tcp:HOST:PORT)
+  serial:DEVICE:BAUD  a serial port, e.g. serial:/dev/ttyACM0:115200
+  sim:                the bundled simulator in this process (vehicle only; --speedup applies)";
+
+/// `depthpilot run` arguments.
+#[derive(Debug, Clone, Args)]
+#[command(after_help = ADDRESS_HELP)]
+pub struct RunArgs {
+    /// TOML configuration file; the parameter table is its schema.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// The vehicle link.
+    #[arg(long, value_name = "ADDR", default_value = "sim:")]
+    pub vehicle: LinkAddress,
+    /// A ground-station link (repeatable).
+    #[arg(long = "gcs", value_name = "ADDR")]
+    pub gcs: Vec<LinkAddress>,
+    /// Speed-up of the embedded simulator (vehicle `sim:`).
+    #[arg(long, value_name = "X", default_value_t = 1.0)]
+    pub speedup: f64,
+    /// A QGC `.plan` or `QGC WPL 110` mission loaded at start.
+    #[arg(long, value_name = "FILE")]
+    pub mission: Option<PathBuf>,
+    /// Directory for the run's `.tlog` and step CSV.
+    #[arg(long, value_name = "DIR")]
+    pub log_dir: Option<PathBuf>,
+    /// Directory where parameters set from a GCS and the mission persist
+    /// [default: $XDG_STATE_HOME/depthpilot or ~/.local/state/depthpilot].
+    #[arg(long, value_name = "DIR")]
+    pub state_dir: Option<PathBuf>,
+    /// Do not persist anything.
+    #[arg(long)]
+    pub no_state: bool,
+    /// Override a parameter (repeatable).
+    #[arg(long = "param", value_name = "NAME=VALUE")]
+    pub params: Vec<String>,
+    /// A parameter of the embedded simulator, e.g. SIM_BUOY=-2 (repeatable).
+    #[arg(long = "sim-param", value_name = "NAME=VALUE")]
+    pub sim_params: Vec<String>,
+    /// Seed of the embedded simulator.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Do not print the live status line.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl Default for RunArgs {
+    fn default() -> Self {
+        Self {
+            config: None,
+            vehicle: LinkAddress::Sim,
+            gcs: Vec::new(),
+            speedup: 1.0,
+            mission: None,
+            log_dir: None,
+            state_dir: None,
+            no_state: false,
+            params: Vec::new(),
+            sim_params: Vec::new(),
+            seed: 1,
+            quiet: false,
+        }
+    }
+}
+
+fn default_state_dir() -> Option<PathBuf> {
+    if let Some(dir) = std::env::var_os("XDG_STATE_HOME").filter(|d| !d.is_empty()) {
+        return Some(PathBuf::from(dir).join("depthpilot"));
+    }
+    std::env::var_os("HOME").map(|home| PathBuf::from(home).join(".local/state/depthpilot"))
+}
+
+/// A failure with its exit code.
+#[derive(Debug)]
+pub struct Exit {
+    /// 2 for bad arguments or configuration, 1 for runtime failures.
+    pub code: i32,
+    /// One line.
+    pub message: String,
+}
+
+fn bad(message: String) -> Exit {
+    Exit { code: 2, message }
+}
+
+/// Simulator settings from `--seed` and `--sim-param`.
+pub fn sim_config(seed: u64, sim_params: &[String]) -> Result<SimConfig, Exit> {
+    let mut config = SimConfig::new(seed);
+    for arg in sim_params {
+        let (name, value) = arg
+            .split_once('=')
+            .ok_or_else(|| bad(format!("--sim-param {arg}: expected NAME=VALUE")))?;
+        let value: f64 = value
+            .trim()
+            .parse()
+            .map_err(|_| bad(format!("--sim-param {arg}: {value:?} is not a number")))?;
+        config
+            .set_param(name.trim(), value)
+            .map_err(|e| bad(format!("--sim-param {arg}: {e}")))?;
+    }
+    Ok(config)
+}
+
+/// Runs `depthpilot run` to completion (Ctrl-C or SIGTERM).
+pub fn run_command(mut args: RunArgs) -> Result<(), Exit> {
+    if !(args.speedup.is_finite() && args.speedup > 0.0 && args.speedup <= 1000.0) {
+        return Err(bad(format!(
+            "--speedup {}: must be in (0, 1000]",
+            args.speedup
+        )));
+    }
+    if args.gcs.is_empty() {
+        args.gcs.push(
+            "udpout:127.0.0.1:14550"
+                .parse()
+                .expect("valid default address"),
+        );
+    }
+    if args.gcs.iter().any(|a| *a == LinkAddress::Sim) {
+        return Err(bad("--gcs sim: is not a ground station".to_string()));
+    }
+    let state_dir = if args.no_state {
+        None
+    } else {
+        args.state_dir.clone().or_else(default_state_dir)
+    };
+    let config = match &args.config {
+        Some(path) => {
+            load_config(path, &[])
+                .map_err(|e| bad(e.to_string()))?
+                .params
+        }
+        None => Vec::new(),
+    };
+    let cli: Vec<_> = args
+        .params
+        .iter()
+        .map(|arg| parse_param_arg(arg).map_err(|e| bad(e.to_string())))
+        .collect::<Result<_, _>>()?;
+    let state_file = state_dir.as_ref().map(|d| d.join(PARAMS_FILE));
+    let (store, warnings) =
+        startup_store(&config, state_file.as_deref(), &cli).map_err(|e| bad(e.to_string()))?;
+    for warning in warnings {
+        eprintln!("warning: {warning}");
+    }
+    let limits = MissionLimits {
+        max_depth: store.snapshot().dp_max_depth,
+        ..MissionLimits::default()
+    };
+    let mission = match (&args.mission, &state_dir) {
+        (Some(path), _) => Some(load_mission_file(path, &limits).map_err(|e| bad(e.to_string()))?),
+        (None, Some(dir)) if dir.join(MISSION_FILE).exists() => {
+            match load_mission_file(&dir.join(MISSION_FILE), &limits) {
+                Ok(m) => Some(m),
+                Err(e) => {
+                    eprintln!("warning: stored mission ignored: {e}");
+                    None
+                }
+            }
+        }
+        _ => None,
+    };
+    let sim = sim_config(args.seed, &args.sim_params)?;
+    if let Some(dir) = &state_dir {
+        println!("state: {}", dir.display());
+    }
+    let options = RunOptions {
+        vehicle: args.vehicle.clone(),
+        gcs: args.gcs.clone(),
+        speedup: args.speedup,
+        sim,
+        mission,
+        log_dir: args.log_dir.clone(),
+        state_dir,
+        status_line: !args.quiet,
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| Exit {
+            code: 1,
+            message: format!("tokio runtime: {e}"),
+        })?;
+    runtime
+        .block_on(run(options, store, shutdown_signal()))
+        .map_err(|message| Exit { code: 1, message })
+}
+
+/// Completes on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
