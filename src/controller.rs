@@ -94,6 +94,8 @@ pub struct DepthController {
     estimator: Estimator,
     reference: Vec<f64>,
     estimate: Option<Estimate>,
+    /// Newest sample not yet given to a differencing estimator.
+    pending_sample: Option<(f64, f64)>,
     next_step: Option<f64>,
     u: f64,
 }
@@ -151,6 +153,7 @@ impl DepthController {
             estimator,
             reference: vec![0.0; params.mpc_p],
             estimate: None,
+            pending_sample: None,
             next_step: None,
             u: 0.0,
         })
@@ -163,21 +166,57 @@ impl DepthController {
         Ok(())
     }
 
-    /// Takes one depth sample. The estimator sees the thrust commanded last.
-    pub fn observe(&mut self, t: f64, depth: f64) -> Result<Estimate, EstimatorError> {
+    /// Takes one depth sample. The Kalman filter takes every sample (with the thrust commanded
+    /// last); differencing, as the paper does it, takes one per control period, because
+    /// differencing 3 mm noise over a 20 ms sample gap would give 0.2 m/s of speed noise.
+    pub fn observe(&mut self, t: f64, depth: f64) -> Result<(), EstimatorError> {
+        if !(t.is_finite() && depth.is_finite()) {
+            return Err(EstimatorError::NonFinite { t, depth, u: self.u });
+        }
+        match self.estimator {
+            Estimator::Kalman(_) => self.feed(t, depth),
+            Estimator::Differencing(_) if self.estimate.is_none() => self.feed(t, depth),
+            Estimator::Differencing(_) => {
+                if self.pending_sample.is_some_and(|(last, _)| t <= last)
+                    || self.estimate.is_some_and(|e| t <= e.t)
+                {
+                    return Err(EstimatorError::NonMonotonicTime {
+                        t,
+                        previous: self.estimate.map_or(t, |e| e.t),
+                    });
+                }
+                self.pending_sample = Some((t, depth));
+                Ok(())
+            }
+        }
+    }
+
+    fn feed(&mut self, t: f64, depth: f64) -> Result<(), EstimatorError> {
         let e = self.estimator.as_dyn().update(t, depth, self.u)?;
-        let estimate = Estimate {
+        self.estimate = Some(Estimate {
             t,
             depth: e.depth,
             speed: e.speed,
-        };
-        self.estimate = Some(estimate);
-        Ok(estimate)
+        });
+        Ok(())
     }
 
-    /// The latest estimate.
+    /// Hands a waiting sample to a differencing estimator (at a control step).
+    fn take_pending(&mut self) {
+        if let Some((t, depth)) = self.pending_sample.take() {
+            // Validated in `observe`; a refusal leaves the previous estimate in place.
+            let _ = self.feed(t, depth);
+        }
+    }
+
+    /// The latest estimate (for differencing: as of the last control step or first sample).
     pub fn estimate(&self) -> Option<Estimate> {
         self.estimate
+    }
+
+    /// Time of the newest accepted sample.
+    pub fn last_sample_time(&self) -> Option<f64> {
+        self.pending_sample.map(|(t, _)| t).or(self.estimate.map(|e| e.t))
     }
 
     /// Whether vehicle time `t` has reached the next control step.
@@ -217,6 +256,7 @@ impl DepthController {
     /// Records that the vehicle is being driven by something else (pilot, neutral) with thrust
     /// `u`, so the estimator's model input stays right and the next entry is bumpless.
     pub fn track_external(&mut self, t: f64, u: f64) {
+        self.take_pending();
         self.u = if u.is_finite() { u } else { 0.0 };
         self.advance_schedule(t);
     }
@@ -228,6 +268,7 @@ impl DepthController {
         t: f64,
         profile: &dyn DepthProfile,
     ) -> Result<StepOutcome, ControllerError> {
+        self.take_pending();
         let estimate = self.estimate.ok_or(ControllerError::NoEstimate)?;
         let mode = match &self.adapter {
             Some(adapter) => self.reference_mode_with(adapter.n()),

@@ -8,7 +8,7 @@ use depthpilot_sim::{SimConfig, Simulator};
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::MavHeader;
 
-use crate::daemon::{Daemon, Link, Outgoing, AUTOPILOT_COMPID, PILOT_COMPID};
+use crate::daemon::{Daemon, Link, Outgoing, PILOT_COMPID};
 use crate::params::ParamStore;
 
 /// Simulated time between daemon ticks [s]: fine enough for 100 Hz telemetry.
@@ -22,12 +22,10 @@ pub struct Lockstep {
     pub sim: Simulator,
     from_vehicle: FrameParser,
     to_vehicle: FrameEncoder,
-    to_gcs: FrameEncoder,
-    gcs_frames: Vec<u8>,
-    gcs_messages: Vec<(MavHeader, MavMessage)>,
+    gcs_messages: Vec<MavMessage>,
     outgoing: Vec<Outgoing>,
     scratch: Vec<u8>,
-    /// Raw frames of both directions (vehicle side), for a tlog, when enabled.
+    /// Raw frames the vehicle sent and received, with simulated time, for a tlog; off unless set.
     pub capture: Option<Vec<(f64, Vec<u8>)>>,
     gcs_sequence: u8,
 }
@@ -35,14 +33,17 @@ pub struct Lockstep {
 impl Lockstep {
     /// A daemon with `params` and a simulator with `sim_config`, both at time 0.
     pub fn new(params: ParamStore, sim_config: SimConfig) -> Lockstep {
+        Self::with_speedup(params, sim_config, 1.0)
+    }
+
+    /// As [`Lockstep::new`] for a run whose wall clock is simulated time divided by `speedup`.
+    pub fn with_speedup(params: ParamStore, sim_config: SimConfig, speedup: f64) -> Lockstep {
         let snapshot = params.snapshot();
         Lockstep {
-            daemon: Daemon::new(params, 1.0),
+            daemon: Daemon::new(params, speedup),
             sim: Simulator::new(sim_config),
             from_vehicle: FrameParser::new(),
             to_vehicle: FrameEncoder::new(snapshot.sysid_mygcs, PILOT_COMPID),
-            to_gcs: FrameEncoder::new(snapshot.sysid_thismav, AUTOPILOT_COMPID),
-            gcs_frames: Vec::new(),
             gcs_messages: Vec::new(),
             outgoing: Vec::new(),
             scratch: Vec::new(),
@@ -56,12 +57,13 @@ impl Lockstep {
         self.sim.time_s()
     }
 
-    /// Sends `message` to the daemon as the ground station (sysid 255, compid 190 unless given).
+    /// Sends `message` to the daemon as the ground station (sysid 255, compid 190), at
+    /// simulated time.
     pub fn gcs_send(&mut self, message: &MavMessage) {
         self.gcs_send_as(255, 190, message);
     }
 
-    /// Sends `message` to the daemon from a given ground-station identity.
+    /// Sends `message` to the daemon from a given ground-station identity, at simulated time.
     pub fn gcs_send_as(&mut self, sysid: u8, compid: u8, message: &MavMessage) {
         let header = MavHeader {
             system_id: u32::from(sysid),
@@ -70,23 +72,29 @@ impl Lockstep {
         };
         self.gcs_sequence = self.gcs_sequence.wrapping_add(1);
         let wall = self.time();
-        self.daemon
-            .on_gcs(wall, &header, message, &mut self.outgoing);
+        self.gcs_receive(wall, &header, message);
+    }
+
+    /// A frame from a real ground-station link, at wall time `wall`.
+    pub fn gcs_receive(&mut self, wall: f64, header: &MavHeader, message: &MavMessage) {
+        self.daemon.on_gcs(wall, header, message, &mut self.outgoing);
         self.flush();
     }
 
     /// Messages the daemon sent the ground station since the last call.
-    pub fn take_gcs_messages(&mut self) -> Vec<(MavHeader, MavMessage)> {
+    pub fn take_gcs_messages(&mut self) -> Vec<MavMessage> {
         std::mem::take(&mut self.gcs_messages)
     }
 
-    /// Encoded frames the daemon sent the ground station since the last call.
-    pub fn take_gcs_frames(&mut self) -> Vec<u8> {
-        std::mem::take(&mut self.gcs_frames)
+    /// Advances both sides by `duration` simulated seconds in [`TICK`] steps; the daemon's wall
+    /// clock is simulated time (experiments and tests).
+    pub fn advance(&mut self, duration: f64) {
+        self.advance_with_wall(duration, None);
     }
 
-    /// Advances both sides by `duration` simulated seconds in [`TICK`] steps.
-    pub fn advance(&mut self, duration: f64) {
+    /// As [`Lockstep::advance`], but with the daemon's wall clock reading `wall` (a real clock:
+    /// `depthpilot run --vehicle sim:`), so link-liveness timeouts stay in real seconds.
+    pub fn advance_with_wall(&mut self, duration: f64, wall: Option<f64>) {
         let end = self.time() + duration;
         while self.time() < end - 1e-9 {
             let dt = TICK.min(end - self.time());
@@ -97,14 +105,20 @@ impl Lockstep {
                 capture.push((self.sim.time_s(), self.scratch.clone()));
             }
             self.from_vehicle.push(&self.scratch);
-            let wall = self.time();
+            let now = wall.unwrap_or_else(|| self.sim.time_s());
             while let Some(frame) = self.from_vehicle.next_frame() {
                 self.daemon
-                    .on_vehicle(wall, &frame.header, &frame.message, &mut self.outgoing);
+                    .on_vehicle(now, &frame.header, &frame.message, &mut self.outgoing);
             }
-            self.daemon.tick(wall, &mut self.outgoing);
+            self.daemon.tick(now, &mut self.outgoing);
             self.flush();
         }
+    }
+
+    /// Shutdown of the daemon (neutral thrust reaches the simulator).
+    pub fn shutdown(&mut self, wall: f64) {
+        self.daemon.shutdown(wall, &mut self.outgoing);
+        self.flush();
     }
 
     fn flush(&mut self) {
@@ -118,23 +132,12 @@ impl Lockstep {
                     }
                     self.sim.receive_bytes(&self.scratch);
                 }
-                Link::Gcs => {
-                    let header = MavHeader {
-                        system_id: u32::from(self.to_gcs.system_id()),
-                        component_id: self.to_gcs.component_id(),
-                        sequence: self.to_gcs.next_sequence(),
-                    };
-                    self.to_gcs.encode(&out.message, &mut self.gcs_frames);
-                    self.gcs_messages.push((header, out.message));
-                }
+                Link::Gcs => self.gcs_messages.push(out.message),
             }
         }
-        // Bound what nobody reads: a rig without a GCS consumer keeps the last minute or so.
+        // Bound what nobody reads: a rig without a GCS consumer keeps its recent output only.
         if self.gcs_messages.len() > 200_000 {
             self.gcs_messages.drain(..100_000);
-        }
-        if self.gcs_frames.len() > 16 << 20 {
-            self.gcs_frames.clear();
         }
     }
 }

@@ -11,7 +11,7 @@ pub const PARAMS_FILE: &str = "params.state";
 /// File of the persisted mission inside the state directory.
 pub const MISSION_FILE: &str = "mission.plan";
 
-/// Watches the daemon's parameter revision and mission id, and saves what changed.
+/// Watches the revision of the daemon's GCS-set parameters and its mission id, and saves what changed.
 pub struct Persistence {
     dir: Option<PathBuf>,
     saved_params: u64,
@@ -23,7 +23,7 @@ impl Persistence {
     pub fn new(dir: Option<PathBuf>, daemon: &Daemon) -> Self {
         Self {
             dir,
-            saved_params: daemon.params().revision(),
+            saved_params: daemon.params().stored_revision(),
             saved_mission: daemon.missions().mission().id(),
         }
     }
@@ -34,7 +34,7 @@ impl Persistence {
         let Some(dir) = &self.dir else {
             return;
         };
-        let revision = daemon.params().revision();
+        let revision = daemon.params().stored_revision();
         if revision != self.saved_params {
             match save_state(daemon.params(), &dir.join(PARAMS_FILE)) {
                 Ok(()) => self.saved_params = revision,

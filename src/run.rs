@@ -6,14 +6,15 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use depthpilot_sim::link::{FrameEncoder, FrameParser, FramedLink, LinkAddress, LinkEvent};
-use depthpilot_sim::{SimConfig, Simulator};
+use depthpilot_sim::link::{FrameEncoder, FramedLink, LinkAddress, LinkEvent};
+use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity};
 use mavlink::MavHeader;
 use tokio::sync::mpsc;
 
 use crate::daemon::{Daemon, Link, Outgoing, AUTOPILOT_COMPID, PILOT_COMPID};
 use crate::gcs;
+use crate::lockstep::Lockstep;
 use crate::log::RunLog;
 use crate::mission::Mission;
 use crate::params::ParamStore;
@@ -123,30 +124,66 @@ async fn spawn_link(
     })
 }
 
-/// The embedded simulator, advanced by the wall clock times the speed-up.
-struct EmbeddedSim {
-    sim: Simulator,
-    parser: FrameParser,
-    encoder: FrameEncoder,
-    speedup: f64,
-    last: Instant,
-    bytes: Vec<u8>,
+/// The daemon core, with its vehicle either embedded (`sim:`, in lockstep slices) or remote.
+enum Core {
+    Embedded {
+        rig: Box<Lockstep>,
+        speedup: f64,
+        started: Instant,
+    },
+    Remote {
+        daemon: Box<Daemon>,
+        link: LinkHandle,
+    },
 }
 
-impl EmbeddedSim {
-    fn advance(&mut self, now: Instant) {
-        let elapsed = now.duration_since(self.last).as_secs_f64() * self.speedup;
-        self.last = now;
-        // Bound one catch-up so a stalled process does not integrate a huge step.
-        let mut left = elapsed.min(2.0 * self.speedup);
-        while left > 1e-9 {
-            let dt = left.min(crate::lockstep::TICK);
-            self.sim.advance(dt);
-            left -= dt;
+impl Core {
+    fn daemon(&mut self) -> &mut Daemon {
+        match self {
+            Core::Embedded { rig, .. } => &mut rig.daemon,
+            Core::Remote { daemon, .. } => daemon,
         }
-        self.bytes.clear();
-        self.sim.drain_output_into(&mut self.bytes);
-        self.parser.push(&self.bytes);
+    }
+
+    fn on_gcs(&mut self, wall: f64, header: &MavHeader, message: &MavMessage, out: &mut Vec<Outgoing>) {
+        match self {
+            Core::Embedded { rig, .. } => rig.gcs_receive(wall, header, message),
+            Core::Remote { daemon, .. } => daemon.on_gcs(wall, header, message, out),
+        }
+    }
+
+    /// Time passes. The embedded simulator catches up with the wall clock times the speed-up in
+    /// lockstep slices, so the daemon answers every slice as a remote vehicle's daemon would.
+    fn tick(&mut self, now: Instant, wall: f64, out: &mut Vec<Outgoing>, log: Option<&RunLog>) {
+        match self {
+            Core::Embedded { rig, speedup, started } => {
+                let target = now.duration_since(*started).as_secs_f64() * *speedup;
+                // Bound one catch-up so a stalled process does not fly seconds unattended.
+                let lag = (target - rig.time()).min(0.25 * speedup.max(1.0));
+                if lag > 0.0 {
+                    rig.advance_with_wall(lag, Some(wall));
+                }
+                if let (Some(log), Some(capture)) = (log, rig.capture.as_mut()) {
+                    for (_, bytes) in capture.drain(..) {
+                        log.frame(unix_us(), &bytes);
+                    }
+                }
+            }
+            Core::Remote { daemon, .. } => daemon.tick(wall, out),
+        }
+        if let Core::Embedded { rig, .. } = self {
+            out.extend(rig.take_gcs_messages().into_iter().map(|message| Outgoing { link: Link::Gcs, message }));
+        }
+    }
+
+    fn shutdown(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
+        match self {
+            Core::Embedded { rig, .. } => {
+                rig.shutdown(wall);
+                out.extend(rig.take_gcs_messages().into_iter().map(|message| Outgoing { link: Link::Gcs, message }));
+            }
+            Core::Remote { daemon, .. } => daemon.shutdown(wall, out),
+        }
     }
 }
 
@@ -158,76 +195,50 @@ pub async fn run(
     shutdown: impl Future<Output = ()>,
 ) -> Result<(), String> {
     let snapshot = params.snapshot();
-    let mut daemon = Daemon::new(
-        params,
-        if options.vehicle == LinkAddress::Sim {
-            options.speedup
-        } else {
-            1.0
-        },
-    );
-    if let Some(mission) = options.mission.clone() {
-        daemon.load_mission(mission);
-    }
     let (incoming_tx, mut incoming) = mpsc::channel::<Incoming>(4096);
     let mut gcs_links = Vec::new();
     for (i, address) in options.gcs.iter().enumerate() {
-        let handle = spawn_link(
-            i + 1,
-            address.clone(),
-            snapshot.sysid_thismav,
-            AUTOPILOT_COMPID,
-            incoming_tx.clone(),
-        )
-        .await
-        .map_err(|e| format!("cannot open GCS link {address}: {e}"))?;
+        let handle = spawn_link(i + 1, address.clone(), snapshot.sysid_thismav, AUTOPILOT_COMPID, incoming_tx.clone())
+            .await
+            .map_err(|e| format!("cannot open GCS link {address}: {e}"))?;
         println!("GCS link {address} open (a ground station can attach there)");
         gcs_links.push(handle);
     }
-    let mut embedded = None;
-    let mut vehicle_link = None;
-    if options.vehicle == LinkAddress::Sim {
-        embedded = Some(EmbeddedSim {
-            sim: Simulator::new(options.sim.clone()),
-            parser: FrameParser::new(),
-            encoder: FrameEncoder::new(snapshot.sysid_mygcs, PILOT_COMPID),
+    let mut core = if options.vehicle == LinkAddress::Sim {
+        let mut rig = Lockstep::with_speedup(params, options.sim.clone(), options.speedup);
+        if options.log_dir.is_some() {
+            rig.capture = Some(Vec::new());
+        }
+        println!("vehicle: embedded simulator (sim:) at {}x real time", options.speedup);
+        Core::Embedded {
+            rig: Box::new(rig),
             speedup: options.speedup,
-            last: Instant::now(),
-            bytes: Vec::new(),
-        });
-        println!(
-            "vehicle: embedded simulator (sim:) at {}x real time",
-            options.speedup
-        );
+            started: Instant::now(),
+        }
     } else {
-        let handle = spawn_link(
-            VEHICLE,
-            options.vehicle.clone(),
-            snapshot.sysid_mygcs,
-            PILOT_COMPID,
-            incoming_tx.clone(),
-        )
-        .await
-        .map_err(|e| format!("cannot open vehicle link {}: {e}", options.vehicle))?;
+        let link = spawn_link(VEHICLE, options.vehicle.clone(), snapshot.sysid_mygcs, PILOT_COMPID, incoming_tx.clone())
+            .await
+            .map_err(|e| format!("cannot open vehicle link {}: {e}", options.vehicle))?;
         println!("vehicle link {} open", options.vehicle);
-        vehicle_link = Some(handle);
-    }
+        Core::Remote {
+            daemon: Box::new(Daemon::new(params, 1.0)),
+            link,
+        }
+    };
     drop(incoming_tx);
+    if let Some(mission) = options.mission.clone() {
+        core.daemon().load_mission(mission);
+    }
     let log = match &options.log_dir {
         Some(dir) => {
             let stem = format!("depthpilot-{}", unix_us() / 1_000_000);
-            let log = RunLog::create(dir, &stem)
-                .map_err(|e| format!("cannot create logs in {}: {e}", dir.display()))?;
-            println!(
-                "logging to {} and {}",
-                log.tlog_path().display(),
-                log.csv_path().display()
-            );
+            let log = RunLog::create(dir, &stem).map_err(|e| format!("cannot create logs in {}: {e}", dir.display()))?;
+            println!("logging to {} and {}", log.tlog_path().display(), log.csv_path().display());
             Some(log)
         }
         None => None,
     };
-    let mut persist = crate::persist::Persistence::new(options.state_dir.clone(), &daemon);
+    let mut persist = crate::persist::Persistence::new(options.state_dir.clone(), core.daemon());
 
     let start = Instant::now();
     let wall = |now: Instant| now.duration_since(start).as_secs_f64();
@@ -250,9 +261,9 @@ pub async fn run(
                             log.frame(unix_us(), &raw);
                         }
                         if link == VEHICLE {
-                            daemon.on_vehicle(now, &header, &message, &mut out);
+                            core.daemon().on_vehicle(now, &header, &message, &mut out);
                         } else {
-                            daemon.on_gcs(now, &header, &message, &mut out);
+                            core.on_gcs(now, &header, &message, &mut out);
                         }
                     }
                     Incoming::Event { link, event } => {
@@ -268,61 +279,37 @@ pub async fn run(
                 }
             }
             _ = ticker.tick() => {
-                let now_instant = Instant::now();
-                let now = wall(now_instant);
-                if let Some(sim) = &mut embedded {
-                    sim.advance(now_instant);
-                    while let Some(frame) = sim.parser.next_frame() {
-                        if let Some(log) = &log {
-                            log.frame(unix_us(), &encode_for_log(&frame.header, &frame.message));
-                        }
-                        daemon.on_vehicle(now, &frame.header, &frame.message, &mut out);
-                    }
-                }
-                daemon.tick(now, &mut out);
+                let now = Instant::now();
+                core.tick(now, wall(now), &mut out, log.as_ref());
+                let steps = core.daemon().take_steps();
                 if let Some(log) = &log {
-                    for step in daemon.take_steps() {
+                    for step in steps {
                         log.step(step);
                     }
-                } else {
-                    daemon.take_steps();
                 }
-                persist.save_if_changed(&daemon);
+                persist.save_if_changed(core.daemon());
             }
             _ = status_every.tick() => {
                 if options.status_line {
+                    let line = core.daemon().status_line();
                     if tty {
-                        print!("\r{}   ", daemon.status_line());
+                        print!("\r{line}   ");
                         use std::io::Write;
                         let _ = std::io::stdout().flush();
                     } else {
-                        println!("{}", daemon.status_line());
+                        println!("{line}");
                     }
                 }
             }
         }
-        send_all(
-            &mut out,
-            &mut embedded,
-            &mut vehicle_link,
-            &mut gcs_links,
-            log.as_ref(),
-        )
-        .await;
+        send_all(&mut out, &mut core, &mut gcs_links, log.as_ref());
     }
     // Shutdown: neutral thrust first, then a clean stop.
-    daemon.shutdown(wall(Instant::now()), &mut out);
-    send_all(
-        &mut out,
-        &mut embedded,
-        &mut vehicle_link,
-        &mut gcs_links,
-        log.as_ref(),
-    )
-    .await;
+    core.shutdown(wall(Instant::now()), &mut out);
+    send_all(&mut out, &mut core, &mut gcs_links, log.as_ref());
     // Give link tasks a moment to put the last frames on the wire.
     tokio::time::sleep(Duration::from_millis(100)).await;
-    persist.save_if_changed(&daemon);
+    persist.save_if_changed(core.daemon());
     if tty && options.status_line {
         println!();
     }
@@ -335,31 +322,22 @@ pub async fn run(
     Ok(())
 }
 
-async fn send_all(
-    out: &mut Vec<Outgoing>,
-    embedded: &mut Option<EmbeddedSim>,
-    vehicle_link: &mut Option<LinkHandle>,
-    gcs_links: &mut [LinkHandle],
-    log: Option<&RunLog>,
-) {
+fn send_all(out: &mut Vec<Outgoing>, core: &mut Core, gcs_links: &mut [LinkHandle], log: Option<&RunLog>) {
     let mut bytes = Vec::with_capacity(280);
     for item in out.drain(..) {
-        match item.link {
-            Link::Vehicle => {
+        match (item.link, &mut *core) {
+            (Link::Vehicle, Core::Remote { link, .. }) => {
                 bytes.clear();
-                if let Some(sim) = embedded {
-                    sim.encoder.encode(&item.message, &mut bytes);
-                    sim.sim.receive_bytes(&bytes);
-                } else if let Some(link) = vehicle_link {
-                    link.encoder.encode(&item.message, &mut bytes);
-                    // A full queue means the link is gone; the frame is dropped, not waited for.
-                    let _ = link.to_link.try_send(bytes.clone());
-                }
+                link.encoder.encode(&item.message, &mut bytes);
                 if let Some(log) = log {
                     log.frame(unix_us(), &bytes);
                 }
+                // A full queue means the link is gone; the frame is dropped, not waited for.
+                let _ = link.to_link.try_send(bytes.clone());
             }
-            Link::Gcs => {
+            // The embedded rig delivers its vehicle frames itself.
+            (Link::Vehicle, Core::Embedded { .. }) => {}
+            (Link::Gcs, _) => {
                 for (i, link) in gcs_links.iter_mut().enumerate() {
                     bytes.clear();
                     link.encoder.encode(&item.message, &mut bytes);

@@ -38,7 +38,13 @@ fn model() -> depthpilot::control::model::DiscreteModel {
 }
 
 /// Solves a [`DenseQp`] with clarabel: rows become `a x <= hi` and `-a x <= -lo`.
-fn clarabel_solve(qp: &DenseQp) -> (SolverStatus, Vec<f64>, f64) {
+///
+/// An interior-point `x` is only accurate to about `sqrt(tol * cond)` along the Hessian's flat
+/// directions (cond ~1e10 here), so, as OSQP does, clarabel's answer is polished: the constraints
+/// clarabel itself reports active (multiplier above slack) are solved as equalities with a direct
+/// KKT solve, and the polished point is used if it is primal and dual feasible.
+/// Returns (status, x, objective, polished).
+fn clarabel_solve(qp: &DenseQp) -> (SolverStatus, Vec<f64>, f64, bool) {
     let n = qp.n();
     let mut p_dense = vec![vec![0.0; n]; n];
     for (i, row) in p_dense.iter_mut().enumerate() {
@@ -63,10 +69,10 @@ fn clarabel_solve(qp: &DenseQp) -> (SolverStatus, Vec<f64>, f64) {
     }
     let a = CscMatrix::from(&a_rows);
     let cones = [NonnegativeConeT(b.len())];
-    // Tight tolerances without equilibration first (equilibration struggles with the wide
-    // envelope bounds far from the solution), clarabel's defaults as the second opinion.
+    // Tight tolerances without equilibration first (equilibration struggles with wide envelope
+    // bounds far from the solution), looser and clarabel's defaults as fallbacks.
     let mut solver = None;
-    for (tol, equilibrate) in [(1e-10, false), (1e-8, false), (1e-8, true), (1e-6, true)] {
+    for (tol, equilibrate) in [(1e-10, false), (1e-8, false), (1e-8, true)] {
         let settings = DefaultSettingsBuilder::default()
             .verbose(false)
             .tol_gap_abs(tol)
@@ -79,16 +85,44 @@ fn clarabel_solve(qp: &DenseQp) -> (SolverStatus, Vec<f64>, f64) {
         let mut s = DefaultSolver::new(&p, &qp.g, &a, &b, &cones, settings);
         s.solve();
         let done = s.solution.status == SolverStatus::Solved;
-        solver = Some((s, tol, equilibrate));
+        solver = Some(s);
         if done {
             break;
         }
     }
-    let (solver, tol, equilibrate) = solver.unwrap();
-    let x = solver.solution.x.clone();
-    let obj = qp.objective(&x);
-    eprintln!("clarabel tol {tol} equilibrate {equilibrate}");
-    (solver.solution.status, x, obj)
+    let solver = solver.unwrap();
+    let x_raw = solver.solution.x.clone();
+    let status = solver.solution.status;
+    let z = &solver.solution.z;
+    let s = &solver.solution.s;
+    let act: Vec<usize> = (0..b.len()).filter(|&k| z[k] > s[k]).collect();
+    let q = act.len();
+    let mut kkt = nalgebra::DMatrix::<f64>::zeros(n + q, n + q);
+    let mut rhs = nalgebra::DVector::<f64>::zeros(n + q);
+    for i in 0..n {
+        for j in 0..n {
+            kkt[(i, j)] = qp.h[i * n + j];
+        }
+        rhs[i] = -qp.g[i];
+    }
+    for (c, &k) in act.iter().enumerate() {
+        for j in 0..n {
+            kkt[(n + c, j)] = a_rows[k][j];
+            kkt[(j, n + c)] = a_rows[k][j];
+        }
+        rhs[n + c] = b[k];
+    }
+    if let Some(sol) = kkt.lu().solve(&rhs) {
+        let xp: Vec<f64> = sol.iter().take(n).copied().collect();
+        let dual_ok = sol.iter().skip(n).all(|nu| *nu >= -1e-9);
+        let primal_ok = qp.max_violation(&xp) <= 1e-9 * (1.0 + qp.g.iter().fold(0.0f64, |m, v| m.max(v.abs())));
+        if dual_ok && primal_ok && xp.iter().all(|v| v.is_finite()) {
+            let obj = qp.objective(&xp);
+            return (status, xp, obj, true);
+        }
+    }
+    let obj = qp.objective(&x_raw);
+    (status, x_raw, obj, false)
 }
 
 fn h_norm(qp: &DenseQp, d: &[f64]) -> f64 {
@@ -167,6 +201,7 @@ struct Coverage {
     small_alpha_active: Cell<usize>,
     envelope_active: Cell<usize>,
     infeasible: Cell<usize>,
+    polished: Cell<usize>,
 }
 
 fn bump(c: &Cell<usize>) {
@@ -255,30 +290,42 @@ fn check_step(
     }
 
     // Clarabel on the same QP: same optimum.
-    let (status, xc, obj_c) = clarabel_solve(qp);
+    let (status, xc, obj_c, polished) = clarabel_solve(qp);
+    if polished {
+        bump(&cov.polished);
+    }
     let obj = qp.objective(x);
     prop_assert!(
         matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved),
-        "clarabel status {status:?} on {qp:?} x {x:?} xc {xc:?} {:?}",
-        out.status
+        "clarabel status {status:?}"
     );
-    let diff: Vec<f64> = x.iter().zip(&xc).map(|(a, b)| a - b).collect();
     let xmax = x.iter().fold(1.0f64, |m, v| m.max(v.abs()));
-    // Agreement in the metric the problem defines (H-norm) and in the applied first increment.
+    let dist = x.iter().zip(&xc).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    let diff: Vec<f64> = x.iter().zip(&xc).map(|(a, b)| a - b).collect();
+    if polished {
+        prop_assert!(
+            dist <= 1e-6 * xmax,
+            "distance {dist} (x = {x:?}, clarabel {xc:?})"
+        );
+    } else {
+        // Unpolished interior point: agreement in the metric the problem defines.
+        prop_assert!(
+            h_norm(qp, &diff) <= 1e-6 * xmax.sqrt(),
+            "H-norm distance {} (x = {x:?}, clarabel {xc:?})",
+            h_norm(qp, &diff)
+        );
+    }
+    // Objective agreement relative to its terms (a gradient-sized floor for x pinned near 0).
+    let obj_scale: f64 = x
+        .iter()
+        .zip(&qp.g)
+        .map(|(a, b)| b.abs() * (1.0 + a.abs()))
+        .sum::<f64>();
     prop_assert!(
-        h_norm(qp, &diff) <= 1e-6 * xmax.sqrt(),
-        "H-norm distance {} (x = {x:?}, clarabel {xc:?}) obj {obj} {obj_c}",
-        h_norm(qp, &diff)
-    );
-    prop_assert!(
-        (x[0] - xc[0]).abs() <= 1e-6 * xmax,
-        "first increment {} vs {}",
-        x[0],
-        xc[0]
-    );
-    prop_assert!(
-        obj <= obj_c + 1e-9 * (1.0 + obj_c.abs()),
-        "objective {obj} vs clarabel {obj_c}"
+        (obj - obj_c).abs() <= 1e-9 * obj_scale || obj <= obj_c,
+        "objective {obj} vs clarabel {obj_c}, x {x:?} xc {xc:?} g {:?} status {:?} polished {polished}",
+        qp.g,
+        out.status
     );
     bump(&cov.qps);
     Ok(())
@@ -326,8 +373,9 @@ fn constrained_steps_satisfy_kkt_and_agree_with_clarabel() {
         .unwrap();
     let qps = cov.qps.get();
     eprintln!(
-        "QPs checked against clarabel: {qps}, with active constraints {}, of those alpha < 0.01: {}, \
-         envelope active {}, infeasible fallbacks {}",
+        "QPs checked against clarabel: {qps} (polished {}), with active constraints {}, of those \
+         alpha < 0.01: {}, envelope active {}, infeasible fallbacks {}",
+        cov.polished.get(),
         cov.with_active.get(),
         cov.small_alpha_active.get(),
         cov.envelope_active.get(),

@@ -49,7 +49,7 @@ fn depth_target(depth: f32) -> MavMessage {
 fn acks(rig: &mut Lockstep, cmd: MavCmd) -> Vec<MavResult> {
     rig.take_gcs_messages()
         .into_iter()
-        .filter_map(|(_, m)| match m {
+        .filter_map(|m| match m {
             MavMessage::COMMAND_ACK(a) if a.command == cmd => Some(a.result),
             _ => None,
         })

@@ -1,5 +1,7 @@
 //! Mission items, validation refusal codes, the two file formats and the shipped paper profiles.
 
+#![allow(deprecated)] // the legacy float MISSION_ITEM is part of the protocol
+
 use std::path::PathBuf;
 
 use depthpilot::mission::item::{cmd, frame, SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT};
@@ -346,7 +348,8 @@ fn reads_files_written_by_qgc_and_mavproxy() {
 
 #[test]
 fn file_errors_are_typed_one_line_messages() {
-    let cases: Vec<(&str, fn(&MissionFileError) -> bool)> = vec![
+    type Check = fn(&MissionFileError) -> bool;
+    let cases: Vec<(&str, Check)> = vec![
         ("hello", |e| matches!(e, MissionFileError::UnknownFormat)),
         ("{ not json", |e| matches!(e, MissionFileError::Json(_))),
         (r#"{"fileType": "Fence"}"#, |e| matches!(e, MissionFileError::Plan(_))),

@@ -5,12 +5,14 @@
 
 use depthpilot::mission::item::{frame, SPEED_TYPE_DESCENT};
 use depthpilot::mission::{
-    MissionEvent, MissionItem, MissionLimits, MissionService, Outgoing, Peer, Reply, TransferConfig,
+    MissionEvent, MissionItem, MissionLimits, MissionService, Outgoing, Peer, RawMissionItem,
+    Reply, TransferConfig,
 };
 use mavlink::dialects::ardupilotmega::{
     MavMessage, MavMissionResult as R, MavMissionType as T, MISSION_ACK_DATA,
     MISSION_CLEAR_ALL_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA, MISSION_REQUEST_DATA,
-    MISSION_REQUEST_INT_DATA, MISSION_REQUEST_LIST_DATA, MISSION_SET_CURRENT_DATA,
+    MISSION_REQUEST_INT_DATA, MISSION_REQUEST_LIST_DATA, MISSION_REQUEST_PARTIAL_LIST_DATA,
+    MISSION_SET_CURRENT_DATA, MISSION_WRITE_PARTIAL_LIST_DATA,
 };
 
 const QGC: Peer = (255, 190);
@@ -91,7 +93,7 @@ fn plan(depths: &[f64]) -> Vec<MissionItem> {
         current: true,
         ..MissionItem::home()
     }];
-    items.push(MissionItem::change_speed(1, SPEED_TYPE_DESCENT, 0.2));
+    items.push(MissionItem::change_speed(1, SPEED_TYPE_DESCENT, 0.25)); // f32-exact
     for (i, d) in depths.iter().enumerate() {
         items.push(MissionItem {
             param4: f64::NAN,
@@ -725,7 +727,7 @@ fn outgoing_messages_encode_and_decode_as_mavlink2() {
     let items = plan(&[1.0]);
     let mut r = s.handle(0.0, QGC, &count(3, T::MAV_MISSION_TYPE_MISSION));
     for it in &items {
-        sent.extend(r.out.drain(..));
+        sent.append(&mut r.out);
         r = s.handle(0.1, QGC, &item_msg(it));
     }
     sent.extend(r.out);
@@ -751,4 +753,73 @@ fn outgoing_messages_encode_and_decode_as_mavlink2() {
         let (_, back): (_, MavMessage) = reader.read_any_message().unwrap();
         assert_eq!(format!("{back:?}"), format!("{:?}", o.msg));
     }
+}
+
+/// rust-mavlink cannot parse an item whose command or frame its dialect does not know; the shell
+/// decodes the payload itself and the item still gets the specific refusal.
+#[test]
+fn items_the_dialect_cannot_parse_get_the_specific_refusal() {
+    use mavlink::{MavlinkVersion, MessageData};
+    for (offset, value, code) in [
+        (
+            30,
+            9999u16.to_le_bytes().to_vec(),
+            R::MAV_MISSION_UNSUPPORTED,
+        ),
+        (34, vec![77u8], R::MAV_MISSION_UNSUPPORTED_FRAME),
+    ] {
+        let mut s = service();
+        expect_ack(
+            &upload(&mut s, 0.0, QGC, &plan(&[1.0])),
+            QGC,
+            R::MAV_MISSION_ACCEPTED,
+        );
+        let before = s.mission().clone();
+        s.handle(1.0, QGC, &count(2, T::MAV_MISSION_TYPE_MISSION));
+        expect_request(&s.handle(1.1, QGC, &item_msg(&plan(&[])[0])), QGC, 1);
+        let d = MissionItem::waypoint(1, 1.0, 0.0).to_mavlink_int(US, T::MAV_MISSION_TYPE_MISSION);
+        let mut buf = [0u8; 64];
+        let n = d.ser(MavlinkVersion::V2, &mut buf);
+        buf[offset..offset + value.len()].copy_from_slice(&value);
+        assert!(MISSION_ITEM_INT_DATA::deser(MavlinkVersion::V2, &buf[..n]).is_err());
+        let raw = RawMissionItem::decode(&buf[..n]).unwrap();
+        assert_eq!((raw.target, raw.item.seq, raw.item.z), (US, 1, -1.0));
+        expect_ack(&s.handle_raw_item(1.2, QGC, &raw), QGC, code);
+        assert_eq!(s.mission(), &before);
+        assert!(!s.upload_in_progress());
+    }
+    assert!(
+        RawMissionItem::decode(&[0u8; 39]).is_none(),
+        "longer than the message"
+    );
+    let mut bad_type = [0u8; 38];
+    bad_type[37] = 9;
+    assert!(
+        RawMissionItem::decode(&bad_type).is_none(),
+        "unknown mission_type"
+    );
+    // A trimmed MAVLink 2 payload is zero-padded.
+    assert_eq!(RawMissionItem::decode(&[0u8; 4]).unwrap().item.command, 0);
+}
+
+#[test]
+fn partial_lists_are_answered_unsupported() {
+    let mut s = service();
+    let write = MavMessage::MISSION_WRITE_PARTIAL_LIST(MISSION_WRITE_PARTIAL_LIST_DATA {
+        start_index: 1,
+        end_index: 2,
+        target_system: 1,
+        target_component: 1,
+        mission_type: T::MAV_MISSION_TYPE_MISSION,
+    });
+    expect_ack(&s.handle(0.0, QGC, &write), QGC, R::MAV_MISSION_UNSUPPORTED);
+    let read = MavMessage::MISSION_REQUEST_PARTIAL_LIST(MISSION_REQUEST_PARTIAL_LIST_DATA {
+        start_index: 0,
+        end_index: 1,
+        target_system: 1,
+        target_component: 1,
+        mission_type: T::MAV_MISSION_TYPE_MISSION,
+    });
+    expect_ack(&s.handle(0.0, QGC, &read), QGC, R::MAV_MISSION_UNSUPPORTED);
+    assert_eq!(s.change_count(), 0);
 }

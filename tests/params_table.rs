@@ -19,7 +19,7 @@ fn contract_names_exist_with_their_defaults() {
         ("MPC_E1", f64::from(0.05f32)),
         ("MPC_E2", 0.5),
         ("REF_LOOKAHEAD_N", 0.0),
-        ("REF_PREVIEW", 0.0),
+        ("REF_PREVIEW", 1.0),
         ("REF_VSPEED", 0.0),
         ("MDL_MZ", f64::from(135.0727f32)),
         ("MDL_F", f64::from(214.9528f32)),
@@ -163,9 +163,10 @@ fn cross_parameter_rules_are_enforced() {
 fn snapshot_is_typed_and_generations_count_changes() {
     let mut s = ParamStore::new();
     let p = s.snapshot();
+    assert_eq!(p, params::Params::default());
     assert_eq!(p.mpc_p, 80usize);
     assert!(p.mpc_alpha_scheduled);
-    assert_eq!(p.est_mode, params::EstimatorKind::Differencing);
+    assert_eq!(p.est_mode, params::EstimatorKind::Kalman);
     assert_eq!(p.sysid_mygcs, 255u8);
 
     let (g_mpc, g_fs, rb) = (
@@ -267,6 +268,13 @@ fn regenerate_readme_param_table() {
 }
 
 proptest! {
+    // Fixed seed: the same cases every run.
+    #![proptest_config(ProptestConfig {
+        cases: 512,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed_0004),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    })]
     /// Any value for any parameter: either stored in range (and in wire precision), or refused
     /// with the store unchanged.
     #[test]

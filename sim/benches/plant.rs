@@ -50,9 +50,65 @@ fn main() {
     c.final_summary();
 }
 
+/// The whole Simulator the way the daemon drives it in lockstep: armed, MANUAL_CONTROL at 10 Hz,
+/// GLOBAL_POSITION_INT at 50 Hz, advanced in 5 ms steps, output drained (and decoded by
+/// nobody) every step.
 mod full {
-    /// Placeholder until the Simulator exists.
+    use std::hint::black_box;
+    use std::time::Instant;
+
+    use depthpilot_sim::link::FrameEncoder;
+    use depthpilot_sim::{SimConfig, Simulator};
+    use mavlink::dialects::ardupilotmega::{self as apm, MavMessage};
+
+    const STEP_S: f64 = 0.005;
+
+    fn command(command: apm::MavCmd, param1: f32, param2: f32) -> MavMessage {
+        MavMessage::COMMAND_LONG(apm::COMMAND_LONG_DATA {
+            target_system: 1,
+            target_component: 1,
+            command,
+            param1,
+            param2,
+            ..Default::default()
+        })
+    }
+
     pub fn run(sim_seconds: f64) -> f64 {
-        super::plant_run(sim_seconds)
+        let mut gcs = FrameEncoder::new(255, 190);
+        let mut setup = Vec::new();
+        gcs.encode(
+            &command(apm::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 33.0, 20_000.0),
+            &mut setup,
+        );
+        gcs.encode(
+            &command(apm::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0),
+            &mut setup,
+        );
+        let mut stick = Vec::new();
+        gcs.encode(
+            &MavMessage::MANUAL_CONTROL(apm::MANUAL_CONTROL_DATA {
+                target: 1,
+                z: 400,
+                ..Default::default()
+            }),
+            &mut stick,
+        );
+        let mut sim = Simulator::new(SimConfig::new(1));
+        let mut out = Vec::with_capacity(4096);
+        let steps = (sim_seconds / STEP_S).round() as u64;
+        let start = Instant::now();
+        sim.receive_bytes(&setup);
+        for i in 0..steps {
+            if i % 20 == 0 {
+                sim.receive_bytes(&stick);
+            }
+            sim.advance(STEP_S);
+            out.clear();
+            sim.drain_output_into(&mut out);
+            black_box(&out);
+        }
+        black_box(sim.truth());
+        sim_seconds / start.elapsed().as_secs_f64()
     }
 }

@@ -4,14 +4,18 @@
 //! ArduSub setup for this vehicle (defaults in the parameter table):
 //!
 //! - `SIM_AH_POS_P = 1.0 1/s`: ArduSub's `PSC_POSZ_P` default; a 1 m error asks for 1 m/s, which
-//!   the speed limit (`PILOT_SPEED_UP/DN`, 50 cm/s) and the thrusters (~0.18 m/s) cap, so big steps
-//!   are flown at full thrust and the last ~0.2 m are an exponential approach with tau ~1 s.
-//! - `SIM_AH_VEL_P = 3.0 s/m`: 3 x 40 N = 120 N per m/s of velocity error, which moves the velocity
-//!   pole from f/m_z = 1.6 to (215 + 120)/135 = 2.5 rad/s, comfortably faster than the depth loop
-//!   and slow enough for the 0.2 s thruster lag and the 0.1 s sensor delay.
-//! - `SIM_AH_VEL_I = 1.5 1/m`, limit 0.5: removes the trim (2 N buoyancy + 0.06 deadband need an
-//!   output of about 0.11) within a few seconds; integration stops while the output saturates
-//!   (anti-windup).
+//!   the speed limit (`PILOT_SPEED_UP/DN`, 50 cm/s) and the thrusters cap, so big steps are flown
+//!   near full thrust and the last decimetres are an exponential approach with tau ~1 s.
+//! - `SIM_AH_VEL_P = 5.0 s/m`: with `SIM_THR_MAX = 80 N` that is 400 N per m/s of velocity error,
+//!   which moves the velocity pole from f/m_z = 1.6 to (215 + 400)/135 = 4.6 rad/s, faster than the
+//!   depth loop and still below the 0.2 s thruster lag (5 rad/s) and the 0.1 s sensor delay.
+//! - `SIM_AH_VEL_I = 2.0 1/m`, limit 0.5: removes the trim (2 N buoyancy plus the 0.06 deadband)
+//!   within a few seconds; integration stops while the output saturates (anti-windup).
+//!
+//! Measured on the default plant (seed 19, noise and disturbance on): a 1 m step from 2 m to 3 m
+//! overshoots 3.4 cm and stays within 5 cm after 4.0 s. Like ArduSub, ALT_HOLD drives the motors
+//! directly, so it has the full `SIM_THR_MAX` while MANUAL has `JS_GAIN` of it. The controller
+//! holds the EKF depth (the GLOBAL_POSITION_INT source, `SIM_OFS_GPI` from the truth).
 //!
 //! Pilot input in ALT_HOLD is a climb-rate request, as on ArduSub: the stick's PWM offset
 //! `0.8 * JS_GAIN * (z - 500)` us inside `THR_DZ` holds depth; beyond it the rate rises linearly

@@ -253,7 +253,9 @@ enum Transport {
 /// Peer loss is not an error: a `tcpin` link accepts the next client, a `tcpout` link reconnects
 /// with backoff, a `udpin` link answers whoever sent last. Such changes are queued as
 /// [`LinkEvent`]s, read them with [`ByteLink::take_events`]. Bytes sent while no peer is there
-/// are dropped (and counted).
+/// are dropped (and counted). Accepting and reconnecting happen inside `recv`, so keep a `recv`
+/// pending (a `select!` loop with a send/tick branch). UDP has no liveness: judge a UDP peer by
+/// its heartbeats.
 pub struct ByteLink {
     address: LinkAddress,
     transport: Transport,
@@ -675,6 +677,8 @@ pub struct FrameParser {
     stats: ParserStats,
 }
 
+// Transient (moved once, never stored), so the large variant is not boxed.
+#[allow(clippy::large_enum_variant)]
 enum Candidate {
     /// Need more bytes.
     Incomplete,
@@ -682,8 +686,41 @@ enum Candidate {
     Reject,
     /// A whole, decodable frame of this many bytes.
     Accept(Frame, usize),
-    /// A CRC-valid frame of this many bytes that does not decode: drop it whole.
-    Undecodable(usize),
+    /// A CRC-valid frame of this many bytes that does not decode.
+    Undecodable(RawFrame, usize),
+}
+
+/// What the parser yields: a decoded frame, or a CRC-valid frame the dialect cannot decode.
+// Moved once per frame; boxing would allocate for every message.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, PartialEq)]
+pub enum Parsed {
+    Frame(Frame),
+    Undecodable(RawFrame),
+}
+
+/// A frame with a valid CRC whose payload does not decode, typically a COMMAND_LONG/INT whose
+/// command id is not in the dialect's enum. Kept so it can still be answered (UNSUPPORTED).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RawFrame {
+    pub header: MavHeader,
+    pub version: MavlinkVersion,
+    pub message_id: u32,
+    /// The payload as on the wire (MAVLink 2 trailing zeros may be truncated).
+    pub payload: Vec<u8>,
+}
+
+impl RawFrame {
+    /// `(command, target_system, target_component)` of a COMMAND_LONG (76) or COMMAND_INT (75).
+    pub fn command(&self) -> Option<(u16, u8, u8)> {
+        if self.message_id != 75 && self.message_id != 76 {
+            return None;
+        }
+        // Both messages carry command (u16) at byte 28 and the targets at 30 and 31; MAVLink 2
+        // drops trailing zero bytes, so read past the end as zero.
+        let at = |i: usize| self.payload.get(i).copied().unwrap_or(0);
+        Some((u16::from_le_bytes([at(28), at(29)]), at(30), at(31)))
+    }
 }
 
 impl FrameParser {
@@ -717,8 +754,19 @@ impl FrameParser {
         self.start = 0;
     }
 
-    /// The next complete frame, or `None` until more bytes are pushed.
+    /// The next complete frame, or `None` until more bytes are pushed. CRC-valid frames that
+    /// do not decode are skipped (counted in `decode_errors`); see [`FrameParser::next_parsed`].
     pub fn next_frame(&mut self) -> Option<Frame> {
+        loop {
+            match self.next_parsed()? {
+                Parsed::Frame(frame) => return Some(frame),
+                Parsed::Undecodable(_) => {}
+            }
+        }
+    }
+
+    /// The next complete frame, decoded or not, or `None` until more bytes are pushed.
+    pub fn next_parsed(&mut self) -> Option<Parsed> {
         loop {
             let data = &self.buf[self.start..];
             let Some(stx) = data
@@ -738,14 +786,15 @@ impl FrameParser {
                     self.stats.skipped_bytes += 1;
                     self.start += 1;
                 }
-                Candidate::Undecodable(n) => {
+                Candidate::Undecodable(raw, n) => {
                     self.stats.decode_errors += 1;
                     self.start += n;
+                    return Some(Parsed::Undecodable(raw));
                 }
                 Candidate::Accept(frame, n) => {
                     self.stats.frames += 1;
                     self.start += n;
-                    return Some(frame);
+                    return Some(Parsed::Frame(frame));
                 }
             }
         }
@@ -791,31 +840,38 @@ impl FrameParser {
             stats.crc_errors += 1;
             return Candidate::Reject;
         }
-        match MavMessage::parse(version, msgid, &data[header_len..crc_at]) {
-            Ok(message) => {
-                let header = match version {
-                    MavlinkVersion::V2 => MavHeader {
-                        sequence: data[4],
-                        system_id: u32::from(data[5]),
-                        component_id: data[6],
-                    },
-                    MavlinkVersion::V1 => MavHeader {
-                        sequence: data[2],
-                        system_id: u32::from(data[3]),
-                        component_id: data[4],
-                    },
-                };
-                Candidate::Accept(
-                    Frame {
-                        header,
-                        message,
-                        version,
-                        signed,
-                    },
-                    total,
-                )
-            }
-            Err(_) => Candidate::Undecodable(total),
+        let header = match version {
+            MavlinkVersion::V2 => MavHeader {
+                sequence: data[4],
+                system_id: u32::from(data[5]),
+                component_id: data[6],
+            },
+            MavlinkVersion::V1 => MavHeader {
+                sequence: data[2],
+                system_id: u32::from(data[3]),
+                component_id: data[4],
+            },
+        };
+        let payload = &data[header_len..crc_at];
+        match MavMessage::parse(version, msgid, payload) {
+            Ok(message) => Candidate::Accept(
+                Frame {
+                    header,
+                    message,
+                    version,
+                    signed,
+                },
+                total,
+            ),
+            Err(_) => Candidate::Undecodable(
+                RawFrame {
+                    header,
+                    version,
+                    message_id: msgid,
+                    payload: payload.to_vec(),
+                },
+                total,
+            ),
         }
     }
 }
@@ -920,11 +976,23 @@ impl FramedLink {
         ))
     }
 
-    /// The next decoded frame. Cancel-safe: bytes read are kept in the parser.
+    /// The next decoded frame (undecodable ones skipped). Cancel-safe: bytes read are kept in
+    /// the parser.
     pub async fn recv(&mut self) -> io::Result<Frame> {
         loop {
             if let Some(frame) = self.parser.next_frame() {
                 return Ok(frame);
+            }
+            let n = self.link.recv(&mut self.rx).await?;
+            self.parser.push(&self.rx[..n]);
+        }
+    }
+
+    /// The next frame, decoded or not (to answer unknown commands). Cancel-safe.
+    pub async fn recv_parsed(&mut self) -> io::Result<Parsed> {
+        loop {
+            if let Some(parsed) = self.parser.next_parsed() {
+                return Ok(parsed);
             }
             let n = self.link.recv(&mut self.rx).await?;
             self.parser.push(&self.rx[..n]);
@@ -1113,6 +1181,36 @@ mod tests {
     }
 
     #[test]
+    fn unknown_command_ids_surface_as_raw_frames() {
+        let mut msg = apm::COMMAND_LONG_DATA {
+            target_system: 1,
+            target_component: 1,
+            command: apm::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            ..Default::default()
+        };
+        msg.param1 = 1.0;
+        let mut bytes = encode_all(&[MavMessage::COMMAND_LONG(msg)]);
+        // Rewrite the command id to 65000 (not in the dialect) and fix the CRC.
+        let len = bytes[1] as usize;
+        bytes[V2_HEADER + 28..V2_HEADER + 30].copy_from_slice(&65000u16.to_le_bytes());
+        let crc = mavlink::calculate_crc(&bytes[1..V2_HEADER + len], MavMessage::extra_crc(76));
+        bytes[V2_HEADER + len..V2_HEADER + len + 2].copy_from_slice(&crc.to_le_bytes());
+        let mut parser = FrameParser::new();
+        parser.push(&bytes);
+        parser.push(&bytes);
+        match parser.next_parsed() {
+            Some(Parsed::Undecodable(raw)) => {
+                assert_eq!(raw.message_id, 76);
+                assert_eq!(raw.command(), Some((65000, 1, 1)));
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(parser.next_frame(), None);
+        assert_eq!(parser.stats().decode_errors, 2);
+        assert_eq!(parser.stats().crc_errors, 0);
+    }
+
+    #[test]
     fn garbage_between_frames_is_skipped() {
         let one = encode_all(&[heartbeat()]);
         let mut bytes = vec![0x00, 0x13, 0xFD, 0x02];
@@ -1130,12 +1228,19 @@ mod tests {
         let bytes = encode_all(&vec![heartbeat(); 200]);
         let frame = frame_len_at(&bytes).unwrap();
         let first = datagram_len(&bytes);
-        assert!(first <= MAX_DATAGRAM && first % frame == 0 && first > 0);
+        assert!(first > 0 && first <= MAX_DATAGRAM);
+        assert_eq!(first / frame * frame, first, "cut inside a frame");
         assert_eq!(datagram_len(&[1, 2, 3]), 3);
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+        // Seeded, no persistence files: the same cases on every run.
+        #![proptest_config(ProptestConfig {
+            cases: 256,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x114b_2018),
+            failure_persistence: None,
+            ..ProptestConfig::default()
+        })]
 
         #[test]
         fn random_bytes_never_panic(chunks in proptest::collection::vec(

@@ -29,12 +29,14 @@ pub struct SensorParams {
 }
 
 /// What the fault schedule asks of this sample.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SampleFaults {
     /// Repeat the previous reading.
     pub frozen: bool,
     /// Report NaN.
     pub nan: bool,
+    /// Forced spike added to this sample [m] (0 = none).
+    pub offset: f64,
 }
 
 /// One reading of the depth sensor.
@@ -100,6 +102,7 @@ impl DepthSensor {
         if u < p.spike_prob {
             depth += if sign_draw { p.spike_m } else { -p.spike_m };
         }
+        depth += faults.offset;
         if p.quant > 0.0 {
             depth = (depth / p.quant).round() * p.quant;
         }

@@ -129,23 +129,8 @@ pub async fn serve<S: Lockstep>(
         tokio::select! {
             biased;
             () = &mut shutdown => return Ok(()),
-            received = recv_if_open(&mut link, &mut buf) => match received {
-                Ok(n) => {
-                    consecutive_errors = 0;
-                    if let Some(open) = link.as_mut() {
-                        handle_events(open, sim);
-                    }
-                    sim.receive_bytes(&buf[..n]);
-                }
-                Err(e) => {
-                    consecutive_errors += 1;
-                    tracing::warn!("receive on {reopen_at}: {e}");
-                    if consecutive_errors >= 50 {
-                        return Err(e);
-                    }
-                    tokio::time::sleep(Duration::from_millis(20)).await;
-                }
-            },
+            // The tick before input: a flood of bytes cannot starve the simulation, and the
+            // ticker's Delay behaviour leaves room for input between ticks.
             _ = ticker.tick() => {
                 for _ in 0..clock.steps_due(Instant::now()) {
                     sim.advance(config.max_step_s);
@@ -172,6 +157,23 @@ pub async fn serve<S: Lockstep>(
                     (None, false) => {}
                 }
             }
+            received = recv_if_open(&mut link, &mut buf) => match received {
+                Ok(n) => {
+                    consecutive_errors = 0;
+                    if let Some(open) = link.as_mut() {
+                        handle_events(open, sim);
+                    }
+                    sim.receive_bytes(&buf[..n]);
+                }
+                Err(e) => {
+                    consecutive_errors += 1;
+                    tracing::warn!("receive on {reopen_at}: {e}");
+                    if consecutive_errors >= 50 {
+                        return Err(e);
+                    }
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                }
+            },
         }
     }
 }

@@ -4,11 +4,12 @@
 //!
 //! The paper's UVIC-I tops out at about 0.15 m/s in heave. With its identified damping the steady
 //! speed `v` under a net force `u` obeys `f v - f_q v^2 = u`, so 0.15 m/s needs
-//! `214.95 * 0.15 - 41.90 * 0.0225 = 31.3 N` of net force. We give the four vertical thrusters
-//! `SIM_THR_MAX = 40 N` together (10 N each) at full output: enough for the paper's 31 N plus the
-//! 2 N trim (`SIM_BUOY`) and the random disturbance, so a saturated vehicle still reaches
-//! 0.18 m/s down and 0.20 m/s up (full stick at `JS_GAIN = 1`), close to the paper's envelope.
-//! At the ArduSub default `JS_GAIN = 0.5` a full stick gives half of the output, about 18 N net.
+//! `214.95 * 0.15 - 41.90 * 0.0225 = 31.3 N` of net force. ArduSub's default pilot gain
+//! (`JS_GAIN = 0.5`) halves the stick, so we give the four vertical thrusters `SIM_THR_MAX = 80 N`
+//! together (20 N each) at full output: at gain 0.5 a full stick then gives
+//! `80 * (0.5 - 0.06) / 0.94 = 37 N` net, enough for the paper's 31 N plus the 2 N trim
+//! (`SIM_BUOY`) and the random disturbance, so a saturated vehicle reaches about 0.16 m/s down and
+//! 0.19 m/s up, the paper's envelope. At `JS_GAIN = 1` the vehicle has twice that authority.
 //!
 //! The command is ArduSub's normalised vertical output `c` in [-1, 1], positive = UP. In MANUAL
 //! and STABILIZE, `c = JS_GAIN * (z - 500) / 500` for MANUAL_CONTROL `z` in 0..1000 (ArduSub sends
@@ -38,7 +39,7 @@ pub struct ThrusterParams {
 impl Default for ThrusterParams {
     fn default() -> Self {
         Self {
-            max_force: 40.0,
+            max_force: 80.0,
             tau: 0.2,
             deadband: 0.06,
         }

@@ -273,6 +273,8 @@ impl Simulator {
     /// param values) are queued for [`Simulator::drain_output`]. Ignored while the link is closed.
     pub fn receive_bytes(&mut self, bytes: &[u8]) {
         if !self.link_up() {
+            // Closed: whatever was half-received is gone too.
+            self.parser.clear();
             return;
         }
         self.parser.push(bytes);
@@ -384,6 +386,12 @@ impl Simulator {
     /// failsafes cleared, sequence numbers from 0; parameters are kept (they live in EEPROM) and
     /// the water keeps moving the vehicle (plant, thrusters spin down). Link buffers are cleared.
     pub fn reboot(&mut self) {
+        self.reboot_keeping_output();
+        self.out.clear();
+    }
+
+    /// Reboot that keeps already queued output (the COMMAND_ACK of a reboot command goes out).
+    fn reboot_keeping_output(&mut self) {
         self.boot_us = self.t_us;
         self.armed = false;
         self.mode = modes::MANUAL;
@@ -395,7 +403,7 @@ impl Simulator {
         self.last_gcs_warn_us = None;
         self.streams = default_streams(self.t_us);
         self.writer = FrameWriter::new();
-        self.restart();
+        self.parser.clear();
         self.update_output();
     }
 
@@ -517,7 +525,7 @@ impl Simulator {
         self.state = s;
         self.thrusters.step(self.output, &self.thr_params, self.lag);
         self.t_us += TICK_US;
-        if self.t_us % SENSOR_US == 0 {
+        if self.t_us.is_multiple_of(SENSOR_US) {
             self.sensor_tick();
         }
         self.emit_due_streams();
@@ -543,34 +551,15 @@ impl Simulator {
                 self.params.get(ParamId::SIM_FRZ_LEN),
             ),
             nan: self.nan_next || nan_from_param,
+            offset: self.spike_next.take().unwrap_or(0.0),
         };
         self.nan_next = false;
-        let mut sp = self.sensor_params;
-        if let Some(m) = self.spike_next.take() {
-            // A forced spike: certain, with the sign given.
-            sp.spike_prob = 1.0;
-            sp.spike_m = m.abs();
-            let r = self.sensor.sample(self.state.z, self.state.v, &sp, faults);
-            // The sensor picks the sign at random; fix it to the requested one.
-            self.reading = if r.depth.is_finite() {
-                let base = if (r.depth - self.state.z).signum() == m.signum() {
-                    r.depth
-                } else {
-                    r.depth + 2.0 * m
-                };
-                DepthReading {
-                    depth: base,
-                    speed: r.speed,
-                }
-            } else {
-                r
-            };
-        } else {
-            self.reading = self.sensor.sample(self.state.z, self.state.v, &sp, faults);
-        }
+        self.reading = self
+            .sensor
+            .sample(self.state.z, self.state.v, &self.sensor_params, faults);
         self.update_thruster_failure();
         self.failsafe_checks();
-        self.update_output();
+        self.compute_output(true);
     }
 
     fn update_thruster_failure(&mut self) {
@@ -582,10 +571,19 @@ impl Simulator {
         }
     }
 
-    /// Recomputes the thruster command from mode, arming and pilot input.
+    /// Recomputes the thruster command from mode, arming and pilot input. The depth controllers
+    /// (ALT_HOLD, SURFACE) only step on the 100 Hz control tick (`control_tick`); between ticks
+    /// they keep their last output.
     fn update_output(&mut self) {
+        self.compute_output(false);
+    }
+
+    fn compute_output(&mut self, control_tick: bool) {
         if !self.armed {
             self.output = 0.0;
+            return;
+        }
+        if !control_tick && matches!(self.mode, modes::ALT_HOLD | modes::SURFACE) {
             return;
         }
         let gain = self.params.get(ParamId::JS_GAIN);
@@ -620,14 +618,16 @@ impl Simulator {
         // Pilot input (ArduSub failsafe_pilot_input_check), while armed.
         let action = self.params.get(ParamId::FS_PILOT_INPUT) as u8;
         let timeout_us = (self.params.get(ParamId::FS_PILOT_TIMEOUT) * 1e6) as u64;
-        if self.armed && action != 0 && now.saturating_sub(self.last_pilot_us) >= timeout_us {
-            if !self.pilot_failsafe {
-                self.pilot_failsafe = true;
-                self.pilot_z = 500;
-                self.status_text(MavSeverity::MAV_SEVERITY_CRITICAL, "Lost manual control");
-                if action == 2 {
-                    self.set_armed(false);
-                }
+        if self.armed
+            && action != 0
+            && now.saturating_sub(self.last_pilot_us) >= timeout_us
+            && !self.pilot_failsafe
+        {
+            self.pilot_failsafe = true;
+            self.pilot_z = 500;
+            self.status_text(MavSeverity::MAV_SEVERITY_CRITICAL, "Lost manual control");
+            if action == 2 {
+                self.set_armed(false);
             }
         }
         // GCS heartbeat (ArduSub failsafe_gcs_check): only after a GCS has been seen.
@@ -772,6 +772,7 @@ impl Simulator {
                 if self.addressed(target_system, target_component) {
                     let (sys, comp) = (self.sysid(), COMPID);
                     if self.outgoing_blocked() {
+                        self.writer.skip();
                         return;
                     }
                     self.writer.write_raw_command_ack(
@@ -796,10 +797,8 @@ impl Simulator {
     fn handle_message(&mut self, header: MavHeader, msg: MavMessage) {
         let gcs = self.params.get(ParamId::MAV_GCS_SYSID) as u32;
         match msg {
-            MavMessage::HEARTBEAT(_) => {
-                if header.system_id == gcs {
-                    self.last_gcs_us = Some(self.t_us);
-                }
+            MavMessage::HEARTBEAT(_) if header.system_id == gcs => {
+                self.last_gcs_us = Some(self.t_us);
             }
             MavMessage::MANUAL_CONTROL(m) => {
                 if header.system_id != gcs || m.target != self.sysid() {
@@ -1021,7 +1020,7 @@ impl Simulator {
         match after {
             Some(StreamOrVersion::Stream(i)) => self.emit_stream(i),
             Some(StreamOrVersion::Version) => self.send_autopilot_version(),
-            Some(StreamOrVersion::Reboot) => self.reboot(),
+            Some(StreamOrVersion::Reboot) => self.reboot_keeping_output(),
             None => {}
         }
     }
@@ -1058,9 +1057,7 @@ impl Simulator {
 
     fn send(&mut self, msg: &MavMessage) {
         if self.outgoing_blocked() {
-            // Lost on the way: the sequence number still advances, as on a real link.
-            let mut sink = Vec::new();
-            self.writer.write(&mut sink, self.sysid(), COMPID, msg);
+            self.writer.skip();
             return;
         }
         let sysid = self.sysid();

@@ -11,8 +11,10 @@ const STX_V1: u8 = 0xFE;
 const STX_V2: u8 = 0xFD;
 const IFLAG_SIGNED: u8 = 0x01;
 
-/// A frame taken off the wire.
+/// A frame taken off the wire. (Short-lived and moved once, so the size difference between the
+/// variants is not worth a heap allocation per frame.)
 #[derive(Debug, Clone)]
+#[allow(clippy::large_enum_variant)]
 pub enum Incoming {
     /// A frame of a known message with a valid checksum.
     Message(MavHeader, MavMessage, MavlinkVersion),
@@ -152,6 +154,7 @@ impl FrameParser {
     }
 }
 
+#[allow(clippy::large_enum_variant)]
 enum Step {
     NeedMore,
     Skip,
@@ -196,6 +199,12 @@ impl FrameWriter {
         out.extend_from_slice(raw.raw_bytes());
     }
 
+    /// Counts a frame lost on the way (telemetry dropout): the sequence number still advances,
+    /// as on a real link, so the receiver can see the loss.
+    pub fn skip(&mut self) {
+        self.seq = self.seq.wrapping_add(1);
+    }
+
     /// Appends a COMMAND_ACK for a command id the dialect does not know (hand-encoded, since the
     /// typed COMMAND_ACK cannot carry an unknown MAV_CMD).
     #[allow(clippy::too_many_arguments)]
@@ -235,5 +244,36 @@ impl FrameWriter {
         frame.extend_from_slice(&crc.to_le_bytes());
         self.seq = self.seq.wrapping_add(1);
         out.extend_from_slice(&frame);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::ardupilotmega::HEARTBEAT_DATA;
+
+    #[test]
+    fn signed_frames_are_accepted_and_unknown_flags_skipped() {
+        let mut out = Vec::new();
+        FrameWriter::new().write(
+            &mut out,
+            255,
+            190,
+            &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+        );
+        let mut signed = out.clone();
+        signed[2] = IFLAG_SIGNED;
+        let n = signed.len();
+        let crc = mavlink::calculate_crc(&signed[1..n - 2], MavMessage::extra_crc(0));
+        signed[n - 2..].copy_from_slice(&crc.to_le_bytes());
+        signed.extend_from_slice(&[0u8; 13]);
+        let mut p = FrameParser::new();
+        p.push(&signed);
+        assert!(matches!(p.next_frame(), Some(Incoming::Message(..))));
+        let mut odd = out.clone();
+        odd[2] = 0x80;
+        p.push(&odd);
+        assert!(p.next_frame().is_none());
+        assert!(p.errors > 0);
     }
 }

@@ -36,11 +36,12 @@ fn vehicle_steady_descent_matches_analytic_with_thrusters_and_trim() {
     let mut sim = Simulator::new(cfg);
     arm(&mut sim);
     fly(&mut sim, 0, 255, 40.0);
-    // Full down stick at gain 1: 40 N down, minus 2 N of buoyancy.
-    let expected = analytic_speed(&HeaveParams::default(), 40.0 - 2.0);
+    // Full down stick at gain 1: all of SIM_THR_MAX down, minus the buoyancy.
+    let max = sim.param("SIM_THR_MAX").unwrap();
+    let expected = analytic_speed(&HeaveParams::default(), max + sim.buoyancy_force());
     let v = sim.truth().v;
     assert!((v - expected).abs() / expected < 0.01, "{v} vs {expected}");
-    assert!((sim.thrust_force() - 40.0).abs() < 1e-6);
+    assert!((sim.thrust_force() - max).abs() < 1e-6);
 }
 
 #[test]
@@ -171,3 +172,44 @@ fn depth_noise_has_the_configured_sigma() {
 }
 
 use depthpilot_sim::SimConfig;
+
+/// Paper eq. 4: ZOH discretisation of m_z z'' + f z' = u at period `tc`.
+fn zoh(p: &HeaveParams, tc: f64) -> ([[f64; 2]; 2], [f64; 2]) {
+    let a = p.f / p.m_z;
+    let e = (-a * tc).exp();
+    (
+        [[1.0, (1.0 - e) / a], [0.0, e]],
+        [(e + a * tc - 1.0) / (a * a * p.m_z), (1.0 - e) / p.f],
+    )
+}
+
+#[test]
+fn plant_sampled_at_tc_matches_the_zoh_model_at_small_speeds() {
+    let p = HeaveParams::default();
+    let tc = 1.0 / 6.0;
+    let (a, b) = zoh(&p, tc);
+    // The paper's numbers.
+    assert!((a[0][1] - 0.1464).abs() < 1e-4 && (a[1][1] - 0.7670).abs() < 1e-4);
+    assert!((b[0] - 9.4307e-5).abs() < 1e-8 && (b[1] - 1.0838e-3).abs() < 1e-7);
+    // A small-force input sequence keeps |v| < 0.02 m/s, where f_q |v| is < 0.4 % of f.
+    let mut s = HeaveState::default();
+    let (mut z, mut v) = (0.0, 0.0);
+    let mut max_v: f64 = 0.0;
+    let mut max_z: f64 = 0.0;
+    let mut max_err: f64 = 0.0;
+    for k in 0..120 {
+        let u = 3.0 * ((k as f64) * 0.3).sin();
+        s = p.advance(s, u, tc, 1.0 / 400.0);
+        let (z1, v1) = (z + a[0][1] * v + b[0] * u, a[1][1] * v + b[1] * u);
+        z = z1;
+        v = v1;
+        max_v = max_v.max(s.v.abs());
+        max_z = max_z.max(s.z.abs());
+        max_err = max_err.max((s.z - z).abs());
+    }
+    assert!(max_v < 0.02, "speeds stay small: {max_v}");
+    assert!(
+        max_err < 0.01 * max_z,
+        "ZOH error {max_err} vs range {max_z}"
+    );
+}

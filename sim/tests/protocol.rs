@@ -203,7 +203,7 @@ async fn udpin_answers_the_client_that_speaks() {
 #[tokio::test]
 async fn udpout_and_tcpout_reach_a_waiting_ground_station() {
     // udpout: the simulator sends to us unasked.
-    let mut gcs = ByteLink::open(&"udpin:127.0.0.1:0".parse().unwrap())
+    let gcs = ByteLink::open(&"udpin:127.0.0.1:0".parse().unwrap())
         .await
         .unwrap();
     let port = gcs.local_addr().unwrap().port();

@@ -70,6 +70,11 @@ use nalgebra::{DMatrix, DVector};
 use super::model::DiscreteModel;
 use super::qp::{DenseQp, QpError, QpSolver, QpStatus};
 
+/// Eigenvalues of the Hessian below this fraction of the largest eigenvalue of `Su'Su` are raised to
+/// it (bounds the condition number by 1e13; inactive for the paper's sizes, whose smallest
+/// eigenvalue is 8e-11 of the largest).
+pub const EIG_FLOOR_REL: f64 = 1e-13;
+
 /// Horizons and limits of the controller.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MpcConfig {
@@ -158,8 +163,6 @@ pub struct Mpc {
     model: DiscreteModel,
     /// Su, p x m row-major.
     su: Vec<f64>,
-    /// Su', m x p row-major (for g = -Su' R).
-    sut: Vec<f64>,
     /// Sx, p x 2 row-major.
     sx: Vec<f64>,
     /// Su'Su, m x m.
@@ -172,6 +175,13 @@ pub struct Mpc {
     env_scale: Vec<f64>,
     qp: DenseQp,
     solver: QpSolver,
+    /// Right singular vectors of Su (column-major, column i at i*m..).
+    v: Vec<f64>,
+    /// Eigenvalues of Su'Su (squared singular values of Su).
+    lambda: Vec<f64>,
+    lambda_max: f64,
+    /// Inverse factor for the current alpha (column-major).
+    j0: Vec<f64>,
     factored_alpha: Option<f64>,
     regularisation: f64,
     x_prev: Option<[f64; 2]>,
@@ -254,12 +264,6 @@ impl Mpc {
             sx[2 * i] = s0;
             sx[2 * i + 1] = s1;
         }
-        let mut sut = vec![0.0; m * p];
-        for i in 0..p {
-            for j in 0..m {
-                sut[j * p + i] = su[i * m + j];
-            }
-        }
         let mut sutsu = vec![0.0; m * m];
         let mut sut_sx = vec![0.0; m * 2];
         let mut sut_ic = vec![0.0; m];
@@ -309,12 +313,31 @@ impl Mpc {
                 qp.row_mut(2 * m + i)[j] = su[i * m + j] * s;
             }
         }
+        qp.set_rows(max_rows);
+        if !qp.rows_finite() {
+            return Err(MpcError::NonFinite("model"));
+        }
         let solver = QpSolver::new(m, max_rows);
+        // Spectrum of Su'Su from the SVD of Su: singular values are accurate to eps * sigma_max, so
+        // the small eigenvalues come out far more accurately than from an eigensolve of Su'Su.
+        let svd = DMatrix::from_row_slice(p, m, &su).svd(false, true);
+        let v_t = svd.v_t.ok_or(MpcError::InvalidConfig("SVD of Su failed"))?;
+        let mut v = vec![0.0; m * m];
+        let mut lambda = vec![0.0; m];
+        for i in 0..m {
+            lambda[i] = svd.singular_values[i] * svd.singular_values[i];
+            for k in 0..m {
+                v[i * m + k] = v_t[(i, k)];
+            }
+        }
+        let lambda_max = lambda.iter().fold(0.0, |a: f64, b| a.max(*b));
+        if !(lambda_max > 0.0 && lambda_max.is_finite()) {
+            return Err(MpcError::InvalidConfig("prediction matrix Su is zero"));
+        }
         Ok(Mpc {
             cfg,
             model: *model,
             su,
-            sut,
             sx,
             sutsu,
             sut_sx,
@@ -322,6 +345,10 @@ impl Mpc {
             env_scale,
             qp,
             solver,
+            v,
+            lambda,
+            lambda_max,
+            j0: vec![0.0; m * m],
             factored_alpha: None,
             regularisation: 0.0,
             x_prev: None,
@@ -453,37 +480,43 @@ impl Mpc {
         }
     }
 
-    /// Factorises `Su'Su + (alpha^2 + delta) I`, raising `delta` only if the pivot guard trips.
+    /// Prepares the QP for `alpha`: `H = V diag(lambda_i + alpha^2) V'` is known from the SVD of
+    /// Su, so the inverse factor `J0 = V diag(lambda_i + alpha^2)^-1/2` costs m^2 multiplications and
+    /// m square roots instead of a factorisation. Eigenvalues below the floor are raised to it.
     fn factor_for(&mut self, alpha: f64) -> Result<(), MpcError> {
         if self.factored_alpha == Some(alpha) {
             return Ok(());
         }
         self.factored_alpha = None;
         let m = self.cfg.m;
-        let max_diag = (0..m).map(|i| self.sutsu[i * m + i]).fold(0.0, f64::max);
-        let mut delta = 0.0;
-        for attempt in 0..8 {
-            self.qp.h.copy_from_slice(&self.sutsu);
-            for i in 0..m {
-                self.qp.h[i * m + i] += alpha * alpha + delta;
+        let a2 = alpha * alpha;
+        let floor = EIG_FLOOR_REL * self.lambda_max;
+        let mut reg: f64 = 0.0;
+        self.qp.h.copy_from_slice(&self.sutsu);
+        for i in 0..m {
+            let lam = self.lambda[i] + a2;
+            let eff = lam.max(floor);
+            let lift = eff - lam;
+            reg = reg.max(lift);
+            let s = 1.0 / eff.sqrt();
+            let v = &self.v[i * m..(i + 1) * m];
+            for (o, vk) in self.j0[i * m..(i + 1) * m].iter_mut().zip(v) {
+                *o = vk * s;
             }
-            match self.solver.factorize(&self.qp.h) {
-                Ok(()) => {
-                    self.regularisation = delta;
-                    self.factored_alpha = Some(alpha);
-                    return Ok(());
+            self.qp.h[i * m + i] += a2;
+            if lift > 0.0 {
+                // Keep the recorded Hessian equal to the one the factor describes.
+                for r in 0..m {
+                    for c in 0..m {
+                        self.qp.h[r * m + c] += lift * v[r] * v[c];
+                    }
                 }
-                Err(QpError::NotPositiveDefinite { .. }) if attempt < 7 => {
-                    delta = if delta == 0.0 {
-                        1e-12 * max_diag
-                    } else {
-                        delta * 100.0
-                    };
-                }
-                Err(e) => return Err(e.into()),
             }
         }
-        Err(QpError::NotPositiveDefinite { index: 0 }.into())
+        self.solver.set_inverse_factor(&self.j0)?;
+        self.regularisation = reg;
+        self.factored_alpha = Some(alpha);
+        Ok(())
     }
 
     /// One receding-horizon step.
@@ -504,11 +537,10 @@ impl Mpc {
         let y = x[0];
         // g = -Su'R + Su'Sx dx + Su'Ic y
         for j in 0..m {
-            self.qp.g[j] = -dot(&self.sut[j * p..(j + 1) * p], reference)
-                + self.sut_sx[2 * j] * dx[0]
-                + self.sut_sx[2 * j + 1] * dx[1]
-                + self.sut_ic[j] * y;
+            self.qp.g[j] =
+                self.sut_sx[2 * j] * dx[0] + self.sut_sx[2 * j + 1] * dx[1] + self.sut_ic[j] * y;
         }
+        sub_su_t_r(&self.su, m, reference, &mut self.qp.g);
         let (u_max, du_max, u_prev) = (self.cfg.u_max, self.cfg.du_max, self.u_prev);
         for j in 0..m {
             let scale = 1.0 / ((j + 1) as f64).sqrt();
@@ -616,9 +648,57 @@ impl Mpc {
     }
 }
 
+/// `out -= Su' r` for row-major `Su` (p x m), in blocks of 8 columns whose accumulators stay in
+/// registers (a column-by-column dot product is one long serial dependency chain).
+fn sub_su_t_r(su: &[f64], m: usize, r: &[f64], out: &mut [f64]) {
+    let mut jb = 0;
+    while jb < m {
+        let w = (m - jb).min(8);
+        let mut acc = [0.0f64; 8];
+        if w == 8 {
+            for (i, ri) in r.iter().enumerate() {
+                let start = i * m + jb;
+                if let Ok(row) = <&[f64; 8]>::try_from(&su[start..start + 8]) {
+                    for k in 0..8 {
+                        acc[k] += row[k] * ri;
+                    }
+                }
+            }
+        } else {
+            for (i, ri) in r.iter().enumerate() {
+                let start = i * m + jb;
+                for (a, s) in acc.iter_mut().zip(&su[start..start + w]) {
+                    *a += s * ri;
+                }
+            }
+        }
+        for (o, a) in out[jb..jb + w].iter_mut().zip(&acc) {
+            *o -= a;
+        }
+        jb += 8;
+    }
+}
+
+/// Dot product with four independent accumulators (a plain `sum()` is one serial dependency
+/// chain, which dominated the step time).
 #[inline]
 fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 4];
+    let mut ca = a.chunks_exact(4);
+    let mut cb = b.chunks_exact(4);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        acc[0] += x[0] * y[0];
+        acc[1] += x[1] * y[1];
+        acc[2] += x[2] * y[2];
+        acc[3] += x[3] * y[3];
+    }
+    let mut tail = 0.0;
+    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
+        tail += x * y;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 #[cfg(test)]

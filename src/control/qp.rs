@@ -122,6 +122,11 @@ impl DenseQp {
         v
     }
 
+    /// Whether every entry of the rows in use is finite.
+    pub fn rows_finite(&self) -> bool {
+        self.a[..self.rows * self.n].iter().all(|v| v.is_finite())
+    }
+
     /// Largest constraint violation of `x` (0 when feasible).
     pub fn max_violation(&self, x: &[f64]) -> f64 {
         (0..self.rows)
@@ -195,8 +200,9 @@ pub struct QpSolver {
     /// Feasibility tolerance (scaled by `1 + |bound|`).
     pub feas_tol: f64,
     factored: bool,
-    /// `L^-1`, row-major (= `J0 = L^-T` column-major).
-    linv: Vec<f64>,
+    /// `J0` with `J0 J0' = H^-1`, column-major: `L^-T` after [`QpSolver::factorize`] (stored as
+    /// `L^-1` row-major, the same numbers), or whatever [`QpSolver::set_inverse_factor`] was given.
+    j0: Vec<f64>,
     /// Working `J`, column-major (column `j` at `j*n..`).
     j: Vec<f64>,
     /// `R`, column `k` at `k*n..`, upper triangular.
@@ -215,9 +221,26 @@ pub struct QpSolver {
     warm_len: usize,
 }
 
+/// Dot product with four independent accumulators (a plain `sum()` is one serial dependency
+/// chain, which dominated the step time).
 #[inline]
 fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 4];
+    let mut ca = a.chunks_exact(4);
+    let mut cb = b.chunks_exact(4);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        acc[0] += x[0] * y[0];
+        acc[1] += x[1] * y[1];
+        acc[2] += x[2] * y[2];
+        acc[3] += x[3] * y[3];
+    }
+    let mut tail = 0.0;
+    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
+        tail += x * y;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 impl QpSolver {
@@ -229,7 +252,7 @@ impl QpSolver {
             max_iter: (4 * (n + max_rows)).max(50) as u32,
             feas_tol: 1e-10,
             factored: false,
-            linv: vec![0.0; n * n],
+            j0: vec![0.0; n * n],
             j: vec![0.0; n * n],
             r: vec![0.0; n * n],
             x_unc: vec![0.0; n],
@@ -285,7 +308,7 @@ impl QpSolver {
             }
         }
         // L^-1 by forward substitution, column by column.
-        let linv = &mut self.linv;
+        let linv = &mut self.j0;
         linv.fill(0.0);
         for c in 0..n {
             for i in c..n {
@@ -296,6 +319,23 @@ impl QpSolver {
                 linv[i * n + c] = s / l[i * n + i];
             }
         }
+        self.factored = true;
+        Ok(())
+    }
+
+    /// Sets the inverse factor directly instead of factorising: `j0` is `n x n` column-major with
+    /// `J0' H J0 = I` (e.g. `V diag(lambda)^-1/2` from an eigendecomposition `H = V diag(lambda) V'`).
+    /// This lets a caller whose Hessian changes only by a multiple of the identity skip the
+    /// factorisation (see `mpc`).
+    pub fn set_inverse_factor(&mut self, j0: &[f64]) -> Result<(), QpError> {
+        self.factored = false;
+        if j0.len() != self.n * self.n {
+            return Err(QpError::DimensionMismatch);
+        }
+        if j0.iter().any(|v| !v.is_finite()) {
+            return Err(QpError::NonFinite);
+        }
+        self.j0.copy_from_slice(j0);
         self.factored = true;
         Ok(())
     }
@@ -329,6 +369,10 @@ impl QpSolver {
 
     /// Solves `qp` with the last factorised Hessian (which must be `qp.h`). With `warm`, the
     /// active set of the previous solve is tried first.
+    ///
+    /// `g` and the bounds are validated on every solve; the constraint rows are not (they are fixed
+    /// in receding-horizon use): check them once with [`DenseQp::rows_finite`]. Non-finite rows give
+    /// a meaningless result, never a panic.
     pub fn solve(&mut self, qp: &DenseQp, warm: bool) -> Result<QpInfo, QpError> {
         let n = self.n;
         if qp.n != n || qp.max_rows > self.max_rows || qp.rows > self.max_rows {
@@ -341,37 +385,34 @@ impl QpSolver {
             return Err(QpError::NonFinite);
         }
         let rows = qp.rows;
-        for i in 0..rows {
-            if qp.lo[i].is_nan() || qp.hi[i].is_nan() || qp.row(i).iter().any(|v| !v.is_finite()) {
-                return Err(QpError::NonFinite);
-            }
+        if qp.lo[..rows].iter().chain(&qp.hi[..rows]).any(|v| v.is_nan()) {
+            return Err(QpError::NonFinite);
         }
         self.q = 0;
         self.state[..rows].fill(INACTIVE);
-        for i in 0..rows {
-            if qp.lo[i] > qp.hi[i] || qp.lo[i] == f64::INFINITY || qp.hi[i] == f64::NEG_INFINITY {
-                self.warm_len = 0;
-                return Ok(QpInfo {
-                    status: QpStatus::Infeasible,
-                    iterations: 0,
-                    active: 0,
-                });
-            }
+        let contradictory = (0..rows).any(|i| {
+            qp.lo[i] > qp.hi[i] || qp.lo[i] == f64::INFINITY || qp.hi[i] == f64::NEG_INFINITY
+        });
+        if contradictory {
+            self.warm_len = 0;
+            return Ok(QpInfo {
+                status: QpStatus::Infeasible,
+                iterations: 0,
+                active: 0,
+            });
         }
 
-        // Unconstrained minimum x = -L^-T L^-1 g; J = L^-T.
+        // Unconstrained minimum x = -J0 J0' g; J = J0.
+        self.x_unc.fill(0.0);
         for i in 0..n {
-            self.d[i] = dot(&self.linv[i * n..(i + 1) * n], &qp.g);
-        }
-        for k in 0..n {
-            let mut s = 0.0;
-            for i in k..n {
-                s += self.linv[i * n + k] * self.d[i];
+            let col = &self.j0[i * n..(i + 1) * n];
+            let w = dot(col, &qp.g);
+            for (xk, c) in self.x_unc.iter_mut().zip(col) {
+                *xk -= c * w;
             }
-            self.x_unc[k] = -s;
         }
         self.x.copy_from_slice(&self.x_unc);
-        self.j.copy_from_slice(&self.linv);
+        self.j.copy_from_slice(&self.j0);
 
         if warm && self.warm_len > 0 {
             self.apply_warm_start(qp);

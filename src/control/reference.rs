@@ -104,12 +104,16 @@ impl ReferenceMode {
         }
     }
 
-    /// The same mode with `N = n` (setpoint stays setpoint).
+    /// The same kind of reference with `N = n`. Setpoint is look-ahead with `N = 0`, so a
+    /// non-preview mode becomes [`ReferenceMode::LookAhead`] for `n > 0` and
+    /// [`ReferenceMode::Setpoint`] for `n = 0` (as [`ReferenceMode::from_params`]); preview stays
+    /// preview. This is how an online `N` (see [`LookAheadAdapter`]) is applied.
     pub fn with_lookahead(self, n: usize) -> Self {
         match self {
-            ReferenceMode::Setpoint => ReferenceMode::Setpoint,
-            ReferenceMode::LookAhead { .. } => ReferenceMode::LookAhead { n },
             ReferenceMode::Preview { .. } => ReferenceMode::Preview { n },
+            ReferenceMode::Setpoint | ReferenceMode::LookAhead { .. } => {
+                Self::from_params(false, n)
+            }
         }
     }
 
@@ -818,6 +822,18 @@ mod tests {
             ReferenceMode::LookAhead { n: 7 }
         );
         assert_eq!(ReferenceMode::Preview { n: 4 }.lookahead_steps(), 4);
+        assert_eq!(
+            ReferenceMode::Setpoint.with_lookahead(5),
+            ReferenceMode::LookAhead { n: 5 }
+        );
+        assert_eq!(
+            ReferenceMode::LookAhead { n: 5 }.with_lookahead(0),
+            ReferenceMode::Setpoint
+        );
+        assert_eq!(
+            ReferenceMode::Preview { n: 5 }.with_lookahead(0),
+            ReferenceMode::Preview { n: 0 }
+        );
     }
 
     /// A noisy vehicle record that follows the paper's sinusoid `lag` seconds late, with a gain

@@ -348,6 +348,7 @@ impl Daemon {
                     if let Some(e) = old.estimate() {
                         // Carry the estimate over so a rebuild mid-flight is bumpless.
                         let _ = fresh.observe(e.t, e.depth);
+                        fresh.track_external(e.t, old.last_u());
                     }
                     fresh.reset(old.last_u());
                 }

@@ -65,8 +65,9 @@ pub const SPEED_DEFAULT: f64 = -2.0;
 pub const MAX_HOLD_S: f64 = 86_400.0;
 
 /// One mission item, as MISSION_ITEM_INT carries it (x/y are the int32 fields: degE7 for global
-/// frames, m * 1e4 for local frames, as-is for MAV_FRAME_MISSION).
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// frames, m * 1e4 for local frames, as-is for MAV_FRAME_MISSION). Equality treats NaN as equal
+/// to NaN (QGC sends yaw = NaN), so the same mission compares equal to itself.
+#[derive(Debug, Clone, Copy)]
 pub struct MissionItem {
     pub seq: u16,
     pub frame: u8,
@@ -80,6 +81,33 @@ pub struct MissionItem {
     pub x: i32,
     pub y: i32,
     pub z: f64,
+}
+
+impl PartialEq for MissionItem {
+    fn eq(&self, o: &Self) -> bool {
+        let same = |a: f64, b: f64| a == b || (a.is_nan() && b.is_nan());
+        (
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.x,
+            self.y,
+        ) == (
+            o.seq,
+            o.frame,
+            o.command,
+            o.current,
+            o.autocontinue,
+            o.x,
+            o.y,
+        ) && same(self.param1, o.param1)
+            && same(self.param2, o.param2)
+            && same(self.param3, o.param3)
+            && same(self.param4, o.param4)
+            && same(self.z, o.z)
+    }
 }
 
 impl MissionItem {

@@ -15,4 +15,6 @@ pub use file::{
     load_mission_file, mission_to_string, parse_mission, parse_plan, parse_wpl, plan_to_string,
     save_mission_file, wpl_to_string, MissionFileError, MissionFormat,
 };
-pub use transfer::{MissionEvent, MissionService, Outgoing, Peer, Reply, TransferConfig};
+pub use transfer::{
+    MissionEvent, MissionService, Outgoing, Peer, RawMissionItem, Reply, TransferConfig,
+};

@@ -150,7 +150,7 @@ impl MissionProfile {
 
     /// Desired depth at `t` s after mission start (+ down). NaN t gives the start depth.
     pub fn depth_at(&self, t: f64) -> f64 {
-        if !(t >= 0.0) {
+        if t.is_nan() || t < 0.0 {
             return self.start_depth;
         }
         let idx = self.segments.partition_point(|s| s.t0 <= t);

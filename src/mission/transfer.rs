@@ -76,6 +76,49 @@ impl Reply {
     }
 }
 
+/// A MISSION_ITEM_INT decoded from its payload without the dialect's enum checks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RawMissionItem {
+    pub item: MissionItem,
+    /// (target_system, target_component) of the message.
+    pub target: Peer,
+    pub mission_type: MavMissionType,
+}
+
+impl RawMissionItem {
+    /// MAVLink message id of MISSION_ITEM_INT.
+    pub const MSG_ID: u32 = 73;
+
+    /// Decodes a MISSION_ITEM_INT payload (MAVLink 2 trims trailing zeros: shorter payloads are
+    /// zero-padded). `None` if it is longer than the message or its mission_type is unknown.
+    pub fn decode(payload: &[u8]) -> Option<Self> {
+        let mut p = [0u8; 38];
+        p.get_mut(..payload.len())?.copy_from_slice(payload);
+        let f32_at = |i: usize| f64::from(f32::from_le_bytes([p[i], p[i + 1], p[i + 2], p[i + 3]]));
+        let i32_at = |i: usize| i32::from_le_bytes([p[i], p[i + 1], p[i + 2], p[i + 3]]);
+        let u16_at = |i: usize| u16::from_le_bytes([p[i], p[i + 1]]);
+        let mission_type = <MavMissionType as num_traits::FromPrimitive>::from_u8(p[37])?;
+        Some(Self {
+            item: MissionItem {
+                param1: f32_at(0),
+                param2: f32_at(4),
+                param3: f32_at(8),
+                param4: f32_at(12),
+                x: i32_at(16),
+                y: i32_at(20),
+                z: f32_at(24),
+                seq: u16_at(28),
+                command: u16_at(30),
+                frame: p[34],
+                current: p[35] != 0,
+                autocontinue: p[36] != 0,
+            },
+            target: (p[32], p[33]),
+            mission_type,
+        })
+    }
+}
+
 /// Settings of the transfer service.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TransferConfig {
@@ -208,8 +251,8 @@ impl MissionService {
         &self.cfg
     }
 
-    /// New limits (DP_MAX_DEPTH changed). They apply to later uploads; the accepted mission is
-    /// returned to the caller's judgement via `Mission::revalidate`.
+    /// New limits (DP_MAX_DEPTH changed). They apply to later uploads; whether the accepted
+    /// mission still fits is for the caller to check with `Mission::revalidate`.
     pub fn set_limits(&mut self, limits: MissionLimits) {
         self.cfg.limits = limits;
     }
@@ -308,23 +351,36 @@ impl MissionService {
                 let int = self.cfg.legacy_request_answer_int;
                 self.on_request(from, d.seq, d.mission_type, int, &mut r)
             }
+            // A GCS's MISSION_ACK ends a download (nothing to do) or cancels its own upload.
             MavMessage::MISSION_ACK(d)
-                if self.addressed_to_us(d.target_system, d.target_component) =>
+                if self.addressed_to_us(d.target_system, d.target_component)
+                    && d.mission_type == MISSION
+                    && self.upload.as_ref().is_some_and(|u| u.from == from) =>
             {
-                // The end of a download, or the uploading GCS giving up.
-                if d.mission_type == MISSION && self.upload.as_ref().is_some_and(|u| u.from == from)
-                {
-                    self.upload = None;
-                    r.events.push(MissionEvent::UploadCancelled {
-                        from,
-                        reason: "cancelled by the ground station",
-                    });
-                }
+                self.upload = None;
+                r.events.push(MissionEvent::UploadCancelled {
+                    from,
+                    reason: "cancelled by the ground station",
+                });
             }
             MavMessage::MISSION_CLEAR_ALL(d)
                 if self.addressed_to_us(d.target_system, d.target_component) =>
             {
                 self.on_clear(from, d.mission_type, &mut r)
+            }
+            // Partial writes would break atomic replacement; partial reads are not needed by QGC,
+            // MAVSDK or MAVProxy's `wp` commands. Both are answered, never ignored.
+            MavMessage::MISSION_WRITE_PARTIAL_LIST(d)
+                if self.addressed_to_us(d.target_system, d.target_component) =>
+            {
+                let res = MavMissionResult::MAV_MISSION_UNSUPPORTED;
+                r.send(from, ack(from, res, d.mission_type, 0));
+            }
+            MavMessage::MISSION_REQUEST_PARTIAL_LIST(d)
+                if self.addressed_to_us(d.target_system, d.target_component) =>
+            {
+                let res = MavMissionResult::MAV_MISSION_UNSUPPORTED;
+                r.send(from, ack(from, res, d.mission_type, 0));
             }
             MavMessage::MISSION_SET_CURRENT(d)
                 if self.addressed_to_us(d.target_system, d.target_component) =>
@@ -332,6 +388,18 @@ impl MissionService {
                 r.events.push(self.set_current(d.seq));
             }
             _ => {}
+        }
+        r
+    }
+
+    /// Handles a MISSION_ITEM_INT decoded by `RawMissionItem::decode` because the dialect could
+    /// not parse it (a command or frame number it does not know): it gets the specific refusal
+    /// (MAV_MISSION_UNSUPPORTED / _FRAME) instead of being dropped and timing out.
+    pub fn handle_raw_item(&mut self, now: f64, from: Peer, raw: &RawMissionItem) -> Reply {
+        let mut r = Reply::default();
+        if now.is_finite() && self.addressed_to_us(raw.target.0, raw.target.1) {
+            let it = raw.item;
+            self.on_item(now, from, it.seq, raw.mission_type, Ok(it), &mut r);
         }
         r
     }

@@ -534,6 +534,13 @@ impl ParamStore {
     }
 }
 
+impl Default for Params {
+    /// Every parameter at its default (as stored, REAL32 in `f32` precision).
+    fn default() -> Self {
+        ParamStore::new().snapshot()
+    }
+}
+
 /// The README parameter table, generated from [`TABLE`].
 pub fn markdown_table() -> String {
     let mut s = String::from(

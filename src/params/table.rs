@@ -189,15 +189,15 @@ param_table! {
     // --- Reference (paper section 4) ---
     REF_LOOKAHEAD_N => ref_lookahead_n: usize { Int32, default 0, range 0, 200, units "steps", Reference, rebuild false,
         "Look-ahead N: the MPC is given z_d(t + N Tc). 0 = conventional setpoint; the paper's improved MPC uses 30." }
-    REF_PREVIEW => ref_preview: bool { Int32, default 0, range 0, 1, units "", Reference, rebuild false,
-        "1: full preview, r_i = z_d(t + (i + N) Tc) over the horizon; 0: one point held over the horizon." }
+    REF_PREVIEW => ref_preview: bool { Int32, default 1, range 0, 1, units "", Reference, rebuild false,
+        "1 (default): full preview, r_i = z_d(t + (i + N) Tc) over the horizon; 0: one point held over the horizon (the paper)." }
     REF_VSPEED => ref_vspeed: f64 { Real32, default 0.0, range 0.0, 2.0, units "m/s", Reference, rebuild false,
         "Default vertical speed of mission legs and depth changes; 0 = step to the new depth." }
     REF_N_ADAPT => ref_n_adapt: bool { Int32, default 0, range 0, 1, units "", Reference, rebuild false,
         "1: adapt the look-ahead online from the tracking error, starting at REF_LOOKAHEAD_N." }
     // --- Estimator ---
-    EST_MODE => est_mode: EstimatorKind { Int32, default 0, range 0, 1, units "", Estimator, rebuild false,
-        "Heave-speed estimator: 0 differencing (paper), 1 Kalman filter." }
+    EST_MODE => est_mode: EstimatorKind { Int32, default 1, range 0, 1, units "", Estimator, rebuild false,
+        "Heave-speed estimator: 0 differencing (the paper), 1 Kalman filter on depth, speed and disturbance (default)." }
     EST_ACC_NOISE => est_acc_noise: f64 { Real32, default 0.05, range 0.0001, 100.0, units "m/s^2", Estimator, rebuild false,
         "Kalman process noise: standard deviation of unmodelled heave acceleration." }
     EST_DEPTH_NOISE => est_depth_noise: f64 { Real32, default 0.003, range 0.0001, 10.0, units "m", Estimator, rebuild false,
@@ -205,9 +205,9 @@ param_table! {
     // --- Thrust map: u [N] -> MANUAL_CONTROL.z ---
     THR_GAIN => thr_gain: f64 { Real32, default 0.5, range 0.1, 1.0, units "", Thrust, rebuild false,
         "Pilot gain of the vehicle, used until it publishes NAMED_VALUE_FLOAT PilotGain (ArduSub default 0.5)." }
-    THR_FMAX => thr_fmax: f64 { Real32, default 64.0, range 1.0, 2000.0, units "N", Thrust, rebuild false,
+    THR_FMAX => thr_fmax: f64 { Real32, default 80.0, range 1.0, 2000.0, units "N", Thrust, rebuild false,
         "Net vertical force at normalised thrust 1: force = THR_FMAX * gain * (z - 500) / 500, up for z > 500." }
-    THR_DEADBAND => thr_deadband: f64 { Real32, default 0.0625, range 0.0, 0.5, units "", Thrust, rebuild false,
+    THR_DEADBAND => thr_deadband: f64 { Real32, default 0.06, range 0.0, 0.5, units "", Thrust, rebuild false,
         "Thruster deadband as normalised thrust (SITL: 438 < z < 562 at gain 0.5); compensated by the map." }
     // --- Depth telemetry ---
     DEPTH_SOURCE => depth_source: DepthSource { Int32, default 0, range 0, 3, units "", Depth, rebuild false,

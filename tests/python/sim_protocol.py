@@ -248,17 +248,18 @@ def run(v):
     check(held > 0.01, "before the 3 s pilot timeout the last input still holds")
     check(after < -0.005, "after 3 s of silence thrust is neutral (the vehicle rises)")
 
-    # Unknown commands.
-    for command in (31010, 42999):
+    # Unknown commands: one the dialect knows but the vehicle does not implement (USER_1), one
+    # the dialect does not know at all (its frame does not even decode as an enum).
+    for command in (31010, 65000):
         ack = v.command_long(command, 1, 2, 3)
         check(
             ack.result == mavlink.MAV_RESULT_UNSUPPORTED,
             "unknown COMMAND_LONG %d answered UNSUPPORTED" % command,
         )
-    v.conn.mav.command_int_send(v.sysid, v.compid, 0, 31011, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    v.conn.mav.command_int_send(v.sysid, v.compid, 0, 65001, 0, 0, 0, 0, 0, 0, 0, 0, 0)
     ack = v.wait_for(
-        "COMMAND_ACK for COMMAND_INT 31011",
-        lambda m: m.get_type() == "COMMAND_ACK" and m.command == 31011,
+        "COMMAND_ACK for COMMAND_INT 65001",
+        lambda m: m.get_type() == "COMMAND_ACK" and m.command == 65001,
     )
     check(ack.result == mavlink.MAV_RESULT_UNSUPPORTED, "unknown COMMAND_INT answered UNSUPPORTED")
 
