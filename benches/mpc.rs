@@ -94,8 +94,7 @@ fn clarabel_solve(qp: &DenseQp) -> Vec<f64> {
         .verbose(false)
         .build()
         .unwrap();
-    let mut solver =
-        DefaultSolver::new(&p, &qp.g, &a, &b, &[NonnegativeConeT(b.len())], settings);
+    let mut solver = DefaultSolver::new(&p, &qp.g, &a, &b, &[NonnegativeConeT(b.len())], settings);
     solver.solve();
     solver.solution.x
 }

@@ -136,7 +136,7 @@ pub fn run_command(mut args: RunArgs) -> Result<(), Exit> {
                 .expect("valid default address"),
         );
     }
-    if args.gcs.iter().any(|a| *a == LinkAddress::Sim) {
+    if args.gcs.contains(&LinkAddress::Sim) {
         return Err(bad("--gcs sim: is not a ground station".to_string()));
     }
     let state_dir = if args.no_state {

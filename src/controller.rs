@@ -171,7 +171,11 @@ impl DepthController {
     /// differencing 3 mm noise over a 20 ms sample gap would give 0.2 m/s of speed noise.
     pub fn observe(&mut self, t: f64, depth: f64) -> Result<(), EstimatorError> {
         if !(t.is_finite() && depth.is_finite()) {
-            return Err(EstimatorError::NonFinite { t, depth, u: self.u });
+            return Err(EstimatorError::NonFinite {
+                t,
+                depth,
+                u: self.u,
+            });
         }
         match self.estimator {
             Estimator::Kalman(_) => self.feed(t, depth),
@@ -216,7 +220,9 @@ impl DepthController {
 
     /// Time of the newest accepted sample.
     pub fn last_sample_time(&self) -> Option<f64> {
-        self.pending_sample.map(|(t, _)| t).or(self.estimate.map(|e| e.t))
+        self.pending_sample
+            .map(|(t, _)| t)
+            .or(self.estimate.map(|e| e.t))
     }
 
     /// Whether vehicle time `t` has reached the next control step.

@@ -8,6 +8,7 @@
 //! - [`lockstep`]: the daemon core and the simulator in one thread, in simulated time.
 //! - [`run`]: the async shell of `depthpilot run` (links, clocks, logs).
 //! - [`persist`]: atomic persistence of parameters and mission.
+//! - [`plot`]: SVG figures (the stability map of `depthpilot stability`).
 //! - [`mission`]: mission items, validation, the depth profile z_d(t), QGC `.plan` / WPL 110 files.
 //! - [`params`]: the one parameter table, its MAVLink encoding, config file and persistence.
 //! - [`cli`]: the `depthpilot run` command line: arguments, config, start-up, signals.
@@ -15,6 +16,7 @@
 //! - [`gcs`]: what a ground station sees of depthpilot: identity, modes, ACKs, status text.
 //! - [`log`]: tlog and per-step CSV, written by a thread off the control path.
 //! - [`thrust`]: net vertical force <-> MANUAL_CONTROL.z (pilot gain, deadband).
+//! - [`tools`]: experiment, calibrate, identify, tune and analyze subcommands.
 //! - [`vehicle`]: the vehicle as seen from its telemetry, and the pilot messages sent to it.
 
 pub mod autopilot;
@@ -28,6 +30,8 @@ pub mod log;
 pub mod mission;
 pub mod params;
 pub mod persist;
+pub mod plot;
 pub mod run;
 pub mod thrust;
+pub mod tools;
 pub mod vehicle;

@@ -77,7 +77,8 @@ impl Lockstep {
 
     /// A frame from a real ground-station link, at wall time `wall`.
     pub fn gcs_receive(&mut self, wall: f64, header: &MavHeader, message: &MavMessage) {
-        self.daemon.on_gcs(wall, header, message, &mut self.outgoing);
+        self.daemon
+            .on_gcs(wall, header, message, &mut self.outgoing);
         self.flush();
     }
 

@@ -3,9 +3,14 @@
 
 use clap::{Parser, Subcommand};
 use depthpilot::cli::{run_command, Exit, RunArgs};
+use depthpilot::tools::{analyze, calibrate, experiment, identify, stability, tune};
 
 #[derive(Debug, Parser)]
-#[command(name = "depthpilot", version, about = "MAVLink depth autopilot with the improved MPC of Yao et al. (2018)")]
+#[command(
+    name = "depthpilot",
+    version,
+    about = "MAVLink depth autopilot with the improved MPC of Yao et al. (2018)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
@@ -14,7 +19,19 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Run the daemon between a ground station and a vehicle (the default).
-    Run(RunArgs),
+    Run(Box<RunArgs>),
+    /// Reproduce the paper's Tables 1-4 (and go beyond them) in the bundled simulator.
+    Experiment(experiment::ExperimentArgs),
+    /// Measure the look-ahead N on a vehicle (paper section 4.2).
+    Calibrate(calibrate::CalibrateArgs),
+    /// Fit the heave model m_z, f, f_q from a log or an excitation run.
+    Identify(identify::IdentifyArgs),
+    /// Sweep e1, e2, N and alpha in the lockstep simulator.
+    Tune(tune::TuneArgs),
+    /// The paper's metrics and a plot for a CSV log or tlog.
+    Analyze(analyze::AnalyzeArgs),
+    /// Closed-loop eigenvalues of the unconstrained MPC per alpha (paper eq. 12-13, Fig. 2).
+    Stability(stability::StabilityArgs),
 }
 
 fn main() {
@@ -29,7 +46,13 @@ fn main() {
     init_tracing();
     let result: Result<(), Exit> = match cli.command {
         None => run_command(RunArgs::default()),
-        Some(Command::Run(args)) => run_command(args),
+        Some(Command::Run(args)) => run_command(*args),
+        Some(Command::Experiment(args)) => experiment::run(args),
+        Some(Command::Calibrate(args)) => calibrate::run(args),
+        Some(Command::Identify(args)) => identify::run(args),
+        Some(Command::Tune(args)) => tune::run(args),
+        Some(Command::Analyze(args)) => analyze::run(args),
+        Some(Command::Stability(args)) => stability::run(args),
     };
     if let Err(e) = result {
         eprintln!("depthpilot: {}", e.message);

@@ -6,7 +6,7 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use depthpilot_sim::link::{FrameEncoder, FramedLink, LinkAddress, LinkEvent};
+use depthpilot_sim::link::{FrameEncoder, FramedLink, LinkAddress, LinkEvent, Parsed, RawFrame};
 use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity};
 use mavlink::MavHeader;
@@ -16,6 +16,7 @@ use crate::daemon::{Daemon, Link, Outgoing, AUTOPILOT_COMPID, PILOT_COMPID};
 use crate::gcs;
 use crate::lockstep::Lockstep;
 use crate::log::RunLog;
+use crate::mission::transfer::RawMissionItem;
 use crate::mission::Mission;
 use crate::params::ParamStore;
 
@@ -43,9 +44,13 @@ pub struct RunOptions {
 enum Incoming {
     Frame {
         link: usize,
-        header: MavHeader,
-        message: MavMessage,
+        frame: Box<(MavHeader, MavMessage)>,
         raw: Vec<u8>,
+    },
+    /// A frame with a valid CRC that the dialect cannot decode (an unknown command id).
+    Undecodable {
+        link: usize,
+        raw: RawFrame,
     },
     Event {
         link: usize,
@@ -59,6 +64,8 @@ const VEHICLE: usize = 0;
 struct LinkHandle {
     to_link: mpsc::Sender<Vec<u8>>,
     encoder: FrameEncoder,
+    /// The address as bound (port 0 resolved), for the start-up message.
+    bound: LinkAddress,
 }
 
 fn unix_us() -> u64 {
@@ -81,6 +88,11 @@ async fn spawn_link(
     incoming: mpsc::Sender<Incoming>,
 ) -> std::io::Result<LinkHandle> {
     let mut link = FramedLink::open(&address, sysid, compid).await?;
+    let bound = match (&address, link.link.local_addr()) {
+        (LinkAddress::UdpIn(_), Some(a)) => LinkAddress::UdpIn(a),
+        (LinkAddress::TcpIn(_), Some(a)) => LinkAddress::TcpIn(a),
+        _ => address.clone(),
+    };
     let (to_link, mut outgoing) = mpsc::channel::<Vec<u8>>(1024);
     tokio::spawn(async move {
         loop {
@@ -94,11 +106,16 @@ async fn spawn_link(
                 }
             }
             tokio::select! {
-                frame = link.recv() => match frame {
-                    Ok(frame) => {
+                parsed = link.recv_parsed() => match parsed {
+                    Ok(Parsed::Frame(frame)) => {
                         let raw = encode_for_log(&frame.header, &frame.message);
-                        let item = Incoming::Frame { link: index, header: frame.header, message: frame.message, raw };
+                        let item = Incoming::Frame { link: index, frame: Box::new((frame.header, frame.message)), raw };
                         if incoming.send(item).await.is_err() {
+                            return;
+                        }
+                    }
+                    Ok(Parsed::Undecodable(raw)) => {
+                        if incoming.send(Incoming::Undecodable { link: index, raw }).await.is_err() {
                             return;
                         }
                     }
@@ -121,6 +138,7 @@ async fn spawn_link(
     Ok(LinkHandle {
         to_link,
         encoder: FrameEncoder::new(sysid, compid),
+        bound,
     })
 }
 
@@ -145,7 +163,13 @@ impl Core {
         }
     }
 
-    fn on_gcs(&mut self, wall: f64, header: &MavHeader, message: &MavMessage, out: &mut Vec<Outgoing>) {
+    fn on_gcs(
+        &mut self,
+        wall: f64,
+        header: &MavHeader,
+        message: &MavMessage,
+        out: &mut Vec<Outgoing>,
+    ) {
         match self {
             Core::Embedded { rig, .. } => rig.gcs_receive(wall, header, message),
             Core::Remote { daemon, .. } => daemon.on_gcs(wall, header, message, out),
@@ -156,7 +180,11 @@ impl Core {
     /// lockstep slices, so the daemon answers every slice as a remote vehicle's daemon would.
     fn tick(&mut self, now: Instant, wall: f64, out: &mut Vec<Outgoing>, log: Option<&RunLog>) {
         match self {
-            Core::Embedded { rig, speedup, started } => {
+            Core::Embedded {
+                rig,
+                speedup,
+                started,
+            } => {
                 let target = now.duration_since(*started).as_secs_f64() * *speedup;
                 // Bound one catch-up so a stalled process does not fly seconds unattended.
                 let lag = (target - rig.time()).min(0.25 * speedup.max(1.0));
@@ -172,7 +200,10 @@ impl Core {
             Core::Remote { daemon, .. } => daemon.tick(wall, out),
         }
         if let Core::Embedded { rig, .. } = self {
-            out.extend(rig.take_gcs_messages().into_iter().map(|message| Outgoing { link: Link::Gcs, message }));
+            out.extend(rig.take_gcs_messages().into_iter().map(|message| Outgoing {
+                link: Link::Gcs,
+                message,
+            }));
         }
     }
 
@@ -180,7 +211,10 @@ impl Core {
         match self {
             Core::Embedded { rig, .. } => {
                 rig.shutdown(wall);
-                out.extend(rig.take_gcs_messages().into_iter().map(|message| Outgoing { link: Link::Gcs, message }));
+                out.extend(rig.take_gcs_messages().into_iter().map(|message| Outgoing {
+                    link: Link::Gcs,
+                    message,
+                }));
             }
             Core::Remote { daemon, .. } => daemon.shutdown(wall, out),
         }
@@ -198,10 +232,19 @@ pub async fn run(
     let (incoming_tx, mut incoming) = mpsc::channel::<Incoming>(4096);
     let mut gcs_links = Vec::new();
     for (i, address) in options.gcs.iter().enumerate() {
-        let handle = spawn_link(i + 1, address.clone(), snapshot.sysid_thismav, AUTOPILOT_COMPID, incoming_tx.clone())
-            .await
-            .map_err(|e| format!("cannot open GCS link {address}: {e}"))?;
-        println!("GCS link {address} open (a ground station can attach there)");
+        let handle = spawn_link(
+            i + 1,
+            address.clone(),
+            snapshot.sysid_thismav,
+            AUTOPILOT_COMPID,
+            incoming_tx.clone(),
+        )
+        .await
+        .map_err(|e| format!("cannot open GCS link {address}: {e}"))?;
+        println!(
+            "GCS link {} open (a ground station can attach there)",
+            handle.bound
+        );
         gcs_links.push(handle);
     }
     let mut core = if options.vehicle == LinkAddress::Sim {
@@ -209,17 +252,26 @@ pub async fn run(
         if options.log_dir.is_some() {
             rig.capture = Some(Vec::new());
         }
-        println!("vehicle: embedded simulator (sim:) at {}x real time", options.speedup);
+        println!(
+            "vehicle: embedded simulator (sim:) at {}x real time",
+            options.speedup
+        );
         Core::Embedded {
             rig: Box::new(rig),
             speedup: options.speedup,
             started: Instant::now(),
         }
     } else {
-        let link = spawn_link(VEHICLE, options.vehicle.clone(), snapshot.sysid_mygcs, PILOT_COMPID, incoming_tx.clone())
-            .await
-            .map_err(|e| format!("cannot open vehicle link {}: {e}", options.vehicle))?;
-        println!("vehicle link {} open", options.vehicle);
+        let link = spawn_link(
+            VEHICLE,
+            options.vehicle.clone(),
+            snapshot.sysid_mygcs,
+            PILOT_COMPID,
+            incoming_tx.clone(),
+        )
+        .await
+        .map_err(|e| format!("cannot open vehicle link {}: {e}", options.vehicle))?;
+        println!("vehicle link {} open", link.bound);
         Core::Remote {
             daemon: Box::new(Daemon::new(params, 1.0)),
             link,
@@ -232,8 +284,13 @@ pub async fn run(
     let log = match &options.log_dir {
         Some(dir) => {
             let stem = format!("depthpilot-{}", unix_us() / 1_000_000);
-            let log = RunLog::create(dir, &stem).map_err(|e| format!("cannot create logs in {}: {e}", dir.display()))?;
-            println!("logging to {} and {}", log.tlog_path().display(), log.csv_path().display());
+            let log = RunLog::create(dir, &stem)
+                .map_err(|e| format!("cannot create logs in {}: {e}", dir.display()))?;
+            println!(
+                "logging to {} and {}",
+                log.tlog_path().display(),
+                log.csv_path().display()
+            );
             Some(log)
         }
         None => None,
@@ -256,7 +313,8 @@ pub async fn run(
                 let Some(item) = item else { break };
                 let now = wall(Instant::now());
                 match item {
-                    Incoming::Frame { link, header, message, raw } => {
+                    Incoming::Frame { link, frame, raw } => {
+                        let (header, message) = *frame;
                         if let Some(log) = &log {
                             log.frame(unix_us(), &raw);
                         }
@@ -266,6 +324,10 @@ pub async fn run(
                             core.on_gcs(now, &header, &message, &mut out);
                         }
                     }
+                    Incoming::Undecodable { link, raw } if link != VEHICLE => {
+                        undecodable_from_gcs(&mut core, now, &raw, &mut gcs_links[link - 1], &mut out);
+                    }
+                    Incoming::Undecodable { .. } => {}
                     Incoming::Event { link, event } => {
                         let side = if link == VEHICLE { "vehicle" } else { "GCS" };
                         let text = format!("{side} {event}");
@@ -322,7 +384,48 @@ pub async fn run(
     Ok(())
 }
 
-fn send_all(out: &mut Vec<Outgoing>, core: &mut Core, gcs_links: &mut [LinkHandle], log: Option<&RunLog>) {
+/// Frames the dialect cannot decode still get their answer: a command with an unknown id its
+/// COMMAND_ACK(UNSUPPORTED) from the addressed component, a mission item with an unknown command
+/// its specific MISSION_ACK.
+fn undecodable_from_gcs(
+    core: &mut Core,
+    wall: f64,
+    raw: &RawFrame,
+    link: &mut LinkHandle,
+    out: &mut Vec<Outgoing>,
+) {
+    let sender = (raw.header.system_id.min(255) as u8, raw.header.component_id);
+    let daemon = core.daemon();
+    if let Some((command, target_system, target_component)) = raw.command() {
+        let ours = daemon.params().snapshot().sysid_thismav;
+        if (target_system == ours || target_system == 0)
+            && (target_component == AUTOPILOT_COMPID || target_component == 0)
+        {
+            let mut bytes = Vec::new();
+            link.encoder.encode_raw_command_ack(
+                command,
+                mavlink::dialects::ardupilotmega::MavResult::MAV_RESULT_UNSUPPORTED as u8,
+                sender,
+                &mut bytes,
+            );
+            let _ = link.to_link.try_send(bytes);
+        }
+    } else if raw.message_id == MISSION_ITEM_INT_ID {
+        if let Some(item) = RawMissionItem::decode(&raw.payload) {
+            daemon.raw_mission_item(wall, sender, &item, out);
+        }
+    }
+}
+
+/// MAVLink id of MISSION_ITEM_INT.
+const MISSION_ITEM_INT_ID: u32 = 73;
+
+fn send_all(
+    out: &mut Vec<Outgoing>,
+    core: &mut Core,
+    gcs_links: &mut [LinkHandle],
+    log: Option<&RunLog>,
+) {
     let mut bytes = Vec::with_capacity(280);
     for item in out.drain(..) {
         match (item.link, &mut *core) {

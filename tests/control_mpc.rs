@@ -115,7 +115,8 @@ fn clarabel_solve(qp: &DenseQp) -> (SolverStatus, Vec<f64>, f64, bool) {
     if let Some(sol) = kkt.lu().solve(&rhs) {
         let xp: Vec<f64> = sol.iter().take(n).copied().collect();
         let dual_ok = sol.iter().skip(n).all(|nu| *nu >= -1e-9);
-        let primal_ok = qp.max_violation(&xp) <= 1e-9 * (1.0 + qp.g.iter().fold(0.0f64, |m, v| m.max(v.abs())));
+        let primal_ok =
+            qp.max_violation(&xp) <= 1e-9 * (1.0 + qp.g.iter().fold(0.0f64, |m, v| m.max(v.abs())));
         if dual_ok && primal_ok && xp.iter().all(|v| v.is_finite()) {
             let obj = qp.objective(&xp);
             return (status, xp, obj, true);
@@ -300,7 +301,10 @@ fn check_step(
         "clarabel status {status:?}"
     );
     let xmax = x.iter().fold(1.0f64, |m, v| m.max(v.abs()));
-    let dist = x.iter().zip(&xc).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    let dist = x
+        .iter()
+        .zip(&xc)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
     let diff: Vec<f64> = x.iter().zip(&xc).map(|(a, b)| a - b).collect();
     if polished {
         prop_assert!(

@@ -920,6 +920,41 @@ impl FrameEncoder {
         self.encode_as(self.system_id, self.component_id, message, out)
     }
 
+    /// Appends a COMMAND_ACK for a command id the dialect does not know: the typed COMMAND_ACK
+    /// cannot carry an unknown MAV_CMD, so the frame is written by hand. Returns its length.
+    pub fn encode_raw_command_ack(
+        &mut self,
+        command: u16,
+        result: u8,
+        target: (u8, u8),
+        out: &mut Vec<u8>,
+    ) -> usize {
+        const COMMAND_ACK_ID: u32 = 77;
+        let c = command.to_le_bytes();
+        // command, result, progress, result_param2 (i32), target_system, target_component
+        let payload = [c[0], c[1], result, 0, 0, 0, 0, 0, target.0, target.1];
+        // MAVLink 2 truncates trailing zero bytes but keeps at least one.
+        let len = payload.iter().rposition(|&b| b != 0).map_or(1, |i| i + 1);
+        let start = out.len();
+        out.extend_from_slice(&[
+            mavlink::MAV_STX_V2,
+            len as u8,
+            0,
+            0,
+            self.sequence,
+            self.system_id,
+            self.component_id,
+            COMMAND_ACK_ID as u8,
+            0,
+            0,
+        ]);
+        out.extend_from_slice(&payload[..len]);
+        let crc = mavlink::calculate_crc(&out[start + 1..], MavMessage::extra_crc(COMMAND_ACK_ID));
+        out.extend_from_slice(&crc.to_le_bytes());
+        self.sequence = self.sequence.wrapping_add(1);
+        out.len() - start
+    }
+
     /// As [`FrameEncoder::encode`] with another source id (a router forwarding for others),
     /// still counting on this link's sequence.
     pub fn encode_as(

@@ -26,8 +26,10 @@
 //!   the right coefficient for the MPC's *incremental* model (`dx(k+1) = A dx(k) + B du(k)` is a
 //!   statement about small perturbations), but it moves A22 by 1.6 % at 0.15 m/s.
 //!
-//! At `v_lin = 0`, where the controller is linearised by default, both are `f` and the choice does
-//! not matter; away from zero the two differ by less than the identification's own uncertainty.
+//! Measured against the nonlinear plant (`tests/plant_vs_model.rs`): the secant model reproduces
+//! the steady speed under a constant thrust exactly (`u = (f - f_q|v|) v`), the tangent model
+//! predicts the response to small thrust changes around that speed ~20x better. At `v_lin = 0`,
+//! where the controller is linearised by default, both are `f` and the choice does not matter.
 //! [`HeaveModel::discretize_with`] offers both.
 //!
 //! Small `a Tc` is evaluated with series expansions so that `d -> 0` (a double integrator) stays

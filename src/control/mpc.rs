@@ -18,7 +18,8 @@
 //! H = Su'Su + (alpha^2 + delta) I,    g = -Su'(R - Sx dx - Ic y)
 //! ```
 //!
-//! with the constraints, as rows of the QP ([`crate::control::qp`]):
+//! (`delta`: the eigenvalue floor below, 0 for the paper's sizes) with the constraints, as rows of
+//! the QP ([`crate::control::qp`]):
 //!
 //! - `m` rows `-u_max <= u(k-1) + sum_{l<=j} du_l <= u_max` (thrust over the control horizon),
 //! - `m` rows `|du_j| <= du_max` (slew),
@@ -35,15 +36,20 @@
 //! at alpha = 0 the unconstrained gain is ~1e4 N/m. What is done about it:
 //!
 //! - No rescaling of `dU`: a uniform scale does not change the condition number; the
-//!   ill-conditioning is collinearity, not units. The constraint rows are normalised instead.
-//! - The QP factor is a Cholesky with a relative pivot guard (1e-13 of the largest diagonal, see
-//!   `qp`), and the dual active set works with `J = L^-T Q`, never with `H^-1`. For the paper's sizes
-//!   the smallest pivot at alpha = 0 is ~5e-10 of the largest, so `delta = 0` and the QP is exactly
-//!   eq. 7; the forward error in the stiffest direction is ~1e-6 relative.
-//! - Only if the guard trips (larger `m`, tiny `Tc`), a Tikhonov floor `delta` is added, starting at
-//!   1e-12 of the largest diagonal of `Su'Su` and raised by 100x until the factor succeeds; the value
-//!   in use is reported by [`Mpc::regularisation`]. It depends only on alpha and the model, never on
-//!   history, so runs stay reproducible.
+//!   ill-conditioning is collinearity of the columns of Su, not units. The constraint rows are
+//!   normalised instead (see above).
+//! - The Hessian is never factorised per step. [`Mpc::new`] takes the SVD `Su = U S V'` once, so
+//!   `H(alpha) = V diag(s_i^2 + alpha^2) V'` exactly, and the QP's inverse factor is
+//!   `J0 = V diag(s_i^2 + alpha^2)^-1/2` (`J0' H J0 = I`, what the dual active set needs; see
+//!   [`QpSolver::set_inverse_factor`]). A change of alpha costs m^2 multiplications and m square
+//!   roots. Singular values from the SVD of Su are accurate to `eps * s_max`, so the smallest
+//!   eigenvalue `s_min^2` is known to ~1e-11 relative, far better than a factorisation of the
+//!   formed `Su'Su` (~1e-6); the solver then works with `J = J0 Q`, never with `H^-1`.
+//! - Eigenvalue floor: `s_i^2 + alpha^2` below [`EIG_FLOOR_REL`] (1e-13) of `s_max^2` is raised to
+//!   it, which bounds the condition number by 1e13 for any p, m, Tc (rank-deficient Su included).
+//!   For the paper's sizes the floor is inactive (smallest ratio 8e-11), so the QP is exactly
+//!   eq. 7 at every alpha; the lift in use is reported by [`Mpc::regularisation`] and is a function
+//!   of alpha and the model only, never of history.
 //! - The thrust constraints bound the answer whatever the gain; that is what makes alpha = 0 sane.
 //!
 //! # Status and bad input
@@ -62,8 +68,8 @@
 //! - `MaxIterations`: the QP iteration bound was hit; the first increment of the last iterate is
 //!   clamped into the thrust and slew limits.
 //!
-//! No allocation happens in [`Mpc::step`]: the matrices are built once in [`Mpc::new`], a change of
-//! alpha refactors the `m x m` Hessian in the preallocated workspace.
+//! No allocation happens in [`Mpc::step`]: the matrices are built once in [`Mpc::new`]; a change of
+//! alpha rescales the `m x m` inverse factor in the preallocated workspace.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -404,7 +410,7 @@ impl Mpc {
         self.u_prev
     }
 
-    /// The diagonal floor `delta` added to the Hessian for the last alpha (0 unless needed).
+    /// The largest eigenvalue lift of the Hessian's floor for the last alpha (0 unless needed).
     pub fn regularisation(&self) -> f64 {
         self.regularisation
     }

@@ -32,12 +32,15 @@
 //!
 //! # Conditioning
 //!
-//! The factorisation has a pivot guard: a pivot below `PIVOT_REL * max(diag H)` (1e-13) is
-//! refused with [`QpError::NotPositiveDefinite`] rather than producing a meaningless factor; the
-//! caller decides how to regularise (the MPC adds a documented diagonal floor, see `mpc`). Feasibility
-//! is judged with the tolerance `feas_tol * (1 + |bound|)`. The iteration never forms `H^-1`; it
-//! works with the orthogonal-times-triangular factor `J`, which is the numerically stable choice for
-//! a Hessian with condition number ~1e10.
+//! [`QpSolver::factorize`] is a Cholesky with a pivot guard: a pivot below
+//! `PIVOT_REL * max(diag H)` (1e-13) is refused with [`QpError::NotPositiveDefinite`] rather than
+//! producing a meaningless factor; the caller decides how to regularise. A caller that knows a
+//! better factor can hand it over with [`QpSolver::set_inverse_factor`] (the MPC passes
+//! `V diag(lambda + alpha^2)^-1/2` from an SVD, see `mpc`). Feasibility is judged with the
+//! tolerance `feas_tol * (1 + |bound|)`. The iteration never forms `H^-1`; it works with the
+//! orthogonal-times-triangular factor `J`, the numerically stable choice for a Hessian with
+//! condition number ~1e10. Linear dependence of a new constraint on the active ones is judged
+//! relative to its norm in the `J` basis (1e-12).
 //!
 //! # Status
 //!
@@ -385,7 +388,11 @@ impl QpSolver {
             return Err(QpError::NonFinite);
         }
         let rows = qp.rows;
-        if qp.lo[..rows].iter().chain(&qp.hi[..rows]).any(|v| v.is_nan()) {
+        if qp.lo[..rows]
+            .iter()
+            .chain(&qp.hi[..rows])
+            .any(|v| v.is_nan())
+        {
             return Err(QpError::NonFinite);
         }
         self.q = 0;

@@ -546,6 +546,18 @@ impl Daemon {
         self.mission_reply(wall, reply, out);
     }
 
+    /// A MISSION_ITEM_INT whose command the dialect cannot decode, so it gets its specific refusal.
+    pub fn raw_mission_item(
+        &mut self,
+        wall: f64,
+        sender: (u8, u8),
+        item: &crate::mission::transfer::RawMissionItem,
+        out: &mut Vec<Outgoing>,
+    ) {
+        let reply = self.missions.handle_raw_item(wall, sender, item);
+        self.mission_reply(wall, reply, out);
+    }
+
     fn mission_reply(&mut self, wall: f64, reply: Reply, out: &mut Vec<Outgoing>) {
         for o in reply.out {
             out.push(Outgoing {
