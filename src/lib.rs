@@ -9,6 +9,7 @@
 //! - [`run`]: the async shell of `depthpilot run` (links, clocks, logs).
 //! - [`persist`]: atomic persistence of parameters and mission.
 //! - [`plot`]: SVG figures (the stability map of `depthpilot stability`).
+//! - [`metrics`]: the paper's metrics: settling time, MAE, error std, max error, overshoot.
 //! - [`mission`]: mission items, validation, the depth profile z_d(t), QGC `.plan` / WPL 110 files.
 //! - [`params`]: the one parameter table, its MAVLink encoding, config file and persistence.
 //! - [`cli`]: the `depthpilot run` command line: arguments, config, start-up, signals.
@@ -27,6 +28,7 @@ pub mod daemon;
 pub mod gcs;
 pub mod lockstep;
 pub mod log;
+pub mod metrics;
 pub mod mission;
 pub mod params;
 pub mod persist;

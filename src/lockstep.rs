@@ -105,7 +105,12 @@ impl Lockstep {
             if let Some(capture) = &mut self.capture {
                 capture.push((self.sim.time_s(), self.scratch.clone()));
             }
-            self.from_vehicle.push(&self.scratch);
+            if self.sim.link_up() {
+                self.from_vehicle.push(&self.scratch);
+            } else {
+                // The link-closed fault: nothing crosses, half-received frames are lost.
+                self.from_vehicle.clear();
+            }
             let now = wall.unwrap_or_else(|| self.sim.time_s());
             while let Some(frame) = self.from_vehicle.next_frame() {
                 self.daemon
@@ -125,6 +130,7 @@ impl Lockstep {
     fn flush(&mut self) {
         for out in self.outgoing.drain(..) {
             match out.link {
+                Link::Vehicle if !self.sim.link_up() => {}
                 Link::Vehicle => {
                     self.scratch.clear();
                     self.to_vehicle.encode(&out.message, &mut self.scratch);

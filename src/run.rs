@@ -93,7 +93,7 @@ async fn spawn_link(
         (LinkAddress::TcpIn(_), Some(a)) => LinkAddress::TcpIn(a),
         _ => address.clone(),
     };
-    let (to_link, mut outgoing) = mpsc::channel::<Vec<u8>>(1024);
+    let (to_link, mut outgoing) = mpsc::channel::<Vec<u8>>(LINK_QUEUE);
     tokio::spawn(async move {
         loop {
             for event in link.link.take_events() {
@@ -417,6 +417,23 @@ fn undecodable_from_gcs(
     }
 }
 
+/// Frames queued towards one link.
+const LINK_QUEUE: usize = 8192;
+
+/// Periodic telemetry, which may be shed when a link falls behind (replies never are).
+fn is_stream(message: &MavMessage) -> bool {
+    matches!(
+        message,
+        MavMessage::GLOBAL_POSITION_INT(_)
+            | MavMessage::VFR_HUD(_)
+            | MavMessage::ALTITUDE(_)
+            | MavMessage::NAMED_VALUE_FLOAT(_)
+            | MavMessage::ATTITUDE(_)
+            | MavMessage::SCALED_PRESSURE2(_)
+            | MavMessage::BATTERY_STATUS(_)
+    )
+}
+
 /// MAVLink id of MISSION_ITEM_INT.
 const MISSION_ITEM_INT_ID: u32 = 73;
 
@@ -441,7 +458,12 @@ fn send_all(
             // The embedded rig delivers its vehicle frames itself.
             (Link::Vehicle, Core::Embedded { .. }) => {}
             (Link::Gcs, _) => {
+                let stream = is_stream(&item.message);
                 for (i, link) in gcs_links.iter_mut().enumerate() {
+                    if stream && link.to_link.capacity() < LINK_QUEUE / 4 {
+                        // A slow ground station: shed telemetry, never replies.
+                        continue;
+                    }
                     bytes.clear();
                     link.encoder.encode(&item.message, &mut bytes);
                     if i == 0 {

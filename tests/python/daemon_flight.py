@@ -92,10 +92,9 @@ def run(args):
     deadline = time.time() + sim_seconds(args, 420)
     last_seq = len(items) - 1
     while time.time() < deadline and last_seq not in reached:
-        with c.lock:
-            for m in c.inbox[since:]:
-                if m.get_type() == "MISSION_ITEM_REACHED":
-                    reached.add(m.seq)
+        for m in c.since(since):
+            if m.get_type() == "MISSION_ITEM_REACHED":
+                reached.add(m.seq)
         time.sleep(0.05)
     check(last_seq in reached, f"MISSION_ITEM_REACHED up to item {last_seq} ({len(reached)} reached)")
     # The paper measures after the first leg; skip the first 20 s of transient.

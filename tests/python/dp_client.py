@@ -37,6 +37,7 @@ class Client:
         self.named_series = {}
         self.statustexts = []
         self.inbox = []
+        self.inbox_base = 0  # messages trimmed from the front; marks are absolute positions
         self.last = {}
         self.heartbeats = 0
         self.send_heartbeats = heartbeat
@@ -82,8 +83,9 @@ class Client:
                     print(f"  statustext: {m.text}", flush=True)
                 else:
                     self.inbox.append(m)
-                    if len(self.inbox) > 20000:
-                        del self.inbox[:10000]
+                    if len(self.inbox) > 40000:
+                        del self.inbox[:20000]
+                        self.inbox_base += 20000
 
     def close(self):
         self.running = False
@@ -102,20 +104,23 @@ class Client:
     def wait_message(self, mtype, timeout=5.0, cond=lambda m: True, since=None):
         """The first message of `mtype` satisfying `cond` that arrives after this call (or after
         inbox index `since`)."""
-        with self.lock:
-            start = len(self.inbox) if since is None else since
+        start = self.mark() if since is None else since
         deadline = time.time() + timeout
         while time.time() < deadline:
-            with self.lock:
-                for m in self.inbox[start:]:
-                    if m.get_type() == mtype and cond(m):
-                        return m
+            for m in self.since(start):
+                if m.get_type() == mtype and cond(m):
+                    return m
             time.sleep(0.01)
         raise Failure(f"no {mtype} within {timeout} s")
 
     def mark(self):
         with self.lock:
-            return len(self.inbox)
+            return self.inbox_base + len(self.inbox)
+
+    def since(self, mark):
+        """Messages (not named values or status texts) received after `mark`."""
+        with self.lock:
+            return list(self.inbox[max(0, mark - self.inbox_base):])
 
     def statustext_since(self, index):
         with self.lock:
@@ -219,8 +224,7 @@ class Client:
         count = None
         deadline = time.time() + timeout
         while time.time() < deadline:
-            with self.lock:
-                fresh = [m for m in self.inbox[since:] if m.get_type() == "PARAM_VALUE"]
+            fresh = [m for m in self.since(since) if m.get_type() == "PARAM_VALUE"]
             for m in fresh:
                 values[m.param_id] = (m.param_value, m.param_type, m.param_index)
                 count = m.param_count
@@ -252,9 +256,8 @@ class Client:
         deadline = time.time() + timeout
         cursor = since
         while time.time() < deadline:
-            with self.lock:
-                fresh = self.inbox[cursor:]
-                cursor = len(self.inbox)
+            fresh = self.since(cursor)
+            cursor += len(fresh)
             for m in fresh:
                 t = m.get_type()
                 if t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
