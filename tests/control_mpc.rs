@@ -10,7 +10,7 @@ use clarabel::solver::{
 };
 use depthpilot::control::model::HeaveModel;
 use depthpilot::control::mpc::{Mpc, MpcConfig, MpcError, SolveStatus};
-use depthpilot::control::qp::DenseQp;
+use depthpilot::control::qp::{DenseQp, QpSolver, QpStatus};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed, TestRunner};
 
@@ -290,6 +290,18 @@ fn check_step(
         }
     }
 
+    // A cold solve of the same QP (Cholesky of the formed Hessian, no warm start) agrees with the
+    // warm-started one from the SVD factor.
+    let mut cold = QpSolver::new(n, qp.max_rows());
+    if cold.factorize(&qp.h).is_ok() {
+        let info = cold.solve(qp, false).unwrap();
+        prop_assert_eq!(info.status, QpStatus::Optimal);
+        let xmax = x.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        for (a, b) in x.iter().zip(cold.x()) {
+            prop_assert!((a - b).abs() <= 1e-6 * xmax, "warm {a} vs cold {b}");
+        }
+    }
+
     // Clarabel on the same QP: same optimum.
     let (status, xc, obj_c, polished) = clarabel_solve(qp);
     if polished {
@@ -530,6 +542,23 @@ fn contradictory_limits_move_thrust_towards_the_box() {
     let out = mpc.step([1.0, 0.0], &r, 1.0).unwrap();
     assert_eq!(out.status, SolveStatus::Optimal);
     assert!(out.u <= 32.0 + 1e-9);
+}
+
+#[test]
+fn iteration_bound_keeps_the_command_within_limits() {
+    let dm = model();
+    let mut mpc = Mpc::new(&dm, MpcConfig::default()).unwrap();
+    mpc.set_qp_iteration_limit(1);
+    mpc.reset([0.0, 0.0], 0.0).unwrap();
+    // A large step at alpha = 0 saturates several thrust rows: more than one iteration is needed.
+    let r = step_reference(80, 3.0);
+    let out = mpc.step([0.0, 0.0], &r, 0.0).unwrap();
+    assert_eq!(out.status, SolveStatus::MaxIterations);
+    assert!(out.u.abs() <= 32.0 + 1e-9 && out.du.abs() <= 16.0 + 1e-9);
+    mpc.set_qp_iteration_limit(1000);
+    let out = mpc.step([0.0, 0.0], &r, 0.0).unwrap();
+    assert_eq!(out.status, SolveStatus::Optimal);
+    assert!(out.iterations >= 1);
 }
 
 #[test]

@@ -15,11 +15,11 @@
 //! `J = ||Y - R||^2 + ||alpha dU||^2` (eq. 7, `Gu = alpha I`), i.e. the QP in `dU`
 //!
 //! ```text
-//! H = Su'Su + (alpha^2 + delta) I,    g = -Su'(R - Sx dx - Ic y)
+//! H = Su'Su + alpha^2 I,    g = -Su'(R - Sx dx - Ic y)
 //! ```
 //!
-//! (`delta`: the eigenvalue floor below, 0 for the paper's sizes) with the constraints, as rows of
-//! the QP ([`crate::control::qp`]):
+//! (plus the eigenvalue floor described below, inactive for the paper's sizes) with the
+//! constraints, as rows of the QP ([`crate::control::qp`]):
 //!
 //! - `m` rows `-u_max <= u(k-1) + sum_{l<=j} du_l <= u_max` (thrust over the control horizon),
 //! - `m` rows `|du_j| <= du_max` (slew),
@@ -43,8 +43,8 @@
 //!   `J0 = V diag(s_i^2 + alpha^2)^-1/2` (`J0' H J0 = I`, what the dual active set needs; see
 //!   [`QpSolver::set_inverse_factor`]). A change of alpha costs m^2 multiplications and m square
 //!   roots. Singular values from the SVD of Su are accurate to `eps * s_max`, so the smallest
-//!   eigenvalue `s_min^2` is known to ~1e-11 relative, far better than a factorisation of the
-//!   formed `Su'Su` (~1e-6); the solver then works with `J = J0 Q`, never with `H^-1`.
+//!   eigenvalue `s_min^2` is known to ~1e-10 relative, far better than from the formed `Su'Su`
+//!   (~3e-6); the solver then works with `J = J0 Q`, never with `H^-1`.
 //! - Eigenvalue floor: `s_i^2 + alpha^2` below [`EIG_FLOOR_REL`] (1e-13) of `s_max^2` is raised to
 //!   it, which bounds the condition number by 1e13 for any p, m, Tc (rank-deficient Su included).
 //!   For the paper's sizes the floor is inactive (smallest ratio 8e-11), so the QP is exactly
@@ -390,6 +390,12 @@ impl Mpc {
         Ok(())
     }
 
+    /// Bounds the QP iterations per solve (default `4 (2m + p)`, at least 50). A solve that hits
+    /// the bound returns [`SolveStatus::MaxIterations`] with a clamped first increment.
+    pub fn set_qp_iteration_limit(&mut self, max_iter: u32) {
+        self.solver.max_iter = max_iter.max(1);
+    }
+
     /// Bumpless entry: takes `x` as x(k-1) and `u_prev` as u(k-1), forgets the warm start.
     pub fn reset(&mut self, x: [f64; 2], u_prev: f64) -> Result<(), MpcError> {
         if !(x[0].is_finite() && x[1].is_finite()) {
@@ -470,7 +476,8 @@ impl Mpc {
         if reference.iter().any(|r| !r.is_finite()) {
             return Err(MpcError::NonFinite("reference"));
         }
-        if !alpha.is_finite() {
+        // alpha^2 enters the Hessian: refuse values whose square overflows as well.
+        if !(alpha * alpha).is_finite() {
             return Err(MpcError::NonFinite("alpha"));
         }
         if alpha < 0.0 {
@@ -529,7 +536,8 @@ impl Mpc {
     ///
     /// `x` is the measured or estimated `[depth, heave speed]` at time k, `reference` is
     /// R(k+1..k+p) (length p), `alpha` the increment weight (`Gu = alpha I`). Returns the thrust to
-    /// apply; x(k) and u(k) are kept for the next step. On error nothing changes.
+    /// apply; x(k) and u(k) are kept for the next step. On error nothing changes. Before the first
+    /// [`Mpc::reset`], x(k-1) is taken equal to x(k) (dx = 0) and u(k-1) = 0.
     pub fn step(
         &mut self,
         x: [f64; 2],
@@ -739,6 +747,26 @@ mod tests {
             y += (dm.c * dx)[0];
             assert!((pred[i] - y).abs() < 1e-12, "step {i}: {} vs {y}", pred[i]);
         }
+    }
+
+    #[test]
+    fn long_control_horizon_at_alpha_zero_uses_the_floor_and_stays_bounded() {
+        let cfg = MpcConfig {
+            p: 200,
+            m: 40,
+            ..MpcConfig::default()
+        };
+        let mut mpc = paper_mpc(cfg);
+        mpc.reset([1.0, 0.0], 0.0).unwrap();
+        let r = vec![2.0; 200];
+        let out = mpc.step([1.0, 0.0], &r, 0.0).unwrap();
+        assert_eq!(out.status, SolveStatus::Optimal);
+        assert!(mpc.regularisation() > 0.0, "floor should be active for m = 40");
+        assert!(out.u.abs() <= cfg.u_max + 1e-9 && out.u > 0.0);
+        // With alpha = 1 the floor is not needed.
+        let out = mpc.step([1.0, 0.0], &r, 1.0).unwrap();
+        assert_eq!(out.status, SolveStatus::Optimal);
+        assert_eq!(mpc.regularisation(), 0.0);
     }
 
     #[test]
