@@ -73,7 +73,7 @@ pub fn step_response(
     // The last sample outside the band; settled at the sample after it.
     let last_outside = window
         .iter()
-        .rposition(|&(_, a)| !((a - to_depth).abs() <= tolerance));
+        .rposition(|&(_, a)| (a - to_depth).abs() > tolerance || a.is_nan());
     let settling_time = match last_outside {
         None => window.first().map(|&(ti, _)| ti - t_step),
         Some(i) if i + 1 < window.len() => Some(window[i + 1].0 - t_step),

@@ -228,13 +228,106 @@ impl Flight {
 
 // ----------------------------------------------------------------------------- exploration
 
+fn report(f: &Flight, what: &str, depth: f64, from: f64) {
+    eprintln!(
+        "== {what}: excursion {:.3} m, max depth {:.3}, rejected {}, status {}",
+        f.excursion(depth, from, f.t()),
+        f.max_depth(from, f.t()),
+        f.rig.daemon.rejected_samples(),
+        f.rig.daemon.status_line()
+    );
+}
+
 #[test]
 fn explore() {
+    for action in 1..=4 {
+        eprintln!("---- FS_GCS_ENABLE {action}");
+        let mut f = Flight::new(&[("FS_GCS_ENABLE", action as f64)], &[]);
+        f.settle_at(2.0);
+        let t0 = f.t();
+        f.heartbeat = false;
+        f.fly(20.0);
+        report(&f, "gcs lost", 2.0, t0);
+        f.heartbeat = true;
+        f.next_heartbeat = 0.0;
+        f.fly(5.0);
+        report(&f, "gcs back", 2.0, t0);
+    }
+    eprintln!("---- freeze");
     let mut f = Flight::new(&[], &[]);
     f.settle_at(2.0);
     let t0 = f.t();
-    f.heartbeat = false;
-    f.fly(20.0);
-    eprintln!("excursion {}", f.excursion(2.0, t0, f.t()));
-    eprintln!("{}", f.rig.daemon.status_line());
+    f.rig.sim.inject(Fault::FreezeDepth { duration_s: 3.0 }).unwrap();
+    f.fly(10.0);
+    report(&f, "freeze", 2.0, t0);
+    eprintln!("---- spikes");
+    let mut f = Flight::new(&[], &[]);
+    f.settle_at(2.0);
+    let t0 = f.t();
+    f.rig.sim.set_param("SIM_SPIKE_RATE", 2.0).unwrap();
+    f.fly(30.0);
+    report(&f, "spikes", 2.0, t0);
+    eprintln!("---- nan");
+    let mut f = Flight::new(&[("DEPTH_SOURCE", 3.0)], &[]);
+    f.settle_at(2.0);
+    let t0 = f.t();
+    for _ in 0..5 {
+        f.rig.sim.inject(Fault::NanDepth).unwrap();
+        f.fly(2.0);
+    }
+    report(&f, "nan", 2.0, t0);
+    eprintln!("---- dropout");
+    let mut f = Flight::new(&[], &[]);
+    f.settle_at(2.0);
+    let t0 = f.t();
+    f.rig.sim.inject(Fault::TelemetryDropout { duration_s: 2.0 }).unwrap();
+    f.fly(10.0);
+    report(&f, "dropout", 2.0, t0);
+    eprintln!("---- link 5 s");
+    let mut f = Flight::new(&[], &[]);
+    f.settle_at(2.0);
+    let t0 = f.t();
+    f.rig.sim.inject(Fault::LinkClosed { duration_s: 5.0 }).unwrap();
+    f.fly(12.0);
+    report(&f, "link", 2.0, t0);
+    eprintln!("---- reboot");
+    let mut f = Flight::new(&[], &[]);
+    f.settle_at(2.0);
+    let t0 = f.t();
+    f.rig.sim.reboot();
+    f.fly(10.0);
+    report(&f, "reboot", 2.0, t0);
+    f.send(&command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
+    f.fly(1.0);
+    f.send(&command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 2.0));
+    f.fly(10.0);
+    eprintln!("acks {:?}", f.acks);
+    report(&f, "reboot+rearm", 2.0, t0);
+    eprintln!("---- thruster");
+    let mut f = Flight::new(&[], &[]);
+    f.settle_at(2.0);
+    let t0 = f.t();
+    f.rig.sim.inject(Fault::FailThruster(1)).unwrap();
+    f.fly(30.0);
+    report(&f, "thruster", 2.0, t0);
+    eprintln!("---- buoyancy");
+    let mut f = Flight::new(&[], &[]);
+    f.settle_at(2.0);
+    let t0 = f.t();
+    f.rig.sim.inject(Fault::BuoyancyStep { newtons: 10.0 }).unwrap();
+    f.fly(30.0);
+    report(&f, "buoy", 2.0, t0);
+    eprintln!("---- maxdepth");
+    let mut f = Flight::new(&[("DP_MAX_DEPTH", 3.0)], &[]);
+    f.settle_at(2.9);
+    let t0 = f.t();
+    f.rig.sim.inject(Fault::BuoyancyStep { newtons: 15.0 }).unwrap();
+    f.fly(30.0);
+    report(&f, "maxdepth +15", 2.9, t0);
+    f.rig.sim.inject(Fault::BuoyancyStep { newtons: 60.0 }).unwrap();
+    f.fly(30.0);
+    report(&f, "maxdepth +75", 2.9, t0);
+    f.rig.sim.inject(Fault::BuoyancyStep { newtons: -75.0 }).unwrap();
+    f.fly(30.0);
+    report(&f, "maxdepth back", 2.9, t0);
 }

@@ -9,9 +9,10 @@
 //! - [`althold`]: the ArduSub-shaped PID depth hold (ALT_HOLD), the baseline for the MPC.
 //! - [`params`]: the one parameter table ([`param_table`]).
 //! - [`faults`]: faults injectable at run time ([`Fault`]).
-//! - [`wire`]: MAVLink frame parser and encoder (no sockets).
 //! - [`vehicle`]: [`Simulator`], the lockstep vehicle: bytes in, time advanced, bytes out.
-//! - `link`, `serve`: the binary's side (addresses, sockets, real-time / speed-up clocking).
+//! - [`link`]: addresses, the async byte transport, and the MAVLink frame parser / encoder (pure,
+//!   shared by the simulator and the daemon).
+//! - `serve`: the binary's side (sockets, real-time / speed-up clocking).
 
 pub mod althold;
 pub mod environment;
@@ -21,7 +22,6 @@ pub mod plant;
 pub mod sensors;
 pub mod thrusters;
 pub mod vehicle;
-pub mod wire;
 
 pub mod link;
 pub mod serve;

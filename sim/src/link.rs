@@ -646,7 +646,7 @@ pub struct Frame {
     pub message: MavMessage,
     pub version: MavlinkVersion,
     /// The frame carried a MAVLink 2 signature. It is NOT verified yet (signing is a later
-    /// issue: verification belongs in `FrameParser::accept`, which has the raw bytes).
+    /// issue: verification belongs in the parser's `check`, which has the raw bytes).
     pub signed: bool,
 }
 
@@ -661,8 +661,19 @@ pub struct ParserStats {
     pub unknown_messages: u64,
     /// Frames with a valid CRC whose payload would not decode (bad enum value, ...).
     pub decode_errors: u64,
+    /// Incomplete candidates given up early because a complete, CRC-valid frame already sits
+    /// inside the length they claim (a start byte in garbage; see [`FrameParser`]).
+    pub false_starts: u64,
     /// Bytes skipped while looking for a start of frame.
     pub skipped_bytes: u64,
+}
+
+impl ParserStats {
+    /// Frames lost to corruption as a ground station counts them (SYS_STATUS `errors_comm`):
+    /// bad CRCs plus frame-shaped bytes of unknown message ids.
+    pub fn comm_errors(&self) -> u64 {
+        self.crc_errors + self.unknown_messages
+    }
 }
 
 /// Splits a byte stream, fed in arbitrary chunks, into MAVLink 1 and 2 frames (ardupilotmega).
@@ -670,24 +681,136 @@ pub struct ParserStats {
 /// Partial frames wait for more bytes; garbage is skipped; a candidate frame with a bad CRC is
 /// counted and the search resumes one byte after its start, so a real frame hidden behind a
 /// false start is not lost. Pure: no I/O, no clock.
+///
+/// A start byte in garbage claims up to 280 bytes. So that such a false start does not hold up
+/// the real frames behind it until that many more bytes arrive (seconds on a quiet link), an
+/// incomplete candidate is given up at once when a complete frame with a valid CRC already sits
+/// at a later start byte in the buffer (it lies inside the claimed length, so the candidate
+/// cannot be a frame as well). The one case this gets wrong is a frame that carries a whole
+/// CRC-valid MAVLink frame in its payload (tunnelling) and arrives split: the inner frame is
+/// returned and the outer one lost.
 #[derive(Debug, Default, Clone)]
 pub struct FrameParser {
     buf: Vec<u8>,
     start: usize,
+    /// Index in `buf` of a complete, CRC-valid frame found behind an incomplete candidate: every
+    /// incomplete candidate before it is a false start (no need to search again).
+    resync: Option<usize>,
     stats: ParserStats,
 }
 
-// Transient (moved once, never stored), so the large variant is not boxed.
-#[allow(clippy::large_enum_variant)]
-enum Candidate {
+/// The verdict on the bytes at a start byte, before decoding.
+enum Check {
     /// Need more bytes.
     Incomplete,
-    /// Not a frame at `start`: skip one byte.
-    Reject,
-    /// A whole, decodable frame of this many bytes.
-    Accept(Frame, usize),
-    /// A CRC-valid frame of this many bytes that does not decode.
-    Undecodable(RawFrame, usize),
+    /// Not a frame: unknown incompatibility flags (or 32-bit system ids).
+    BadFlags,
+    /// Not a frame: a message id the dialect does not know (the CRC cannot be checked).
+    UnknownId,
+    /// Not a frame: the CRC does not match.
+    BadCrc,
+    /// A whole frame with a valid CRC.
+    Valid(Layout),
+}
+
+/// Where the parts of a CRC-valid frame are.
+#[derive(Debug, Clone, Copy)]
+struct Layout {
+    version: MavlinkVersion,
+    header_len: usize,
+    msgid: u32,
+    signed: bool,
+    /// Header, payload, CRC and signature.
+    total: usize,
+}
+
+/// Judges the candidate frame at the start of `data` (which begins with a start byte); pure.
+fn check(data: &[u8]) -> Check {
+    let Some(&len) = data.get(1) else {
+        return Check::Incomplete;
+    };
+    let len = len as usize;
+    let (version, header_len, msgid, signed) = if data[0] == mavlink::MAV_STX_V2 {
+        if data.len() < V2_HEADER {
+            return Check::Incomplete;
+        }
+        let incompat = data[2];
+        // Unknown incompatibility flags (and 32-bit sysids) mean we cannot read it.
+        if incompat & !mavlink::consts::v2::IFLAG_SIGNED != 0 {
+            return Check::BadFlags;
+        }
+        let msgid = u32::from_le_bytes([data[7], data[8], data[9], 0]);
+        (MavlinkVersion::V2, V2_HEADER, msgid, incompat != 0)
+    } else {
+        if data.len() < V1_HEADER {
+            return Check::Incomplete;
+        }
+        (MavlinkVersion::V1, V1_HEADER, u32::from(data[5]), false)
+    };
+    // An unknown id is rejected as soon as the header is in, so a false start in garbage
+    // does not hold up the frames behind it while waiting for its claimed length.
+    if MavMessage::default_message_from_id(msgid).is_none() {
+        return Check::UnknownId;
+    }
+    let total = header_len + len + CRC_LEN + if signed { SIGNATURE_LEN } else { 0 };
+    if data.len() < total {
+        return Check::Incomplete;
+    }
+    let crc_at = header_len + len;
+    let wire_crc = u16::from_le_bytes([data[crc_at], data[crc_at + 1]]);
+    let crc = mavlink::calculate_crc(&data[1..crc_at], MavMessage::extra_crc(msgid));
+    if crc != wire_crc {
+        return Check::BadCrc;
+    }
+    Check::Valid(Layout {
+        version,
+        header_len,
+        msgid,
+        signed,
+        total,
+    })
+}
+
+fn is_stx(b: u8) -> bool {
+    b == mavlink::MAV_STX_V2 || b == mavlink::MAV_STX
+}
+
+/// Decodes a CRC-valid frame laid out as `layout` at the start of `data`.
+fn decode(data: &[u8], layout: Layout) -> Parsed {
+    let Layout {
+        version,
+        header_len,
+        msgid,
+        signed,
+        ..
+    } = layout;
+    let header = match version {
+        MavlinkVersion::V2 => MavHeader {
+            sequence: data[4],
+            system_id: u32::from(data[5]),
+            component_id: data[6],
+        },
+        MavlinkVersion::V1 => MavHeader {
+            sequence: data[2],
+            system_id: u32::from(data[3]),
+            component_id: data[4],
+        },
+    };
+    let payload = &data[header_len..layout.total - CRC_LEN - if signed { SIGNATURE_LEN } else { 0 }];
+    match MavMessage::parse(version, msgid, payload) {
+        Ok(message) => Parsed::Frame(Frame {
+            header,
+            message,
+            version,
+            signed,
+        }),
+        Err(_) => Parsed::Undecodable(RawFrame {
+            header,
+            version,
+            message_id: msgid,
+            payload: payload.to_vec(),
+        }),
+    }
 }
 
 /// What the parser yields: a decoded frame, or a CRC-valid frame the dialect cannot decode.
@@ -734,6 +857,10 @@ impl FrameParser {
         // shifting on every frame.
         if self.start > 0 && self.start * 2 >= self.buf.len() {
             self.buf.drain(..self.start);
+            self.resync = self
+                .resync
+                .and_then(|r| r.checked_sub(self.start))
+                .filter(|&r| r > 0);
             self.start = 0;
         }
         self.buf.extend_from_slice(bytes);
@@ -752,6 +879,7 @@ impl FrameParser {
     pub fn clear(&mut self) {
         self.buf.clear();
         self.start = 0;
+        self.resync = None;
     }
 
     /// The next complete frame, or `None` until more bytes are pushed. CRC-valid frames that
@@ -769,110 +897,55 @@ impl FrameParser {
     pub fn next_parsed(&mut self) -> Option<Parsed> {
         loop {
             let data = &self.buf[self.start..];
-            let Some(stx) = data
-                .iter()
-                .position(|&b| b == mavlink::MAV_STX_V2 || b == mavlink::MAV_STX)
-            else {
+            let Some(stx) = data.iter().position(|&b| is_stx(b)) else {
                 self.stats.skipped_bytes += data.len() as u64;
                 self.clear();
                 return None;
             };
             self.stats.skipped_bytes += stx as u64;
             self.start += stx;
-            let verdict = Self::accept(&mut self.stats, &self.buf[self.start..]);
-            match verdict {
-                Candidate::Incomplete => return None,
-                Candidate::Reject => {
-                    self.stats.skipped_bytes += 1;
-                    self.start += 1;
+            let data = &self.buf[self.start..];
+            match check(data) {
+                Check::Incomplete => {
+                    if !self.valid_frame_behind() {
+                        return None;
+                    }
+                    self.stats.false_starts += 1;
                 }
-                Candidate::Undecodable(raw, n) => {
-                    self.stats.decode_errors += 1;
-                    self.start += n;
-                    return Some(Parsed::Undecodable(raw));
-                }
-                Candidate::Accept(frame, n) => {
-                    self.stats.frames += 1;
-                    self.start += n;
-                    return Some(Parsed::Frame(frame));
+                Check::BadFlags => {}
+                Check::UnknownId => self.stats.unknown_messages += 1,
+                Check::BadCrc => self.stats.crc_errors += 1,
+                Check::Valid(layout) => {
+                    let parsed = decode(data, layout);
+                    match parsed {
+                        Parsed::Frame(_) => self.stats.frames += 1,
+                        Parsed::Undecodable(_) => self.stats.decode_errors += 1,
+                    }
+                    self.start += layout.total;
+                    return Some(parsed);
                 }
             }
+            // Not a frame at `start`: resume one byte on.
+            self.stats.skipped_bytes += 1;
+            self.start += 1;
         }
     }
 
-    /// Judges the candidate frame at the start of `data` (which begins with an STX byte).
-    fn accept(stats: &mut ParserStats, data: &[u8]) -> Candidate {
-        let Some(&len) = data.get(1) else {
-            return Candidate::Incomplete;
-        };
-        let len = len as usize;
-        let (version, header_len, msgid, signed) = if data[0] == mavlink::MAV_STX_V2 {
-            if data.len() < V2_HEADER {
-                return Candidate::Incomplete;
+    /// Whether a complete, CRC-valid frame sits at a start byte after the incomplete candidate
+    /// at `start` (remembered in `resync`, so the candidates up to it are not searched again).
+    fn valid_frame_behind(&mut self) -> bool {
+        if let Some(r) = self.resync {
+            if r > self.start {
+                return true;
             }
-            let incompat = data[2];
-            // Unknown incompatibility flags (and 32-bit sysids) mean we cannot read it.
-            if incompat & !mavlink::consts::v2::IFLAG_SIGNED != 0 {
-                return Candidate::Reject;
-            }
-            let msgid = u32::from_le_bytes([data[7], data[8], data[9], 0]);
-            (MavlinkVersion::V2, V2_HEADER, msgid, incompat != 0)
-        } else {
-            if data.len() < V1_HEADER {
-                return Candidate::Incomplete;
-            }
-            (MavlinkVersion::V1, V1_HEADER, u32::from(data[5]), false)
-        };
-        // An unknown id is rejected as soon as the header is in, so a false start in garbage
-        // does not hold up the frames behind it while waiting for its claimed length.
-        if MavMessage::default_message_from_id(msgid).is_none() {
-            stats.unknown_messages += 1;
-            return Candidate::Reject;
+            self.resync = None;
         }
-        let total = header_len + len + CRC_LEN + if signed { SIGNATURE_LEN } else { 0 };
-        if data.len() < total {
-            return Candidate::Incomplete;
-        }
-        let crc_at = header_len + len;
-        let wire_crc = u16::from_le_bytes([data[crc_at], data[crc_at + 1]]);
-        let crc = mavlink::calculate_crc(&data[1..crc_at], MavMessage::extra_crc(msgid));
-        if crc != wire_crc {
-            stats.crc_errors += 1;
-            return Candidate::Reject;
-        }
-        let header = match version {
-            MavlinkVersion::V2 => MavHeader {
-                sequence: data[4],
-                system_id: u32::from(data[5]),
-                component_id: data[6],
-            },
-            MavlinkVersion::V1 => MavHeader {
-                sequence: data[2],
-                system_id: u32::from(data[3]),
-                component_id: data[4],
-            },
-        };
-        let payload = &data[header_len..crc_at];
-        match MavMessage::parse(version, msgid, payload) {
-            Ok(message) => Candidate::Accept(
-                Frame {
-                    header,
-                    message,
-                    version,
-                    signed,
-                },
-                total,
-            ),
-            Err(_) => Candidate::Undecodable(
-                RawFrame {
-                    header,
-                    version,
-                    message_id: msgid,
-                    payload: payload.to_vec(),
-                },
-                total,
-            ),
-        }
+        let data = &self.buf[self.start..];
+        let found = (1..data.len())
+            .filter(|&i| is_stx(data[i]))
+            .find(|&i| matches!(check(&data[i..]), Check::Valid(_)));
+        self.resync = found.map(|i| self.start + i);
+        found.is_some()
     }
 }
 
@@ -909,9 +982,21 @@ impl FrameEncoder {
         self.component_id
     }
 
+    /// Changes the source system id of later frames (a vehicle whose `SYSID` parameter changed);
+    /// the sequence counter carries on.
+    pub fn set_system_id(&mut self, system_id: u8) {
+        self.system_id = system_id;
+    }
+
     /// The sequence number the next frame will carry.
     pub fn next_sequence(&self) -> u8 {
         self.sequence
+    }
+
+    /// Counts a frame lost on the way (a telemetry dropout) without encoding it: the sequence
+    /// number still advances, as on a real link, so the receiver can see the loss.
+    pub fn skip(&mut self) {
+        self.sequence = self.sequence.wrapping_add(1);
     }
 
     /// Appends one MAVLink 2 frame of `message` to `out`; returns its length. No allocation

@@ -28,7 +28,7 @@ use crate::params::{param_table, ParamError, ParamId, ParamKind, Params, PARAM_C
 use crate::plant::{HeaveParams, HeaveState};
 use crate::sensors::{DepthReading, DepthSensor, SampleFaults, SensorParams, SENSOR_HZ};
 use crate::thrusters::{lag_factor, manual_z_to_output, ThrusterParams, Thrusters};
-use crate::wire::{FrameParser, FrameWriter, Incoming};
+use crate::link::{FrameEncoder, FrameParser, Parsed};
 
 /// Physics tick [us] (400 Hz RK4).
 pub const TICK_US: u64 = 2_500;
@@ -168,7 +168,7 @@ pub struct Simulator {
 
     streams: [Stream; STREAMS.len()],
     parser: FrameParser,
-    writer: FrameWriter,
+    encoder: FrameEncoder,
     out: Vec<u8>,
 
     extra_buoyancy: f64,
@@ -244,7 +244,8 @@ impl Simulator {
             last_gcs_warn_us: None,
             streams: default_streams(0),
             parser: FrameParser::new(),
-            writer: FrameWriter::new(),
+            // Source ids are given per frame (`MAV_SYSID` may change): see `send`.
+            encoder: FrameEncoder::new(1, COMPID),
             out: Vec::with_capacity(4096),
             extra_buoyancy: 0.0,
             spike_next: None,
@@ -278,8 +279,8 @@ impl Simulator {
             return;
         }
         self.parser.push(bytes);
-        while let Some(incoming) = self.parser.next_frame() {
-            self.handle_incoming(incoming);
+        while let Some(parsed) = self.parser.next_parsed() {
+            self.handle_incoming(parsed);
         }
     }
 
@@ -402,7 +403,7 @@ impl Simulator {
         self.gcs_failsafe = false;
         self.last_gcs_warn_us = None;
         self.streams = default_streams(self.t_us);
-        self.writer = FrameWriter::new();
+        self.encoder = FrameEncoder::new(1, COMPID);
         self.parser.clear();
         self.update_output();
     }
@@ -760,31 +761,30 @@ impl Simulator {
 
     // ------------------------------------------------------------------ input
 
-    fn handle_incoming(&mut self, incoming: Incoming) {
-        match incoming {
-            Incoming::Message(header, msg, _version) => self.handle_message(header, msg),
-            Incoming::UnknownCommand {
-                header,
-                command,
-                target_system,
-                target_component,
-            } => {
-                if self.addressed(target_system, target_component) {
-                    let (sys, comp) = (self.sysid(), COMPID);
-                    if self.outgoing_blocked() {
-                        self.writer.skip();
-                        return;
-                    }
-                    self.writer.write_raw_command_ack(
-                        &mut self.out,
-                        sys,
-                        comp,
-                        command,
-                        MavResult::MAV_RESULT_UNSUPPORTED as u8,
-                        header.system_id as u8,
-                        header.component_id,
-                    );
+    fn handle_incoming(&mut self, parsed: Parsed) {
+        match parsed {
+            Parsed::Frame(frame) => self.handle_message(frame.header, frame.message),
+            // A CRC-valid COMMAND_LONG/INT whose command id the dialect does not know: answer it
+            // UNSUPPORTED (other undecodable frames, e.g. a bad enum value, are ignored).
+            Parsed::Undecodable(raw) => {
+                let Some((command, target_system, target_component)) = raw.command() else {
+                    return;
+                };
+                if !self.addressed(target_system, target_component) {
+                    return;
                 }
+                if self.outgoing_blocked() {
+                    self.encoder.skip();
+                    return;
+                }
+                let sysid = self.sysid();
+                self.encoder.set_system_id(sysid);
+                self.encoder.encode_raw_command_ack(
+                    command,
+                    MavResult::MAV_RESULT_UNSUPPORTED as u8,
+                    (raw.header.system_id as u8, raw.header.component_id),
+                    &mut self.out,
+                );
             }
         }
     }
@@ -1057,11 +1057,11 @@ impl Simulator {
 
     fn send(&mut self, msg: &MavMessage) {
         if self.outgoing_blocked() {
-            self.writer.skip();
+            self.encoder.skip();
             return;
         }
         let sysid = self.sysid();
-        self.writer.write(&mut self.out, sysid, COMPID, msg);
+        self.encoder.encode_as(sysid, COMPID, msg, &mut self.out);
     }
 
     fn status_text(&mut self, severity: MavSeverity, text: &str) {
@@ -1160,7 +1160,7 @@ impl Simulator {
                     voltage_battery: 16_000,
                     current_battery: 100,
                     drop_rate_comm: 0,
-                    errors_comm: self.parser.errors.min(u32::from(u16::MAX)) as u16,
+                    errors_comm: self.parser.stats().comm_errors().min(u64::from(u16::MAX)) as u16,
                     battery_remaining: -1,
                     ..Default::default()
                 })

@@ -6,6 +6,7 @@ use mavlink::dialects::ardupilotmega::*;
 use mavlink::MavlinkVersion;
 
 fn unknown_cmd(msgid: u32) -> Vec<u8> {
+    use mavlink::Message;
     let msg = if msgid == 76 {
         command_long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0., 0., 0., 0., 0., 0.])
     } else {
@@ -78,4 +79,21 @@ fn capture() {
     let path = std::env::var("GOLDEN_OUT").unwrap_or_else(|_| "/tmp/dedup/out.bin".into());
     std::fs::write(&path, &all).unwrap();
     eprintln!("{} bytes, {} frames", all.len(), decode(&all).len());
+}
+
+#[test]
+fn summarize() {
+    use depthpilot_sim::link::{FrameParser, Parsed};
+    let Ok(all) = std::fs::read("/tmp/dedup/before.bin") else { return };
+    let mut p = FrameParser::new();
+    p.push(&all);
+    let mut names = std::collections::BTreeMap::new();
+    let mut seqs = Vec::new();
+    while let Some(x) = p.next_parsed() {
+        match x {
+            Parsed::Frame(f) => { use mavlink::Message; *names.entry(format!("{}/{}", f.message.message_name(), f.header.system_id)).or_insert(0) += 1; seqs.push(f.header.sequence); }
+            Parsed::Undecodable(r) => { *names.entry(format!("RAW{:?}/{}", r.command(), r.header.system_id)).or_insert(0) += 1; eprintln!("raw {:?}", r); seqs.push(r.header.sequence); }
+        }
+    }
+    eprintln!("{names:?}\n{:?}\npending {}", seqs.windows(2).filter(|w| w[1] != w[0].wrapping_add(1)).map(|w| (w[0], w[1])).collect::<Vec<_>>(), p.pending());
 }

@@ -761,7 +761,10 @@ mod tests {
         let r = vec![2.0; 200];
         let out = mpc.step([1.0, 0.0], &r, 0.0).unwrap();
         assert_eq!(out.status, SolveStatus::Optimal);
-        assert!(mpc.regularisation() > 0.0, "floor should be active for m = 40");
+        assert!(
+            mpc.regularisation() > 0.0,
+            "floor should be active for m = 40"
+        );
         assert!(out.u.abs() <= cfg.u_max + 1e-9 && out.u > 0.0);
         // With alpha = 1 the floor is not needed.
         let out = mpc.step([1.0, 0.0], &r, 1.0).unwrap();

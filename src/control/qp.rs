@@ -476,8 +476,9 @@ impl QpSolver {
         }
     }
 
-    /// Rotates `d` so that `d[q+1..] = 0`, applying the rotations to J; returns |d[q]|^2 relative
-    /// check outcome: true if the new column is independent of the active ones.
+    /// Rotates `d = J' n` so that `d[q+1..] = 0`, applying the same rotations to J, and writes
+    /// `d[..=q]` as column q of R. Returns false (R untouched) if the new normal is numerically
+    /// dependent on the active ones (`|d[q]|` below 1e-12 of `|d|`); J stays valid either way.
     fn add_constraint(&mut self) -> bool {
         let n = self.n;
         let q = self.q;

@@ -60,6 +60,9 @@ const MAX_DEPTH_CLEAR_MARGIN: f64 = 0.2;
 const SURFACED_DEPTH: f64 = 0.05;
 /// Failsafe reminder interval [s].
 const FAILSAFE_REMINDER: f64 = 10.0;
+/// A vehicle time_boot_ms this far behind the newest one seen means the vehicle rebooted [s]
+/// (more than any reordering of a link; less than any real boot).
+const REBOOT_TIME_STEP_BACK: f64 = 1.0;
 
 /// A mission being flown: its profile and the vehicle time it started.
 struct MissionRun {
@@ -706,6 +709,7 @@ impl Daemon {
         }
         let was_armed = self.view.armed;
         let had_heartbeat = self.view.last_heartbeat;
+        let time_before = self.view.vehicle_time;
         let gain_before = self.view.pilot_gain;
         let pressure = PressureModel {
             surface_hpa: self.surface_pressure(message),
@@ -719,6 +723,11 @@ impl Daemon {
             self.depth_source(),
             pressure,
         );
+        if let (Some(before), Some(now)) = (time_before, self.view.vehicle_time) {
+            if now + REBOOT_TIME_STEP_BACK < before {
+                self.vehicle_rebooted(wall, before, now, out);
+            }
+        }
         match message {
             MavMessage::HEARTBEAT(_) if self.view.last_heartbeat != had_heartbeat => {
                 self.vehicle_heartbeat(wall, had_heartbeat, was_armed, out);
@@ -745,6 +754,45 @@ impl Daemon {
             self.depth_sample(wall, sample, out);
         }
         self.keep_alive_in_vehicle_time(wall, out);
+    }
+
+    /// Vehicle time went back: the autopilot rebooted (it comes up disarmed, in MANUAL, with its
+    /// default stream rates). Everything timed in the old vehicle time is void: a fresh
+    /// controller (the estimator refuses time going backwards, so the old one would never take a
+    /// sample again and the depth failsafe would stay latched), a fresh frozen-depth watch and
+    /// keep-alive clock, the depth stream asked for again, and MANUAL (a target or mission timed
+    /// in the old clock must not fly on re-arm).
+    fn vehicle_rebooted(&mut self, wall: f64, before: f64, now: f64, out: &mut Vec<Outgoing>) {
+        tracing::warn!("vehicle time went back from {before:.3} s to {now:.3} s: vehicle rebooted");
+        self.say(
+            out,
+            MavSeverity::MAV_SEVERITY_WARNING,
+            "Vehicle rebooted: controller reset",
+        );
+        self.controller = None;
+        self.built_generation = u64::MAX;
+        self.rebuild_controller_if_needed();
+        self.last_step = None;
+        self.depth_watch.last_t = None;
+        self.depth_watch.frozen_value = f64::NAN;
+        self.depth_watch.frozen_count = 0;
+        self.last_pilot_vehicle_t = f64::NEG_INFINITY;
+        self.last_manual_control_t = f64::NEG_INFINITY;
+        self.mission_run = None;
+        if self.mode.is_depth_mode() {
+            let _ = self.enter_mode(wall, Mode::Manual, out);
+        }
+        let target = self.view.sysid.unwrap_or(1);
+        let interval_us = (1e6 / self.snapshot.depth_rate) as f32;
+        out.push(Outgoing {
+            link: Link::Vehicle,
+            message: vehicle::set_message_interval(
+                target,
+                self.depth_source().message_id(),
+                interval_us,
+            ),
+        });
+        self.vehicle_streams_requested_at = Some(wall);
     }
 
     fn surface_pressure(&mut self, message: &MavMessage) -> f64 {
@@ -801,6 +849,13 @@ impl Daemon {
                 // Arming resets the MPC: it starts from the current state and neutral thrust.
                 if let Some(c) = &mut self.controller {
                     c.reset(0.0);
+                }
+                if self.mode == Mode::Auto {
+                    // AUTO chosen while disarmed: the mission's clock starts when it can fly.
+                    let (t, depth) = (self.vehicle_time(), self.current_depth().unwrap_or(0.0));
+                    if let Err(why) = self.start_mission(t, depth) {
+                        self.say(out, MavSeverity::MAV_SEVERITY_WARNING, &why);
+                    }
                 }
             }
             self.armed_seen |= self.view.armed;
