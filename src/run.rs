@@ -142,6 +142,34 @@ async fn spawn_link(
     })
 }
 
+/// Splits concatenated MAVLink v1/v2 frames (as the embedded simulator emits them per tick) into
+/// single frames, for tlog records; bytes that are not a frame start, and a truncated tail, are
+/// skipped.
+fn split_frames(mut bytes: &[u8]) -> impl Iterator<Item = &[u8]> {
+    std::iter::from_fn(move || loop {
+        let (&magic, rest) = bytes.split_first()?;
+        let len = match (magic, rest.first()) {
+            (0xFD, Some(&n)) => {
+                let signed = rest.get(1).is_some_and(|flags| flags & 1 != 0);
+                12 + usize::from(n) + if signed { 13 } else { 0 }
+            }
+            (0xFE, Some(&n)) => 8 + usize::from(n),
+            (0xFD | 0xFE, None) => return None,
+            _ => {
+                bytes = rest;
+                continue;
+            }
+        };
+        if bytes.len() < len {
+            bytes = &[];
+            return None;
+        }
+        let (frame, rest) = bytes.split_at(len);
+        bytes = rest;
+        return Some(frame);
+    })
+}
+
 /// The daemon core, with its vehicle either embedded (`sim:`, in lockstep slices) or remote.
 enum Core {
     Embedded {
@@ -192,8 +220,13 @@ impl Core {
                     rig.advance_with_wall(lag, Some(wall));
                 }
                 if let (Some(log), Some(capture)) = (log, rig.capture.as_mut()) {
+                    let now_us = unix_us();
                     for (_, bytes) in capture.drain(..) {
-                        log.frame(unix_us(), &bytes);
+                        // A captured chunk is one tick's output: zero or more whole frames, and
+                        // a tlog record holds exactly one.
+                        for frame in split_frames(&bytes) {
+                            log.frame(now_us, frame);
+                        }
                     }
                 }
             }

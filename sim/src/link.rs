@@ -1343,6 +1343,116 @@ mod tests {
         assert!(parser.stats().skipped_bytes >= 4 + 17);
     }
 
+    /// The garbage measured against the daemon: ends in a MAVLink 1 start byte that claims a
+    /// 263-byte HEARTBEAT, so a parser waiting for it held up the frames behind it.
+    fn measured_garbage() -> Vec<u8> {
+        let mut g: Vec<u8> = (0..=255u8).cycle().take(256 * 20).collect();
+        g.extend_from_slice(b"\xfd\x09\x00\x00");
+        g.extend_from_slice(&[0u8; 40]);
+        g
+    }
+
+    #[test]
+    fn garbage_then_one_frame_decodes_that_frame_at_once() {
+        let garbage = measured_garbage();
+        let frame = encode_all(&[heartbeat()]);
+        // Whole, and in the chunks a socket would deliver (garbage first, the frame later).
+        for split in [false, true] {
+            let mut parser = FrameParser::new();
+            parser.push(&garbage);
+            if split {
+                assert_eq!(parser.next_frame(), None, "nothing to decode yet");
+                assert!(parser.pending() > 0, "the false start waits while alone");
+            }
+            parser.push(&frame);
+            let f = parser.next_frame().expect("frame behind the garbage, no more input");
+            assert_eq!(f.message, heartbeat());
+            assert_eq!(parser.next_frame(), None);
+            assert_eq!(parser.pending(), 0);
+            let stats = parser.stats();
+            assert_eq!(stats.frames, 1);
+            assert!(stats.false_starts >= 1, "{stats:?}");
+            assert!(stats.skipped_bytes >= garbage.len() as u64, "{stats:?}");
+        }
+    }
+
+    #[test]
+    fn a_frame_behind_a_false_start_within_its_claimed_length_is_not_lost() {
+        // A v2 false start claiming 255 payload bytes, then two frames well inside that length.
+        let mut bytes = vec![0xFD, 0xFF, 0x00, 0x00, 0x00, 0x01, 0x01, 0x00, 0x00, 0x00];
+        bytes.extend_from_slice(&encode_all(&[heartbeat(), sample_messages()[2].clone()]));
+        let mut parser = FrameParser::new();
+        parser.push(&bytes);
+        let got: Vec<MavMessage> = parser.by_ref().map(|f| f.message).collect();
+        assert_eq!(got, vec![heartbeat(), sample_messages()[2].clone()]);
+        assert_eq!(parser.stats().false_starts, 1);
+    }
+
+    #[test]
+    fn a_partial_real_frame_with_start_bytes_inside_still_waits() {
+        // Payload bytes equal to start bytes must not make the parser give up a real frame.
+        let msg = MavMessage::GLOBAL_POSITION_INT(apm::GLOBAL_POSITION_INT_DATA {
+            lat: i32::from_le_bytes([0xFD, 0x05, 0x00, 0x00]),
+            lon: i32::from_le_bytes([0xFE, 0x09, 0xFD, 0xFE]),
+            relative_alt: -1,
+            ..Default::default()
+        });
+        let bytes = encode_all(&[msg.clone()]);
+        for cut in 1..bytes.len() {
+            let mut parser = FrameParser::new();
+            parser.push(&bytes[..cut]);
+            assert_eq!(parser.next_frame(), None, "cut {cut}");
+            parser.push(&bytes[cut..]);
+            assert_eq!(parser.next_frame().map(|f| f.message), Some(msg.clone()), "cut {cut}");
+            assert_eq!(parser.stats().false_starts, 0);
+        }
+    }
+
+    #[test]
+    fn signed_frames_are_accepted_and_unknown_flags_skipped() {
+        let plain = encode_all(&[heartbeat()]);
+        let mut signed = plain.clone();
+        signed[2] = mavlink::consts::v2::IFLAG_SIGNED;
+        let n = signed.len();
+        let crc = mavlink::calculate_crc(&signed[1..n - 2], MavMessage::extra_crc(0));
+        signed[n - 2..].copy_from_slice(&crc.to_le_bytes());
+        signed.extend_from_slice(&[0u8; SIGNATURE_LEN]);
+        let mut parser = FrameParser::new();
+        parser.push(&signed);
+        let f = parser.next_frame().expect("signed frame");
+        assert!(f.signed);
+        assert_eq!(f.message, heartbeat());
+        let mut odd = plain.clone();
+        odd[2] = 0x80;
+        parser.push(&odd);
+        assert_eq!(parser.next_frame(), None);
+        assert_eq!(parser.stats().frames, 1);
+        assert_eq!(parser.pending(), 0);
+    }
+
+    #[test]
+    fn encoder_skip_and_system_id_keep_one_sequence() {
+        let mut enc = FrameEncoder::new(1, 1);
+        let mut out = Vec::new();
+        enc.encode(&heartbeat(), &mut out);
+        enc.skip();
+        enc.set_system_id(7);
+        enc.encode_raw_command_ack(65000, 3, (255, 190), &mut out);
+        let mut parser = FrameParser::new();
+        parser.push(&out);
+        let Some(Parsed::Frame(first)) = parser.next_parsed() else {
+            panic!("first frame")
+        };
+        assert_eq!((first.header.system_id, first.header.sequence), (1, 0));
+        let Some(Parsed::Undecodable(ack)) = parser.next_parsed() else {
+            panic!("raw ack")
+        };
+        assert_eq!((ack.header.system_id, ack.header.sequence), (7, 2));
+        assert_eq!(ack.message_id, 77);
+        assert_eq!(&ack.payload[..3], &[0xE8, 0xFD, 3]);
+        assert_eq!(&ack.payload[8..], &[255, 190]);
+    }
+
     #[test]
     fn datagrams_are_cut_at_frame_boundaries() {
         let bytes = encode_all(&vec![heartbeat(); 200]);
@@ -1377,8 +1487,7 @@ mod tests {
         fn frames_split_anywhere_decode_identically(
             picks in proptest::collection::vec(0usize..5, 1..12),
             cuts in proptest::collection::vec(1usize..64, 1..40),
-            // Leading garbage without start bytes: a false start could legitimately wait for
-            // the bytes it claims (garbage with STX bytes is covered by the test above).
+            // Leading garbage without start bytes (garbage with them: the test below).
             noise in proptest::collection::vec(0u8..0xFD, 0..20),
         ) {
             let pool = sample_messages();
@@ -1399,6 +1508,62 @@ mod tests {
                 }
             }
             prop_assert_eq!(decoded, messages);
+        }
+
+        #[test]
+        fn frames_behind_any_garbage_decode_without_more_input(
+            parts in proptest::collection::vec(
+                (
+                    // Garbage rich in start bytes, often ending in a long false start.
+                    proptest::collection::vec(
+                        prop_oneof![3 => any::<u8>(), 1 => Just(0xFDu8), 1 => Just(0xFEu8)],
+                        0..300,
+                    ),
+                    0usize..6,
+                    any::<bool>(),
+                ),
+                1..8,
+            ),
+            cuts in proptest::collection::vec(1usize..200, 1..20),
+        ) {
+            let mut pool = sample_messages();
+            // Payload bytes that look like start bytes.
+            pool.push(MavMessage::GLOBAL_POSITION_INT(apm::GLOBAL_POSITION_INT_DATA {
+                lat: i32::from_le_bytes([0xFD, 0x05, 0x00, 0x00]),
+                lon: i32::from_le_bytes([0xFE, 0x09, 0xFD, 0xFE]),
+                ..Default::default()
+            }));
+            let mut encoder = FrameEncoder::new(1, 1);
+            let mut bytes = Vec::new();
+            let mut messages = Vec::new();
+            for (garbage, pick, v1) in &parts {
+                bytes.extend_from_slice(garbage);
+                let m = pool[*pick].clone();
+                if *v1 {
+                    let header = MavHeader { system_id: 2, component_id: 1, sequence: 0 };
+                    mavlink::write_v1_msg(&mut bytes, header, &m).expect("v1 encode");
+                } else {
+                    encoder.encode(&m, &mut bytes);
+                }
+                messages.push(m);
+            }
+            let mut parser = FrameParser::new();
+            let mut decoded = Vec::new();
+            let mut rest = bytes.as_slice();
+            let mut i = 0;
+            while !rest.is_empty() {
+                let n = cuts[i % cuts.len()].min(rest.len());
+                parser.push(&rest[..n]);
+                rest = &rest[n..];
+                i += 1;
+                while let Some(f) = parser.next_frame() {
+                    decoded.push(f.message);
+                }
+            }
+            // Every frame is out once its last byte is in: nothing is left waiting.
+            prop_assert_eq!(&decoded, &messages);
+            prop_assert_eq!(parser.pending(), 0);
+            prop_assert_eq!(parser.stats().frames, messages.len() as u64);
         }
     }
 }
