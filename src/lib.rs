@@ -9,6 +9,10 @@
 //! - [`run`]: the async shell of `depthpilot run` (links, clocks, logs).
 //! - [`persist`]: atomic persistence of parameters and mission.
 //! - [`plot`]: SVG figures (the stability map of `depthpilot stability`).
+//! - [`figures`]: SVG time-series figures (depth vs reference, error, thrust), like the paper's
+//!   Figures 8-11.
+//! - [`scenario`]: one flight case through the real control path (lockstep daemon + simulator),
+//!   and the simulator's PID depth hold as baseline; used by `experiment`, `tune`, `calibrate`.
 //! - [`metrics`]: the paper's metrics: settling time, MAE, error std, max error, overshoot.
 //! - [`mission`]: mission items, validation, the depth profile z_d(t), QGC `.plan` / WPL 110 files.
 //! - [`params`]: the one parameter table, its MAVLink encoding, config file and persistence.
@@ -18,6 +22,8 @@
 //! - [`log`]: tlog and per-step CSV, written by a thread off the control path.
 //! - [`thrust`]: net vertical force <-> MANUAL_CONTROL.z (pilot gain, deadband).
 //! - [`tools`]: experiment, calibrate, identify, tune and analyze subcommands.
+//! - [`tlog`]: reading `.tlog` files and extracting depth, command and DP_* series.
+//! - [`identify`]: least-squares fit of the heave model (paper eq. 16).
 //! - [`vehicle`]: the vehicle as seen from its telemetry, and the pilot messages sent to it.
 
 pub mod autopilot;
@@ -25,7 +31,9 @@ pub mod cli;
 pub mod control;
 pub mod controller;
 pub mod daemon;
+pub mod figures;
 pub mod gcs;
+pub mod identify;
 pub mod lockstep;
 pub mod log;
 pub mod metrics;
@@ -34,6 +42,8 @@ pub mod params;
 pub mod persist;
 pub mod plot;
 pub mod run;
+pub mod scenario;
 pub mod thrust;
+pub mod tlog;
 pub mod tools;
 pub mod vehicle;

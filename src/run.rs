@@ -142,6 +142,20 @@ async fn spawn_link(
     })
 }
 
+/// Moves the embedded vehicle link's captured frames into the tlog.
+fn log_capture(rig: &mut Lockstep, log: Option<&RunLog>) {
+    if let (Some(log), Some(capture)) = (log, rig.capture.as_mut()) {
+        let now_us = unix_us();
+        for (_, bytes) in capture.drain(..) {
+            // A captured chunk is one tick's output: zero or more whole frames, and a tlog record
+            // holds exactly one.
+            for frame in split_frames(&bytes) {
+                log.frame(now_us, frame);
+            }
+        }
+    }
+}
+
 /// Splits concatenated MAVLink v1/v2 frames (as the embedded simulator emits them per tick) into
 /// single frames, for tlog records; bytes that are not a frame start, and a truncated tail, are
 /// skipped.
@@ -219,16 +233,7 @@ impl Core {
                 if lag > 0.0 {
                     rig.advance_with_wall(lag, Some(wall));
                 }
-                if let (Some(log), Some(capture)) = (log, rig.capture.as_mut()) {
-                    let now_us = unix_us();
-                    for (_, bytes) in capture.drain(..) {
-                        // A captured chunk is one tick's output: zero or more whole frames, and
-                        // a tlog record holds exactly one.
-                        for frame in split_frames(&bytes) {
-                            log.frame(now_us, frame);
-                        }
-                    }
-                }
+                log_capture(rig, log);
             }
             Core::Remote { daemon, .. } => daemon.tick(wall, out),
         }
@@ -240,10 +245,12 @@ impl Core {
         }
     }
 
-    fn shutdown(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
+    fn shutdown(&mut self, wall: f64, out: &mut Vec<Outgoing>, log: Option<&RunLog>) {
         match self {
             Core::Embedded { rig, .. } => {
                 rig.shutdown(wall);
+                // The neutral MANUAL_CONTROL of the shutdown goes into the tlog too.
+                log_capture(rig, log);
                 out.extend(rig.take_gcs_messages().into_iter().map(|message| Outgoing {
                     link: Link::Gcs,
                     message,
@@ -400,7 +407,7 @@ pub async fn run(
         send_all(&mut out, &mut core, &mut gcs_links, log.as_ref());
     }
     // Shutdown: neutral thrust first, then a clean stop.
-    core.shutdown(wall(Instant::now()), &mut out);
+    core.shutdown(wall(Instant::now()), &mut out, log.as_ref());
     send_all(&mut out, &mut core, &mut gcs_links, log.as_ref());
     // Give link tasks a moment to put the last frames on the wire.
     tokio::time::sleep(Duration::from_millis(100)).await;

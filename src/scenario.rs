@@ -37,6 +37,7 @@ use mavlink::dialects::ardupilotmega::{
 };
 
 use crate::autopilot::Mode;
+use crate::control::mpc::SolveStatus;
 use crate::lockstep::{Lockstep, TICK};
 use crate::log::StepRecord;
 use crate::metrics::{self, ErrorStats, StepResponse};
@@ -314,6 +315,9 @@ pub struct ScenarioRun {
     pub duration: f64,
     /// Total simulated seconds including set-up.
     pub sim_seconds: f64,
+    /// Control steps from profile start whose QP did not end Optimal (envelope or bounds
+    /// infeasible, iteration bound); 0 for the PID baseline.
+    pub non_optimal_steps: usize,
 }
 
 impl ScenarioRun {
@@ -407,16 +411,12 @@ fn source_offset(store: &ParamStore, sim: &Simulator) -> f64 {
     }
 }
 
-/// Advances the rig `seconds`, with a GCS heartbeat every whole second of simulated time.
+/// Advances the rig `seconds`, with a GCS heartbeat every second of simulated time.
 fn fly(rig: &mut Lockstep, seconds: f64) {
     let end = rig.time() + seconds;
     while rig.time() < end - 1e-9 {
-        let next_beat = (rig.time() + 1e-9).floor() + 1.0;
-        let until = next_beat.min(end);
-        if (rig.time() - rig.time().round()).abs() < 1e-9 {
-            rig.gcs_send(&gcs_heartbeat());
-        }
-        rig.advance(until - rig.time());
+        rig.gcs_send(&gcs_heartbeat());
+        rig.advance(1.0f64.min(end - rig.time()));
         // Nobody reads the GCS side during a case; keep it small.
         rig.take_gcs_messages();
     }
@@ -478,6 +478,7 @@ pub fn run(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
     let mut tracked = Vec::with_capacity(expected);
     let end = t0 + duration;
     let mut next_beat = t0.floor() + 1.0;
+    let mut non_optimal_steps = 0usize;
     while rig.time() < end - 1e-9 {
         if rig.time() >= next_beat - 1e-9 {
             rig.gcs_send(&gcs_heartbeat());
@@ -490,6 +491,13 @@ pub fn run(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
             continue;
         }
         let z = rig.sim.truth().z;
+        if rig
+            .daemon
+            .last_step()
+            .is_some_and(|o| o.status != SolveStatus::Optimal)
+        {
+            non_optimal_steps += 1;
+        }
         for mut s in new {
             s.t -= t0;
             if s.t < -1e-9 {
@@ -507,6 +515,7 @@ pub fn run(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
         start_sim_time: t0,
         duration,
         sim_seconds: rig.time(),
+        non_optimal_steps,
     })
 }
 
@@ -626,5 +635,6 @@ pub fn run_pid_baseline(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
         start_sim_time: t0,
         duration,
         sim_seconds: sim.time_s(),
+        non_optimal_steps: 0,
     })
 }

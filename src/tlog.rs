@@ -229,16 +229,11 @@ pub fn time_boot_ms(message: &MavMessage) -> Option<u32> {
         MavMessage::ATTITUDE(m) => m.time_boot_ms,
         MavMessage::NAMED_VALUE_FLOAT(m) => m.time_boot_ms,
         MavMessage::SYSTEM_TIME(m) => m.time_boot_ms,
-        MavMessage::SERVO_OUTPUT_RAW(m) => (m.time_usec / 1000),
+        MavMessage::SERVO_OUTPUT_RAW(m) => m.time_usec / 1000,
         _ => return None,
     })
 }
 
-fn name_of(name: &impl AsRef<[u8]>) -> String {
-    let b = name.as_ref();
-    let len = b.iter().position(|&c| c == 0).unwrap_or(b.len());
-    String::from_utf8_lossy(&b[..len]).into_owned()
-}
 
 /// Wall time to vehicle time, from (wall, vehicle) pairs of received messages.
 #[derive(Debug, Clone)]
@@ -377,7 +372,7 @@ impl Tlog {
             .records
             .iter()
             .filter_map(|r| match &r.message {
-                MavMessage::NAMED_VALUE_FLOAT(m) if name_of(&m.name) == name => {
+                MavMessage::NAMED_VALUE_FLOAT(m) if m.name.to_str().map(|s| s.trim_end_matches('\0')) == Ok(name) => {
                     Some((f64::from(m.time_boot_ms) / 1000.0, f64::from(m.value)))
                 }
                 _ => None,

@@ -796,7 +796,8 @@ fn decode(data: &[u8], layout: Layout) -> Parsed {
             component_id: data[4],
         },
     };
-    let payload = &data[header_len..layout.total - CRC_LEN - if signed { SIGNATURE_LEN } else { 0 }];
+    let payload =
+        &data[header_len..layout.total - CRC_LEN - if signed { SIGNATURE_LEN } else { 0 }];
     match MavMessage::parse(version, msgid, payload) {
         Ok(message) => Parsed::Frame(Frame {
             header,
@@ -1365,7 +1366,9 @@ mod tests {
                 assert!(parser.pending() > 0, "the false start waits while alone");
             }
             parser.push(&frame);
-            let f = parser.next_frame().expect("frame behind the garbage, no more input");
+            let f = parser
+                .next_frame()
+                .expect("frame behind the garbage, no more input");
             assert_eq!(f.message, heartbeat());
             assert_eq!(parser.next_frame(), None);
             assert_eq!(parser.pending(), 0);
@@ -1397,13 +1400,17 @@ mod tests {
             relative_alt: -1,
             ..Default::default()
         });
-        let bytes = encode_all(&[msg.clone()]);
+        let bytes = encode_all(std::slice::from_ref(&msg));
         for cut in 1..bytes.len() {
             let mut parser = FrameParser::new();
             parser.push(&bytes[..cut]);
             assert_eq!(parser.next_frame(), None, "cut {cut}");
             parser.push(&bytes[cut..]);
-            assert_eq!(parser.next_frame().map(|f| f.message), Some(msg.clone()), "cut {cut}");
+            assert_eq!(
+                parser.next_frame().map(|f| f.message),
+                Some(msg.clone()),
+                "cut {cut}"
+            );
             assert_eq!(parser.stats().false_starts, 0);
         }
     }

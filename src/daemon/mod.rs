@@ -56,8 +56,12 @@ const MANUAL_CONTROL_PERIOD: f64 = 0.1;
 const FROZEN_MIN_SAMPLES: u32 = 5;
 /// Metres below DP_MAX_DEPTH at which the max-depth failsafe clears.
 const MAX_DEPTH_CLEAR_MARGIN: f64 = 0.2;
-/// Depth at which SURFACE counts as surfaced and thrust goes neutral [m].
-const SURFACED_DEPTH: f64 = 0.05;
+/// Depth at which SURFACE counts as surfaced and thrust goes neutral [m]. ArduSub's at-surface
+/// depth is 0.10 m; the MPC's depth envelope (0 <= predicted depth) keeps the vehicle about 0.1 m
+/// below the surface (measured 0.08-0.12 m in the simulator), so a smaller value never trips and
+/// SURFACE would hover just below the surface with thrust. The (positively buoyant) vehicle floats
+/// the last centimetres on neutral thrust.
+const SURFACED_DEPTH: f64 = 0.15;
 /// Failsafe reminder interval [s].
 const FAILSAFE_REMINDER: f64 = 10.0;
 /// A vehicle time_boot_ms this far behind the newest one seen means the vehicle rebooted [s]

@@ -1,17 +1,701 @@
-//! `depthpilot tune` (being written; see issue 5).
+//! `depthpilot tune`: a grid sweep of the weight schedule (`MPC_E1`, `MPC_E2`; `MPC_ALPHA` in
+//! fixed mode) and the look-ahead `REF_LOOKAHEAD_N` in the lockstep simulator, in parallel on all
+//! cores, through the same control path the daemon flies ([`crate::scenario::run`]).
+//!
+//! Every weight setting flies the paper's step profile (settling time to 5 %, the average of its
+//! three 1 m steps; look-ahead 0, since look-ahead on a step only moves the step earlier in time),
+//! and every (weight, N) pair flies the paper's sinusoid and triangle (mean absolute error of the
+//! true depth against z_d; the score is the mean of the two). The base configuration is the
+//! daemon's defaults with `--config` / `--param` on top, and the base values of the swept
+//! parameters are always part of the grid, so the "defaults" row is comparable with the rest.
+//!
+//! `--write FILE` writes a TOML config (loadable by `depthpilot run --config FILE`) with the base
+//! overrides and the best setting by `--objective` (MAE by default); `--apply ADDR` writes the
+//! same parameters to a running depthpilot with PARAM_SET and checks every echo.
 
-use clap::Args;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use clap::{Args, ValueEnum};
+use depthpilot_sim::link::LinkAddress;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
 
 use crate::cli::Exit;
+use crate::params::file::{load_config, parse_param_arg, write_atomic};
+use crate::params::{ParamId, ParamStore};
+use crate::scenario::{self, Profile, Scenario};
+use crate::tools::calibrate::apply_over_mavlink;
+
+/// Which setting `--write` / `--apply` use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Objective {
+    /// Smallest mean absolute error on the sinusoid and triangle.
+    Mae,
+    /// Shortest average settling time on the step profile (N from the base configuration).
+    Settling,
+}
+
+/// Which weight modes are swept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Modes {
+    /// Error-scheduled weight (MPC_ALPHA_MODE 1) over e1 x e2.
+    Scheduled,
+    /// Fixed weight (MPC_ALPHA_MODE 0) over alpha.
+    Fixed,
+    /// Both.
+    Both,
+}
 
 /// `depthpilot tune` arguments.
 #[derive(Debug, Clone, Args)]
-pub struct TuneArgs {}
+#[command(
+    long_about = "Sweep MPC_E1 x MPC_E2 (scheduled weight), MPC_ALPHA (fixed weight) and \
+REF_LOOKAHEAD_N in the lockstep simulator, in parallel on all cores. Each weight flies the \
+paper's step profile (average settling time to 5 %, N = 0); each weight x N flies the paper's \
+sinusoid and triangle (mean absolute error, the score is their mean). The base is the daemon's \
+defaults plus --config/--param; its own values are always in the grid (the 'defaults' row). \
+Prints the best settings by settling time and by MAE; --write FILE writes a config for \
+`depthpilot run --config FILE`, --apply ADDR writes the parameters to a running depthpilot."
+)]
+pub struct TuneArgs {
+    /// MPC_E1 values [m] for the scheduled weight (pairs with e1 >= e2 are skipped).
+    #[arg(long, value_name = "M,..", value_delimiter = ',', default_value = "0.02,0.05,0.1")]
+    pub e1: Vec<f64>,
+    /// MPC_E2 values [m] for the scheduled weight.
+    #[arg(long, value_name = "M,..", value_delimiter = ',', default_value = "0.2,0.5,1.0")]
+    pub e2: Vec<f64>,
+    /// MPC_ALPHA values for the fixed weight.
+    #[arg(long, value_name = "A,..", value_delimiter = ',', default_value = "0.1,0.3,1,3")]
+    pub alpha: Vec<f64>,
+    /// REF_LOOKAHEAD_N values [steps].
+    #[arg(long, value_name = "N,..", value_delimiter = ',', default_value = "0,5,10,20,30,40,50,60")]
+    pub n: Vec<usize>,
+    /// Weight modes to sweep.
+    #[arg(long, value_enum, default_value_t = Modes::Both)]
+    pub modes: Modes,
+    /// A small grid and short profiles (tests, a first look).
+    #[arg(long)]
+    pub quick: bool,
+    /// Setting written by --write / --apply.
+    #[arg(long, value_enum, default_value_t = Objective::Mae)]
+    pub objective: Objective,
+    /// Write the best setting as a TOML config for `depthpilot run --config`.
+    #[arg(long, value_name = "FILE")]
+    pub write: Option<PathBuf>,
+    /// Write the best setting to a running depthpilot's GCS link (PARAM_SET, echo checked).
+    #[arg(long, value_name = "ADDR")]
+    pub apply: Option<LinkAddress>,
+    /// Base configuration file (as for `depthpilot run`).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Base parameter override (repeatable).
+    #[arg(long = "param", value_name = "NAME=VALUE")]
+    pub params: Vec<String>,
+    /// Simulator seed of every case.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Worker threads [default: all cores].
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Rows per table.
+    #[arg(long, default_value_t = 5)]
+    pub top: usize,
+    /// Print one JSON object instead of the tables.
+    #[arg(long)]
+    pub json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+fn bad(message: impl Into<String>) -> Exit {
+    Exit {
+        code: 2,
+        message: message.into(),
+    }
+}
+
+fn failed(message: impl Into<String>) -> Exit {
+    Exit {
+        code: 1,
+        message: message.into(),
+    }
+}
+
+/// A weight setting.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Weight {
+    /// Error-scheduled (MPC_ALPHA_MODE 1) or fixed.
+    pub scheduled: bool,
+    /// MPC_ALPHA.
+    pub alpha: f64,
+    /// MPC_E1 (scheduled only).
+    pub e1: f64,
+    /// MPC_E2 (scheduled only).
+    pub e2: f64,
+}
+
+impl Weight {
+    fn params(&self) -> Vec<(ParamId, f64)> {
+        let mut v = vec![
+            (ParamId::MPC_ALPHA_MODE, if self.scheduled { 1.0 } else { 0.0 }),
+            (ParamId::MPC_ALPHA, self.alpha),
+        ];
+        if self.scheduled {
+            // E2 before E1: with E1 at its floor first, every valid pair is accepted in order.
+            v.push((ParamId::MPC_E2, self.e2));
+            v.push((ParamId::MPC_E1, self.e1));
+        }
+        v
+    }
+
+    fn label(&self) -> String {
+        if self.scheduled {
+            format!("sched e1 {:<5} e2 {:<4} a {}", self.e1, self.e2, self.alpha)
+        } else {
+            format!("fixed alpha {}", self.alpha)
+        }
+    }
+}
+
+/// Settling times of one weight on the step profile.
+#[derive(Debug, Clone, Serialize)]
+pub struct StepResult {
+    /// The weight.
+    pub weight: Weight,
+    /// Per step (0 -> 1, 1 -> 2, 2 -> 1 m) [s]; None = did not settle.
+    pub settling: Vec<Option<f64>>,
+    /// Their mean [s]; None if any did not settle.
+    pub average: Option<f64>,
+    /// Whether this is the base configuration.
+    pub is_default: bool,
+}
+
+/// Tracking errors of one (weight, N).
+#[derive(Debug, Clone, Serialize)]
+pub struct TrackResult {
+    /// The weight.
+    pub weight: Weight,
+    /// REF_LOOKAHEAD_N.
+    pub n: usize,
+    /// Sinusoid MAE [m].
+    pub sinusoid_mae: f64,
+    /// Triangle MAE [m].
+    pub triangle_mae: f64,
+    /// Mean of the two [m].
+    pub mae: f64,
+    /// Whether this is the base configuration.
+    pub is_default: bool,
+}
+
+/// The whole sweep.
+#[derive(Debug, Clone, Serialize)]
+pub struct TuneReport {
+    /// Step results, best (shortest average settling) first.
+    pub steps: Vec<StepResult>,
+    /// Tracking results, best (smallest MAE) first.
+    pub tracking: Vec<TrackResult>,
+    /// Cases flown.
+    pub cases: usize,
+    /// Simulated seconds.
+    pub sim_seconds: f64,
+    /// Wall seconds.
+    pub wall_seconds: f64,
+    /// Worker threads.
+    pub threads: usize,
+}
+
+impl TuneReport {
+    /// The base configuration's step result.
+    pub fn default_step(&self) -> Option<&StepResult> {
+        self.steps.iter().find(|s| s.is_default)
+    }
+    /// The base configuration's tracking result.
+    pub fn default_tracking(&self) -> Option<&TrackResult> {
+        self.tracking.iter().find(|s| s.is_default)
+    }
+}
+
+/// The grid and the base of a sweep.
+#[derive(Debug, Clone)]
+pub struct Grid {
+    /// Weights to fly.
+    pub weights: Vec<Weight>,
+    /// Look-ahead values.
+    pub n: Vec<usize>,
+    /// The base configuration's weight and N.
+    pub base: (Weight, usize),
+    /// Base overrides (config + --param), applied before the swept values.
+    pub base_params: Vec<(ParamId, f64)>,
+    /// Sinusoid duration [s] (400 = the paper's two periods).
+    pub sinusoid_s: f64,
+    /// Seed.
+    pub seed: u64,
+}
+
+fn push_unique<T: PartialEq>(v: &mut Vec<T>, x: T) {
+    if !v.contains(&x) {
+        v.push(x);
+    }
+}
+
+fn check_values(name: &str, values: &[f64], id: ParamId) -> Result<(), Exit> {
+    let def = id.def();
+    for &v in values {
+        if !(v.is_finite() && v >= def.min && v <= def.max) {
+            return Err(bad(format!(
+                "--{name} {v}: must be in [{}, {}]",
+                def.min, def.max
+            )));
+        }
+    }
+    Ok(())
+}
+
+impl Grid {
+    /// The grid from the arguments; bad values are exit 2.
+    pub fn from_args(args: &TuneArgs) -> Result<Grid, Exit> {
+        let mut base_params = match &args.config {
+            Some(path) => load_config(path, &[]).map_err(|e| bad(e.to_string()))?.params,
+            None => Vec::new(),
+        };
+        for arg in &args.params {
+            base_params.push(parse_param_arg(arg).map_err(|e| bad(e.to_string()))?);
+        }
+        let mut store = ParamStore::new();
+        store
+            .apply_batch(&base_params, crate::params::Source::CommandLine)
+            .map_err(|e| bad(e.to_string()))?;
+        let p = store.snapshot();
+        let base_weight = Weight {
+            scheduled: p.mpc_alpha_scheduled,
+            alpha: p.mpc_alpha,
+            e1: p.mpc_e1,
+            e2: p.mpc_e2,
+        };
+        let base_n = p.ref_lookahead_n;
+        let (mut e1, mut e2, mut alpha, mut n, modes) = if args.quick {
+            (vec![0.1], vec![0.5], vec![], vec![20, 40], Modes::Scheduled)
+        } else {
+            (
+                args.e1.clone(),
+                args.e2.clone(),
+                args.alpha.clone(),
+                args.n.clone(),
+                args.modes,
+            )
+        };
+        check_values("e1", &e1, ParamId::MPC_E1)?;
+        check_values("e2", &e2, ParamId::MPC_E2)?;
+        check_values("alpha", &alpha, ParamId::MPC_ALPHA)?;
+        if let Some(&bad_n) = n.iter().find(|&&v| v > 200) {
+            return Err(bad(format!("--n {bad_n}: must be in [0, 200]")));
+        }
+        if n.is_empty() && !args.quick {
+            return Err(bad("--n: give at least one value"));
+        }
+        let want_sched = matches!(modes, Modes::Scheduled | Modes::Both);
+        let want_fixed = matches!(modes, Modes::Fixed | Modes::Both);
+        if want_sched && (e1.is_empty() || e2.is_empty()) {
+            return Err(bad("--e1/--e2: give at least one value each"));
+        }
+        if want_fixed && alpha.is_empty() && !args.quick {
+            return Err(bad("--alpha: give at least one value"));
+        }
+        let mut weights = vec![base_weight];
+        if want_sched {
+            e1.sort_by(f64::total_cmp);
+            e2.sort_by(f64::total_cmp);
+            for &a in &e1 {
+                for &b in &e2 {
+                    if a < b {
+                        push_unique(
+                            &mut weights,
+                            Weight {
+                                scheduled: true,
+                                alpha: base_weight.alpha,
+                                e1: a,
+                                e2: b,
+                            },
+                        );
+                    }
+                }
+            }
+        }
+        if want_fixed {
+            alpha.sort_by(f64::total_cmp);
+            for &a in &alpha {
+                push_unique(
+                    &mut weights,
+                    Weight {
+                        scheduled: false,
+                        alpha: a,
+                        e1: base_weight.e1,
+                        e2: base_weight.e2,
+                    },
+                );
+            }
+        }
+        push_unique(&mut n, base_n);
+        n.sort_unstable();
+        Ok(Grid {
+            weights,
+            n,
+            base: (base_weight, base_n),
+            base_params,
+            sinusoid_s: if args.quick { 200.0 } else { 400.0 },
+            seed: args.seed,
+        })
+    }
+
+    /// Cases the sweep flies.
+    pub fn cases(&self) -> usize {
+        self.weights.len() * (1 + 2 * self.n.len())
+    }
+}
+
+/// One case to fly.
+#[derive(Debug, Clone, Copy)]
+enum Job {
+    Step { w: usize },
+    Track { w: usize, n: usize, triangle: bool },
+}
+
+enum Outcome {
+    Step(Vec<Option<f64>>),
+    Track(f64),
+}
+
+fn scenario_for(grid: &Grid, profile: Profile, weight: &Weight, n: usize) -> Scenario {
+    // Scenario applies parameters one by one, so pair rules must hold after each: E1 goes to its
+    // floor first, E2 precedes E1 and MPC_M precedes MPC_P.
+    let mut case = Scenario::new(profile)
+        .seed(grid.seed)
+        .param("MPC_E1", ParamId::MPC_E1.def().min);
+    let mut base = grid.base_params.clone();
+    base.sort_by_key(|(id, _)| usize::from(!matches!(id, ParamId::MPC_M | ParamId::MPC_E2)));
+    for (id, v) in base {
+        case = case.param(id.name(), v);
+    }
+    let (e1, e2) = (grid.base.0.e1, grid.base.0.e2);
+    case = case.param("MPC_E2", e2).param("MPC_E1", e1);
+    for (id, v) in weight.params() {
+        case = case.param(id.name(), v);
+    }
+    case.param("REF_LOOKAHEAD_N", n as f64)
+}
+
+fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
+    match job {
+        Job::Step { w } => {
+            let case = scenario_for(grid, Profile::Step, &grid.weights[w], 0);
+            let run = scenario::run(&case).map_err(|e| e.to_string())?;
+            let steps = [(0.0, 100.0, 0.0, 1.0), (100.0, 200.0, 1.0, 2.0), (200.0, 300.0, 2.0, 1.0)];
+            let settling = steps
+                .iter()
+                .map(|&(t0, t1, from, to)| run.step_response(t0, t1, from, to, 0.05).settling_time)
+                .collect();
+            Ok((Outcome::Step(settling), run.sim_seconds))
+        }
+        Job::Track { w, n, triangle } => {
+            let profile = if triangle {
+                Profile::Triangle
+            } else {
+                Profile::Sinusoid {
+                    duration: grid.sinusoid_s,
+                }
+            };
+            let case = scenario_for(grid, profile, &grid.weights[w], grid.n[n]);
+            let run = scenario::run(&case).map_err(|e| e.to_string())?;
+            let stats = run
+                .error_stats(0.0, run.duration)
+                .ok_or("no finite samples")?;
+            Ok((Outcome::Track(stats.mae), run.sim_seconds))
+        }
+    }
+}
+
+/// Flies the grid on `threads` workers; `progress` counts cases.
+pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<TuneReport, Exit> {
+    let started = Instant::now();
+    let mut jobs = Vec::new();
+    for w in 0..grid.weights.len() {
+        jobs.push(Job::Step { w });
+        for n in 0..grid.n.len() {
+            jobs.push(Job::Track { w, n, triangle: false });
+            jobs.push(Job::Track { w, n, triangle: true });
+        }
+    }
+    progress.set_length(jobs.len() as u64);
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Result<(Outcome, f64), String>>>> =
+        Mutex::new((0..jobs.len()).map(|_| None).collect());
+    let threads = threads.clamp(1, jobs.len().max(1));
+    std::thread::scope(|s| {
+        for _ in 0..threads {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&job) = jobs.get(i) else { break };
+                let r = fly(grid, job);
+                if let Ok(mut all) = results.lock() {
+                    all[i] = Some(r);
+                }
+                progress.inc(1);
+            });
+        }
+    });
+    progress.finish_and_clear();
+    let results = results.into_inner().map_err(|_| failed("a worker panicked"))?;
+    let mut settling: Vec<Option<Vec<Option<f64>>>> = vec![None; grid.weights.len()];
+    let mut track = vec![[f64::NAN; 2]; grid.weights.len() * grid.n.len()];
+    let mut sim_seconds = 0.0;
+    for (job, r) in jobs.iter().zip(results) {
+        let (outcome, sim) = r
+            .ok_or_else(|| failed("a case was not flown"))?
+            .map_err(|e| failed(format!("case {job:?}: {e}")))?;
+        sim_seconds += sim;
+        match (job, outcome) {
+            (Job::Step { w }, Outcome::Step(s)) => settling[*w] = Some(s),
+            (Job::Track { w, n, triangle }, Outcome::Track(mae)) => {
+                track[w * grid.n.len() + n][usize::from(*triangle)] = mae;
+            }
+            _ => return Err(failed("internal: outcome of the wrong kind")),
+        }
+    }
+    let mut steps: Vec<StepResult> = grid
+        .weights
+        .iter()
+        .zip(settling)
+        .map(|(w, s)| {
+            let s = s.unwrap_or_default();
+            let average = if s.iter().all(Option::is_some) && !s.is_empty() {
+                Some(s.iter().flatten().sum::<f64>() / s.len() as f64)
+            } else {
+                None
+            };
+            StepResult {
+                weight: *w,
+                settling: s,
+                average,
+                is_default: *w == grid.base.0,
+            }
+        })
+        .collect();
+    steps.sort_by(|a, b| {
+        a.average
+            .unwrap_or(f64::INFINITY)
+            .total_cmp(&b.average.unwrap_or(f64::INFINITY))
+    });
+    let mut tracking = Vec::new();
+    for (wi, w) in grid.weights.iter().enumerate() {
+        for (ni, &n) in grid.n.iter().enumerate() {
+            let [s, t] = track[wi * grid.n.len() + ni];
+            tracking.push(TrackResult {
+                weight: *w,
+                n,
+                sinusoid_mae: s,
+                triangle_mae: t,
+                mae: 0.5 * (s + t),
+                is_default: *w == grid.base.0 && n == grid.base.1,
+            });
+        }
+    }
+    tracking.sort_by(|a, b| a.mae.total_cmp(&b.mae));
+    Ok(TuneReport {
+        steps,
+        tracking,
+        cases: jobs.len(),
+        sim_seconds,
+        wall_seconds: started.elapsed().as_secs_f64(),
+        threads,
+    })
+}
+
+/// The parameters of the chosen setting: base overrides, then the weight and N.
+pub fn chosen_params(grid: &Grid, report: &TuneReport, objective: Objective) -> Vec<(ParamId, f64)> {
+    let (weight, n) = match objective {
+        Objective::Mae => report
+            .tracking
+            .first()
+            .map_or(grid.base, |t| (t.weight, t.n)),
+        Objective::Settling => report
+            .steps
+            .first()
+            .map_or(grid.base, |s| (s.weight, grid.base.1)),
+    };
+    let mut out: Vec<(ParamId, f64)> = Vec::new();
+    let mut set = |id: ParamId, v: f64| {
+        if let Some(e) = out.iter_mut().find(|e| e.0 == id) {
+            e.1 = v;
+        } else {
+            out.push((id, v));
+        }
+    };
+    for &(id, v) in &grid.base_params {
+        set(id, v);
+    }
+    for (id, v) in weight.params() {
+        set(id, v);
+    }
+    set(ParamId::REF_LOOKAHEAD_N, n as f64);
+    out
+}
+
+/// The TOML config text of `params`.
+pub fn config_text(params: &[(ParamId, f64)], comment: &str) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# depthpilot config written by `depthpilot tune`");
+    for line in comment.lines() {
+        let _ = writeln!(s, "# {line}");
+    }
+    let _ = writeln!(s, "# Load with: depthpilot run --config FILE\n");
+    for &(id, v) in params {
+        let _ = writeln!(s, "{} = {}", id.name(), id.def().format_value(v));
+    }
+    s
+}
+
+fn settle_text(v: Option<f64>) -> String {
+    v.map_or_else(|| "  -  ".to_string(), |t| format!("{t:5.2}"))
+}
+
+fn print_tables(report: &TuneReport, top: usize) {
+    println!("Best by settling time (step profile, N = 0; 5 % band):");
+    println!("  {:<34} {:>6} {:>6} {:>6} {:>7}", "weight", "0->1", "1->2", "2->1", "avg [s]");
+    let default = report.steps.iter().position(|s| s.is_default);
+    for (i, s) in report.steps.iter().enumerate() {
+        if i >= top && Some(i) != default {
+            continue;
+        }
+        let get = |k: usize| settle_text(s.settling.get(k).copied().flatten());
+        println!(
+            "  {:<34} {:>6} {:>6} {:>6} {:>7}{}",
+            s.weight.label(),
+            get(0),
+            get(1),
+            get(2),
+            settle_text(s.average),
+            if s.is_default { "  (defaults)" } else { "" }
+        );
+    }
+    println!("Best by MAE (mean of sinusoid and triangle):");
+    println!(
+        "  {:<34} {:>4} {:>10} {:>10} {:>10}",
+        "weight", "N", "sin [m]", "tri [m]", "mean [m]"
+    );
+    let default = report.tracking.iter().position(|t| t.is_default);
+    for (i, t) in report.tracking.iter().enumerate() {
+        if i >= top && Some(i) != default {
+            continue;
+        }
+        println!(
+            "  {:<34} {:>4} {:>10.5} {:>10.5} {:>10.5}{}",
+            t.weight.label(),
+            t.n,
+            t.sinusoid_mae,
+            t.triangle_mae,
+            t.mae,
+            if t.is_default { "  (defaults)" } else { "" }
+        );
+    }
+}
 
 /// Runs `depthpilot tune`.
-pub fn run(_args: TuneArgs) -> Result<(), Exit> {
-    Err(Exit {
-        code: 1,
-        message: "tune: not implemented yet".to_string(),
-    })
+pub fn run(args: TuneArgs) -> Result<(), Exit> {
+    let grid = Grid::from_args(&args)?;
+    if args.apply == Some(LinkAddress::Sim) {
+        return Err(bad("--apply sim: is not a ground-station link"));
+    }
+    if args.top == 0 {
+        return Err(bad("--top: must be >= 1"));
+    }
+    let threads = match args.threads {
+        Some(0) => return Err(bad("--threads: must be >= 1")),
+        Some(t) => t,
+        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+    };
+    let progress = if args.quiet || args.json {
+        ProgressBar::hidden()
+    } else {
+        let bar = ProgressBar::new(grid.cases() as u64);
+        bar.set_style(
+            ProgressStyle::with_template("tune {bar:40} {pos}/{len} cases ({eta})")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar
+    };
+    if !args.json {
+        eprintln!(
+            "tune: {} weights x {} N values, {} cases on {threads} threads",
+            grid.weights.len(),
+            grid.n.len(),
+            grid.cases()
+        );
+    }
+    let report = sweep(&grid, threads, &progress)?;
+    let chosen = chosen_params(&grid, &report, args.objective);
+    let mut written = None;
+    if let Some(path) = &args.write {
+        let comment = format!(
+            "best by {:?} over {} cases, seed {}",
+            args.objective, report.cases, grid.seed
+        );
+        write_atomic(path, config_text(&chosen, &comment).as_bytes())
+            .map_err(|e| failed(format!("--write {}: {e}", path.display())))?;
+        written = Some(path.display().to_string());
+    }
+    let mut applied = None;
+    if let Some(addr) = &args.apply {
+        // E1 to its floor first, so the new E1 < E2 pair is accepted whatever was set before.
+        let mut writes = vec![(ParamId::MPC_E1, ParamId::MPC_E1.def().min)];
+        writes.extend(chosen.iter().copied());
+        apply_over_mavlink(addr, &writes, Duration::from_secs(15))?;
+        applied = Some(addr.to_string());
+    }
+    if args.json {
+        let value = serde_json::json!({
+            "steps": report.steps,
+            "tracking": report.tracking,
+            "cases": report.cases,
+            "sim_seconds": report.sim_seconds,
+            "wall_seconds": report.wall_seconds,
+            "threads": report.threads,
+            "objective": args.objective,
+            "chosen": chosen.iter().map(|(id, v)| (id.name(), *v)).collect::<std::collections::BTreeMap<_, _>>(),
+            "written": written,
+            "applied": applied,
+        });
+        println!("{value}");
+    } else {
+        print_tables(&report, args.top);
+        println!(
+            "chosen ({:?}): {}",
+            args.objective,
+            chosen
+                .iter()
+                .map(|(id, v)| format!("{}={}", id.name(), id.def().format_value(*v)))
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
+        if let Some(w) = &written {
+            println!("wrote {w}");
+        }
+        if let Some(a) = &applied {
+            println!("applied to {a}");
+        }
+        println!(
+            "{} cases, {:.0} simulated s in {:.1} s wall on {} threads ({:.0}x real time)",
+            report.cases,
+            report.sim_seconds,
+            report.wall_seconds,
+            report.threads,
+            report.sim_seconds / report.wall_seconds.max(1e-9)
+        );
+    }
+    Ok(())
 }

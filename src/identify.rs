@@ -1,0 +1,522 @@
+//! Least-squares identification of the heave model (paper eq. 16), pure:
+//!
+//! `m_z a + (f - f_q |v|) v = u + b`
+//!
+//! from a record of (t, depth, u): `u` the commanded net vertical force [N, + down] and `b` a
+//! constant force (net buoyancy and any offset of the force scale; + down).
+//!
+//! Method (equation error with modulating functions): depth is resampled on a uniform grid and
+//! every signal is convolved with one smooth kernel `g` of half-width `h` (`(1 - (s/h)^2)^4`,
+//! zero with its first three derivatives at `+-h`). Integration by parts gives exactly
+//! `z * g' = z' * g` and `z * g'' = z'' * g`, so the filtered speed and acceleration come from the
+//! depth itself, without differentiating noise, and the linear part of the equation holds for
+//! the filtered signals as it does for the raw ones (no smoothing bias). The quadratic term is
+//! filtered as `(|v| v) * g` with `v = z * g'`. The fit is then a linear least-squares problem in
+//! `(m_z, f, f_q, b)`.
+//!
+//! Actuator dynamics: the command reaches the water through thruster lag and the depth reading
+//! comes late, so `u` is passed through a first-order lag `tau` and a dead time `delay` before the
+//! fit; both are chosen by a grid search that maximises R^2 (each point is one small linear
+//! solve on pre-filtered signals).
+
+/// What to fit and how.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitOptions {
+    /// Resampling step [s]; None = the median depth interval, clamped to 5..100 ms.
+    pub dt: Option<f64>,
+    /// Kernel half-width h [s].
+    pub half_width: f64,
+    /// Half-width of the (narrower) kernel that estimates the speed inside the quadratic term [s].
+    pub speed_half_width: f64,
+    /// Largest dead time tried [s] (0 = none).
+    pub max_delay: f64,
+    /// Largest first-order lag tried [s] (0 = none).
+    pub max_tau: f64,
+    /// Grid step of the lag search [s].
+    pub tau_step: f64,
+    /// Fit the quadratic damping f_q (else f_q = 0).
+    pub quadratic: bool,
+    /// Fit a constant force b (else b = 0).
+    pub offset: bool,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        FitOptions {
+            dt: None,
+            half_width: 1.0,
+            speed_half_width: 0.05,
+            max_delay: 0.4,
+            max_tau: 0.5,
+            tau_step: 0.025,
+            quadratic: true,
+            offset: true,
+        }
+    }
+}
+
+/// Uniformly sampled data ready for the fit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    /// Time [s], uniform with step `dt`.
+    pub t: Vec<f64>,
+    /// Depth [m, + down].
+    pub depth: Vec<f64>,
+    /// Commanded force [N, + down] (held).
+    pub u: Vec<f64>,
+    /// Step [s].
+    pub dt: f64,
+}
+
+/// The identified model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeaveFit {
+    /// Mass incl. added mass [force unit s^2/m].
+    pub m_z: f64,
+    /// Linear damping [force unit s/m].
+    pub f: f64,
+    /// Quadratic damping correction [force unit s^2/m^2]; damping is f - f_q|v|.
+    pub f_q: f64,
+    /// Constant force, + down [force unit].
+    pub offset: f64,
+    /// Dead time of the input found by the search [s].
+    pub delay: f64,
+    /// First-order input lag found by the search [s].
+    pub tau: f64,
+    /// R^2 of the (filtered) force equation.
+    pub r2: f64,
+    /// Samples in the regression.
+    pub samples: usize,
+    /// Resampling step [s].
+    pub dt: f64,
+}
+
+/// Why a fit failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FitError {
+    /// Not enough data.
+    #[error("too few samples to fit ({0}; need at least {1})")]
+    TooFewSamples(usize, usize),
+    /// The regressors are degenerate (no excitation).
+    #[error("the data do not excite the model (singular least-squares problem)")]
+    Singular,
+    /// A value is not finite or an option is out of range.
+    #[error("invalid input: {0}")]
+    Invalid(String),
+}
+
+/// Resamples a depth series (linear interpolation) and a force series (zero-order hold) onto a
+/// uniform grid over their common span, limited to `[from, to]`.
+pub fn resample(
+    depth_t: &[f64],
+    depth: &[f64],
+    u_t: &[f64],
+    u: &[f64],
+    window: (f64, f64),
+    dt: Option<f64>,
+) -> Result<Dataset, FitError> {
+    if depth_t.len() != depth.len() || u_t.len() != u.len() {
+        return Err(FitError::Invalid("series lengths differ".into()));
+    }
+    let ok = |t: &[f64], v: &[f64]| t.iter().chain(v).all(|x| x.is_finite()) && t.windows(2).all(|w| w[1] >= w[0]);
+    if !ok(depth_t, depth) || !ok(u_t, u) {
+        return Err(FitError::Invalid("non-finite or unsorted samples".into()));
+    }
+    if depth_t.len() < 10 || u_t.is_empty() {
+        return Err(FitError::TooFewSamples(depth_t.len().min(u_t.len()), 10));
+    }
+    let dt = match dt {
+        Some(dt) if dt.is_finite() && dt > 0.0 => dt,
+        Some(dt) => return Err(FitError::Invalid(format!("dt {dt}"))),
+        None => {
+            let mut d: Vec<f64> = depth_t.windows(2).map(|w| w[1] - w[0]).filter(|d| *d > 0.0).collect();
+            d.sort_by(f64::total_cmp);
+            d.get(d.len() / 2).copied().unwrap_or(0.01).clamp(0.005, 0.1)
+        }
+    };
+    let start = depth_t[0].max(u_t[0]).max(window.0);
+    let end = depth_t[depth_t.len() - 1].min(window.1);
+    if !(end > start) {
+        return Err(FitError::TooFewSamples(0, 10));
+    }
+    let n = ((end - start) / dt).floor() as usize + 1;
+    let mut data = Dataset {
+        t: Vec::with_capacity(n),
+        depth: Vec::with_capacity(n),
+        u: Vec::with_capacity(n),
+        dt,
+    };
+    for i in 0..n {
+        let t = start + i as f64 * dt;
+        let z = crate::tlog::interpolate(depth_t, depth, t).unwrap_or(f64::NAN);
+        let k = u_t.partition_point(|&x| x <= t + 1e-9);
+        let uu = if k == 0 { u[0] } else { u[k - 1] };
+        data.t.push(t);
+        data.depth.push(z);
+        data.u.push(uu);
+    }
+    Ok(data)
+}
+
+/// The kernel and its first two derivatives at offsets k*dt, k = -H..=H, times dt.
+fn kernel(h: f64, dt: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let half = (h / dt).floor() as i64;
+    let mut g = Vec::new();
+    let mut g1 = Vec::new();
+    let mut g2 = Vec::new();
+    for k in -half..=half {
+        let x = k as f64 * dt / h;
+        let q = (1.0 - x * x).max(0.0);
+        g.push(q.powi(4) * dt);
+        g1.push(-8.0 * x * q.powi(3) / h * dt);
+        g2.push((-8.0 * q.powi(3) + 48.0 * x * x * q.powi(2)) / (h * h) * dt);
+    }
+    let norm: f64 = g.iter().sum();
+    for v in g.iter_mut().chain(g1.iter_mut()).chain(g2.iter_mut()) {
+        *v /= norm;
+    }
+    (g, g1, g2)
+}
+
+/// `(y * w)[i] = sum_k w[k] y[i - (k - H)]` for the centred samples i in H..n-H; others NaN.
+fn convolve(y: &[f64], w: &[f64]) -> Vec<f64> {
+    let half = w.len() / 2;
+    let n = y.len();
+    let mut out = vec![f64::NAN; n];
+    if n < w.len() {
+        return out;
+    }
+    for (i, o) in out.iter_mut().enumerate().take(n - half).skip(half) {
+        let mut s = 0.0;
+        for (k, wk) in w.iter().enumerate() {
+            // s = offset k - half; y(t - s)
+            s += wk * y[i + half - k];
+        }
+        *o = s;
+    }
+    out
+}
+
+/// First-order lag (time constant `tau`, 0 = none) of a held input.
+pub fn lag(u: &[f64], tau: f64, dt: f64) -> Vec<f64> {
+    if tau <= 0.0 || u.is_empty() {
+        return u.to_vec();
+    }
+    let a = 1.0 - (-dt / tau).exp();
+    let mut y = u[0];
+    u.iter()
+        .map(|&x| {
+            y += a * (x - y);
+            y
+        })
+        .collect()
+}
+
+/// The held input sampled between steps: a held value acts over [t_i, t_i+1), so the point
+/// value at t_i that a convolution needs is the mean of the two neighbouring holds.
+fn midpoints(u: &[f64]) -> Vec<f64> {
+    let mut prev = u.first().copied().unwrap_or(0.0);
+    u.iter()
+        .map(|&x| {
+            let m = 0.5 * (x + prev);
+            prev = x;
+            m
+        })
+        .collect()
+}
+
+/// Solves the normal equations `A x = b` (small, symmetric) by Gaussian elimination with
+/// partial pivoting; None if singular.
+fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
+    let n = b.len();
+    let scale = (0..n).map(|i| a[i][i].abs()).fold(0.0f64, f64::max);
+    for c in 0..n {
+        let p = (c..n).max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs()))?;
+        if a[p][c].abs() <= 1e-12 * scale.max(1e-300) {
+            return None;
+        }
+        a.swap(c, p);
+        b.swap(c, p);
+        for r in c + 1..n {
+            let f = a[r][c] / a[c][c];
+            for k in c..n {
+                a[r][k] -= f * a[c][k];
+            }
+            b[r] -= f * b[c];
+        }
+    }
+    let mut x = vec![0.0; n];
+    for c in (0..n).rev() {
+        let s: f64 = (c + 1..n).map(|k| a[c][k] * x[k]).sum();
+        x[c] = (b[c] - s) / a[c][c];
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+struct Filtered {
+    a: Vec<f64>,
+    v: Vec<f64>,
+    q: Vec<f64>,
+}
+
+/// Least squares of `target` on the regressors at `rows`; returns (coefficients, R^2).
+fn regress(cols: &[&[f64]], target: &[f64], rows: std::ops::Range<usize>, shift: usize) -> Option<(Vec<f64>, f64)> {
+    let p = cols.len();
+    let mut ata = vec![vec![0.0; p]; p];
+    let mut atb = vec![0.0; p];
+    let (mut sy, mut syy, mut n) = (0.0, 0.0, 0.0);
+    for i in rows.clone() {
+        let y = target[i - shift];
+        for r in 0..p {
+            let xr = cols[r][i];
+            atb[r] += xr * y;
+            for c in r..p {
+                ata[r][c] += xr * cols[c][i];
+            }
+        }
+        sy += y;
+        syy += y * y;
+        n += 1.0;
+    }
+    for r in 0..p {
+        for c in 0..r {
+            ata[r][c] = ata[c][r];
+        }
+    }
+    let x = solve(ata.clone(), atb.clone())?;
+    // SS_res = y'y - 2 x'A'y + x'A'A x
+    let mut ss_res = syy;
+    for r in 0..p {
+        ss_res -= 2.0 * x[r] * atb[r];
+        for c in 0..p {
+            ss_res += x[r] * ata[r][c] * x[c];
+        }
+    }
+    let ss_tot = syy - sy * sy / n;
+    let r2 = if ss_tot > 0.0 { 1.0 - ss_res.max(0.0) / ss_tot } else { f64::NAN };
+    Some((x, r2))
+}
+
+/// Fits the model to `data`.
+pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
+    let dt = data.dt;
+    for (name, v) in [
+        ("half_width", opts.half_width),
+        ("speed_half_width", opts.speed_half_width),
+        ("max_delay", opts.max_delay),
+        ("max_tau", opts.max_tau),
+        ("tau_step", opts.tau_step),
+    ] {
+        if !v.is_finite() || v < 0.0 {
+            return Err(FitError::Invalid(format!("{name} {v}")));
+        }
+    }
+    if opts.half_width < 2.0 * dt {
+        return Err(FitError::Invalid(format!(
+            "kernel half-width {} s is under two samples of {} s",
+            opts.half_width, dt
+        )));
+    }
+    if data.depth.iter().chain(&data.u).any(|x| !x.is_finite()) {
+        return Err(FitError::Invalid("non-finite samples".into()));
+    }
+    let (g, g1, g2) = kernel(opts.half_width, dt);
+    let half = g.len() / 2;
+    let max_shift = (opts.max_delay / dt).round() as usize;
+    let n = data.depth.len();
+    let first = half + max_shift;
+    let last = n.saturating_sub(half);
+    let need = 8 * g.len();
+    if last <= first || last - first < need {
+        return Err(FitError::TooFewSamples(n, 2 * first + need));
+    }
+    let hv = opts.speed_half_width.clamp(2.0 * dt, opts.half_width);
+    let (_, gv, _) = kernel(hv, dt);
+    let half_v = gv.len() / 2;
+    let v_est = convolve(&data.depth, &gv);
+    let vv: Vec<f64> = v_est
+        .iter()
+        .enumerate()
+        .map(|(i, &v)| {
+            // Edge samples, which the valid window never reaches after filtering, get the nearest
+            // valid speed so the second convolution stays finite.
+            let v = if v.is_finite() { v } else { v_est[i.clamp(half_v, n - half_v - 1)] };
+            -v.abs() * v
+        })
+        .collect();
+    let filt = Filtered {
+        a: convolve(&data.depth, &g2),
+        v: convolve(&data.depth, &g1),
+        q: convolve(&vv, &g),
+    };
+    let ones = vec![-1.0; n];
+    let mut cols: Vec<&[f64]> = vec![&filt.a, &filt.v];
+    if opts.quadratic {
+        cols.push(&filt.q);
+    }
+    if opts.offset {
+        cols.push(&ones);
+    }
+    // Rows where every filtered signal is valid, including the quadratic term's double support.
+    let rows = (first + half).min(last)..last.saturating_sub(half).max(first);
+    if rows.len() < need {
+        return Err(FitError::TooFewSamples(n, 2 * (first + half) + need));
+    }
+    let taus: Vec<f64> = if opts.max_tau > 0.0 && opts.tau_step > 0.0 {
+        let steps = (opts.max_tau / opts.tau_step).round() as usize;
+        (0..=steps).map(|k| k as f64 * opts.tau_step).collect()
+    } else {
+        vec![0.0]
+    };
+    let mut best: Option<(f64, Vec<f64>, f64, usize)> = None;
+    for &tau in &taus {
+        let u_f = convolve(&midpoints(&lag(&data.u, tau, dt)), &g);
+        for shift in 0..=max_shift {
+            // Target at row i is the filtered input at i - shift (dead time).
+            let valid_rows = rows.start.max(shift + half)..rows.end;
+            let Some((x, r2)) = regress(&cols, &u_f, valid_rows, shift) else {
+                continue;
+            };
+            if r2.is_finite() && best.as_ref().is_none_or(|b| r2 > b.2) {
+                best = Some((tau, x, r2, shift));
+            }
+        }
+    }
+    let (tau, x, r2, shift) = best.ok_or(FitError::Singular)?;
+    let mut it = x.into_iter();
+    let m_z = it.next().unwrap_or(f64::NAN);
+    let f = it.next().unwrap_or(f64::NAN);
+    let f_q = if opts.quadratic { it.next().unwrap_or(f64::NAN) } else { 0.0 };
+    let offset = if opts.offset { it.next().unwrap_or(f64::NAN) } else { 0.0 };
+    Ok(HeaveFit {
+        m_z,
+        f,
+        f_q,
+        offset,
+        delay: shift as f64 * dt,
+        tau,
+        r2,
+        samples: rows.len(),
+        dt,
+    })
+}
+
+/// The depth the fitted model gives when driven by the same (lagged, delayed) input from the
+/// measured initial depth and speed; `(t, depth)` on the dataset grid.
+pub fn simulate(fit: &HeaveFit, data: &Dataset) -> Vec<f64> {
+    let n = data.depth.len();
+    if n == 0 {
+        return Vec::new();
+    }
+    let dt = data.dt;
+    let shift = (fit.delay / dt).round() as usize;
+    let u = lag(&data.u, fit.tau, dt);
+    let speed0 = if n > 1 { (data.depth[1.min(n - 1)] - data.depth[0]) / dt } else { 0.0 };
+    let (mut z, mut v) = (data.depth[0], speed0);
+    let accel = |v: f64, force: f64| (force + fit.offset - (fit.f - fit.f_q * v.abs()) * v) / fit.m_z;
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n {
+        out.push(z);
+        let force = u[i.saturating_sub(shift)];
+        // RK4 with the force held over the step.
+        let k1 = accel(v, force);
+        let k2 = accel(v + 0.5 * dt * k1, force);
+        let k3 = accel(v + 0.5 * dt * k2, force);
+        let k4 = accel(v + dt * k3, force);
+        z += dt * (v + dt / 6.0 * (k1 + k2 + k3));
+        v += dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
+        if !z.is_finite() || !v.is_finite() {
+            out.resize(n, f64::NAN);
+            break;
+        }
+    }
+    out
+}
+
+/// R^2 and RMSE of `model` against `measured` (finite pairs only).
+pub fn agreement(measured: &[f64], model: &[f64]) -> (f64, f64) {
+    let pairs: Vec<(f64, f64)> = measured
+        .iter()
+        .zip(model)
+        .filter(|(a, b)| a.is_finite() && b.is_finite())
+        .map(|(&a, &b)| (a, b))
+        .collect();
+    if pairs.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let n = pairs.len() as f64;
+    let mean = pairs.iter().map(|p| p.0).sum::<f64>() / n;
+    let ss_res: f64 = pairs.iter().map(|p| (p.0 - p.1).powi(2)).sum();
+    let ss_tot: f64 = pairs.iter().map(|p| (p.0 - mean).powi(2)).sum();
+    let r2 = if ss_tot > 0.0 { 1.0 - ss_res / ss_tot } else { f64::NAN };
+    (r2, (ss_res / n).sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Noise-free plant with lag, delay and an offset force: the fit recovers it.
+    #[test]
+    fn recovers_a_noise_free_plant() {
+        let truth = HeaveFit {
+            m_z: 135.07,
+            f: 214.95,
+            f_q: 41.90,
+            offset: -2.0,
+            delay: 0.1,
+            tau: 0.2,
+            r2: 1.0,
+            samples: 0,
+            dt: 0.01,
+        };
+        let n = 9000;
+        let mut u = Vec::with_capacity(n);
+        let mut level = 25.0;
+        let mut state = 12345u64;
+        let mut hold = 0;
+        for _ in 0..n {
+            if hold == 0 {
+                level = -level;
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                hold = 100 + (state >> 33) as usize % 300;
+            }
+            hold -= 1;
+            u.push(level);
+        }
+        let data0 = Dataset {
+            t: (0..n).map(|i| i as f64 * 0.01).collect(),
+            depth: vec![2.0; n],
+            u: u.clone(),
+            dt: 0.01,
+        };
+        let depth = simulate(&truth, &data0);
+        let data = Dataset { depth, ..data0 };
+        let got = fit(&data, &FitOptions::default()).unwrap();
+        for (name, a, b) in [("m", got.m_z, truth.m_z), ("f", got.f, truth.f), ("fq", got.f_q, truth.f_q)] {
+            assert!((a - b).abs() / b < 0.02, "{name}: {a} vs {b} ({got:?})");
+        }
+        assert!((got.offset - truth.offset).abs() < 0.3, "{got:?}");
+        assert!(got.r2 > 0.999, "{got:?}");
+        let (r2, _) = agreement(&data.depth, &simulate(&got, &data));
+        assert!(r2 > 0.99, "{r2}");
+    }
+
+    #[test]
+    fn flat_data_is_refused_not_a_panic() {
+        let data = Dataset {
+            t: (0..2000).map(|i| i as f64 * 0.01).collect(),
+            depth: vec![1.0; 2000],
+            u: vec![0.0; 2000],
+            dt: 0.01,
+        };
+        assert!(fit(&data, &FitOptions::default()).is_err());
+        let short = Dataset {
+            t: vec![0.0; 5],
+            depth: vec![1.0; 5],
+            u: vec![0.0; 5],
+            dt: 0.01,
+        };
+        assert!(matches!(fit(&short, &FitOptions::default()), Err(FitError::TooFewSamples(..))));
+    }
+}
