@@ -167,7 +167,9 @@ pub fn time_series_svg(path: &Path, title: &str, panels: &[Panel]) -> Result<(),
         return Err(FigureError::Empty { path: name });
     };
     let x0 = x0.max(all_x().fold(f64::INFINITY, f64::min));
-    let x1 = x1.min(all_x().fold(f64::NEG_INFINITY, f64::max)).max(x0 + 1e-6);
+    let x1 = x1
+        .min(all_x().fold(f64::NEG_INFINITY, f64::max))
+        .max(x0 + 1e-6);
     let height = 40 + PANEL_HEIGHT * panels.len() as u32;
     let root = SVGBackend::new(path, (WIDTH, height)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;

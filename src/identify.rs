@@ -38,6 +38,11 @@ pub struct FitOptions {
     pub quadratic: bool,
     /// Fit a constant force b (else b = 0).
     pub offset: bool,
+    /// Knot spacing [s] of a slowly varying force b(t) (piecewise linear, for currents and
+    /// other slow disturbances) fitted in the final pass instead of the constant; None = constant.
+    pub drift_knots: Option<f64>,
+    /// Choose the final (lag, dead time) by the simulated-depth error instead of R^2.
+    pub select_by_output_error: bool,
 }
 
 impl Default for FitOptions {
@@ -45,12 +50,14 @@ impl Default for FitOptions {
         FitOptions {
             dt: None,
             half_width: 1.0,
-            speed_half_width: 0.05,
+            speed_half_width: 0.25,
             max_delay: 0.4,
             max_tau: 0.5,
             tau_step: 0.025,
             quadratic: true,
             offset: true,
+            drift_knots: None,
+            select_by_output_error: false,
         }
     }
 }
@@ -69,7 +76,7 @@ pub struct Dataset {
 }
 
 /// The identified model.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct HeaveFit {
     /// Mass incl. added mass [force unit s^2/m].
     pub m_z: f64,
@@ -89,6 +96,9 @@ pub struct HeaveFit {
     pub samples: usize,
     /// Resampling step [s].
     pub dt: f64,
+    /// The slowly varying force b(t) per dataset sample when a drift was fitted (else empty;
+    /// `offset` is then its mean).
+    pub drift: Vec<f64>,
 }
 
 /// Why a fit failed.
@@ -297,6 +307,36 @@ fn regress(cols: &[&[f64]], target: &[f64], rows: std::ops::Range<usize>, shift:
     Some((x, r2))
 }
 
+/// Instrumental-variable least squares: solves `Z' X x = Z' y` with instruments `inst` (one per
+/// column of `cols`); R^2 of `y - X x`.
+fn regress_iv(cols: &[&[f64]], inst: &[&[f64]], target: &[f64], rows: std::ops::Range<usize>) -> Option<(Vec<f64>, f64)> {
+    let p = cols.len();
+    let mut zx = vec![vec![0.0; p]; p];
+    let mut zy = vec![0.0; p];
+    for i in rows.clone() {
+        for r in 0..p {
+            let zr = inst[r][i];
+            zy[r] += zr * target[i];
+            for c in 0..p {
+                zx[r][c] += zr * cols[c][i];
+            }
+        }
+    }
+    let x = solve(zx, zy)?;
+    let (mut sy, mut syy, mut ss_res, mut n) = (0.0, 0.0, 0.0, 0.0);
+    for i in rows {
+        let y = target[i];
+        let fit: f64 = (0..p).map(|c| x[c] * cols[c][i]).sum();
+        ss_res += (y - fit).powi(2);
+        sy += y;
+        syy += y * y;
+        n += 1.0;
+    }
+    let ss_tot = syy - sy * sy / n;
+    let r2 = if ss_tot > 0.0 { 1.0 - ss_res / ss_tot } else { f64::NAN };
+    Some((x, r2))
+}
+
 /// Fits the model to `data`.
 pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
     let dt = data.dt;
@@ -368,56 +408,216 @@ pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
     } else {
         vec![0.0]
     };
-    let mut best: Option<(f64, Vec<f64>, f64, usize)> = None;
-    for &tau in &taus {
-        let u_f = convolve(&midpoints(&lag(&data.u, tau, dt)), &g);
-        for shift in 0..=max_shift {
-            // Target at row i is the filtered input at i - shift (dead time).
-            let valid_rows = rows.start.max(shift + half)..rows.end;
-            let Some((x, r2)) = regress(&cols, &u_f, valid_rows, shift) else {
-                continue;
-            };
-            if r2.is_finite() && best.as_ref().is_none_or(|b| r2 > b.2) {
-                best = Some((tau, x, r2, shift));
+    // One candidate (lag, dead time): the filtered, lagged input shifted by a fractional number
+    // of samples is the regression target.
+    let eval = |tau: f64, delay: f64, u_f: &[f64]| -> Option<(Vec<f64>, f64)> {
+        let s = delay / dt;
+        let k = s.floor() as usize;
+        let w = s - k as f64;
+        let start = rows.start.max(k + 1 + half);
+        if start >= rows.end || rows.end - start < need {
+            return None;
+        }
+        let mut target = vec![0.0; n];
+        for i in start..rows.end {
+            target[i] = (1.0 - w) * u_f[i - k] + w * u_f[i - k - 1];
+        }
+        let _ = tau;
+        regress(&cols, &target, start..rows.end, 0).filter(|(x, r2)| x[0] > 0.0 && r2.is_finite())
+    };
+    let filtered_input = |tau: f64| convolve(&midpoints(&lag(&data.u, tau, dt)), &g);
+    let mut best: Option<(f64, f64, Vec<f64>, f64)> = None;
+    let consider = |tau: f64, delay: f64, u_f: &[f64], best: &mut Option<(f64, f64, Vec<f64>, f64)>| {
+        if let Some((x, r2)) = eval(tau, delay, u_f) {
+            if best.as_ref().is_none_or(|b| r2 > b.3) {
+                *best = Some((tau, delay, x, r2));
             }
         }
+    };
+    for &tau in &taus {
+        let u_f = filtered_input(tau);
+        for shift in 0..=max_shift {
+            consider(tau, shift as f64 * dt, &u_f, &mut best);
+        }
     }
-    let (tau, x, r2, shift) = best.ok_or(FitError::Singular)?;
-    let mut it = x.into_iter();
-    let m_z = it.next().unwrap_or(f64::NAN);
-    let f = it.next().unwrap_or(f64::NAN);
-    let f_q = if opts.quadratic { it.next().unwrap_or(f64::NAN) } else { 0.0 };
-    let offset = if opts.offset { it.next().unwrap_or(f64::NAN) } else { 0.0 };
-    Ok(HeaveFit {
-        m_z,
-        f,
-        f_q,
-        offset,
-        delay: shift as f64 * dt,
-        tau,
+    let (tau0, delay0, x, r2) = best.ok_or(FitError::Singular)?;
+    let start_fit = HeaveFit {
+        m_z: x[0],
+        f: x[1],
+        f_q: if opts.quadratic { x[2] } else { 0.0 },
+        offset: if opts.offset { x[cols.len() - 1] } else { 0.0 },
+        delay: delay0,
+        tau: tau0,
         r2,
         samples: rows.len(),
         dt,
-    })
+        drift: Vec::new(),
+    };
+    // Final passes at a chosen (lag, dead time): instrumental variables, the instruments being
+    // the regressors of the model's own simulated (noise-free) response, so sensor noise does
+    // not bias the fit (f_q is sensitive to it); plus the optional slowly varying force.
+    let drift_cols: Vec<Vec<f64>> = match opts.drift_knots {
+        Some(spacing) if opts.offset && spacing > 0.0 => {
+            let t0 = data.t[0];
+            let span = data.t[n - 1] - t0;
+            let knots = (span / spacing).ceil().max(1.0) as usize;
+            let step = span / knots as f64;
+            (0..=knots)
+                .map(|j| {
+                    let tj = t0 + j as f64 * step;
+                    let hat: Vec<f64> = data
+                        .t
+                        .iter()
+                        .map(|&t| -(1.0 - (t - tj).abs() / step).max(0.0))
+                        .collect();
+                    convolve(&hat, &g)
+                })
+                .collect()
+        }
+        _ => Vec::new(),
+    };
+    let refine = |init: &HeaveFit, passes: usize| -> Option<HeaveFit> {
+        let (tau, delay) = (init.tau, init.delay);
+        let u_f = filtered_input(tau);
+        let s = delay / dt;
+        let k = s.floor() as usize;
+        let w = s - k as f64;
+        let start = rows.start.max(k + 1 + half);
+        if start >= rows.end || rows.end - start < need {
+            return None;
+        }
+        let mut target = vec![0.0; n];
+        for i in start..rows.end {
+            target[i] = (1.0 - w) * u_f[i - k] + w * u_f[i - k - 1];
+        }
+        let mut result = init.clone();
+        for _ in 0..passes {
+            let (z_sim, v_sim) = simulate_states(&result, data);
+            if z_sim.iter().any(|z| !z.is_finite()) {
+                return None;
+            }
+            let vv: Vec<f64> = v_sim.iter().map(|v| -v.abs() * v).collect();
+            let q_sim = convolve(&vv, &g);
+            let a_sim = convolve(&z_sim, &g2);
+            let v_sim_f = convolve(&z_sim, &g1);
+            let mut cols2: Vec<&[f64]> = vec![&filt.a, &filt.v];
+            let mut inst: Vec<&[f64]> = vec![&a_sim, &v_sim_f];
+            if opts.quadratic {
+                cols2.push(&q_sim);
+                inst.push(&q_sim);
+            }
+            if drift_cols.is_empty() {
+                if opts.offset {
+                    cols2.push(&ones);
+                    inst.push(&ones);
+                }
+            } else {
+                cols2.extend(drift_cols.iter().map(|c| c.as_slice()));
+                inst.extend(drift_cols.iter().map(|c| c.as_slice()));
+            }
+            let (x, r2) = regress_iv(&cols2, &inst, &target, start..rows.end)?;
+            if !(x[0] > 0.0 && r2.is_finite()) {
+                return None;
+            }
+            result.m_z = x[0];
+            result.f = x[1];
+            let mut next = 2;
+            if opts.quadratic {
+                result.f_q = x[2];
+                next = 3;
+            }
+            if drift_cols.is_empty() {
+                if opts.offset {
+                    result.offset = x[next];
+                }
+            } else {
+                let coef = &x[next..];
+                result.drift = (0..n)
+                    .map(|i| {
+                        -drift_cols
+                            .iter()
+                            .zip(coef)
+                            .map(|(c, b)| c[i.clamp(half, n - half - 1)] * b)
+                            .sum::<f64>()
+                    })
+                    .collect();
+                result.offset = result.drift.iter().sum::<f64>() / n as f64;
+            }
+            result.r2 = r2;
+        }
+        Some(result)
+    };
+    // Choose (lag, dead time) near the grid optimum by the output error of the refined model
+    // (the simulated depth against the measured one): equation error alone is pulled by noise.
+    let score = |fit: &HeaveFit| agreement(&data.depth, &simulate(fit, data)).1;
+    let tau_step = if taus.len() > 1 { opts.tau_step } else { 0.0 };
+    let mut chosen: Option<(f64, HeaveFit)> = None;
+    for j in -2i32..=2 {
+        let tau = tau0 + f64::from(j) * tau_step / 2.0;
+        if tau < 0.0 || (tau_step == 0.0 && j != 0) {
+            continue;
+        }
+        for q in -2i32..=2 {
+            let delay = delay0 + f64::from(q) * dt / 2.0;
+            if delay < 0.0 || delay > opts.max_delay + 1e-9 || (max_shift == 0 && q != 0) {
+                continue;
+            }
+            let init = HeaveFit {
+                tau,
+                delay,
+                ..start_fit.clone()
+            };
+            if let Some(fit) = refine(&init, 2) {
+                let e = if opts.select_by_output_error { score(&fit) } else { -fit.r2 };
+                if e.is_finite() && chosen.as_ref().is_none_or(|c| e < c.0) {
+                    chosen = Some((e, fit));
+                }
+            }
+        }
+    }
+    let result = match chosen {
+        Some((_, fit)) => refine(&fit, 2).unwrap_or(fit),
+        None => start_fit,
+    };
+    Ok(result)
 }
 
 /// The depth the fitted model gives when driven by the same (lagged, delayed) input from the
-/// measured initial depth and speed; `(t, depth)` on the dataset grid.
+/// measured initial depth and speed, on the dataset grid. With a fitted drift, b(t) drives it
+/// too.
 pub fn simulate(fit: &HeaveFit, data: &Dataset) -> Vec<f64> {
+    simulate_states(fit, data).0
+}
+
+/// Depth and speed of the simulated model (see [`simulate`]).
+pub fn simulate_states(fit: &HeaveFit, data: &Dataset) -> (Vec<f64>, Vec<f64>) {
     let n = data.depth.len();
     if n == 0 {
-        return Vec::new();
+        return (Vec::new(), Vec::new());
     }
     let dt = data.dt;
-    let shift = (fit.delay / dt).round() as usize;
+    let shift = (fit.delay / dt).max(0.0);
+    let (k, w) = (shift.floor() as usize, shift - shift.floor());
     let u = lag(&data.u, fit.tau, dt);
-    let speed0 = if n > 1 { (data.depth[1.min(n - 1)] - data.depth[0]) / dt } else { 0.0 };
+    // Initial speed: a least-squares slope over the first 0.25 s.
+    let m = ((0.25 / dt).round() as usize).clamp(1, n - 1);
+    let speed0 = if n > 2 {
+        let tm = (m as f64) / 2.0;
+        let num: f64 = (0..=m).map(|i| (i as f64 - tm) * data.depth[i]).sum();
+        let den: f64 = (0..=m).map(|i| (i as f64 - tm).powi(2)).sum();
+        num / den / dt
+    } else {
+        0.0
+    };
     let (mut z, mut v) = (data.depth[0], speed0);
-    let accel = |v: f64, force: f64| (force + fit.offset - (fit.f - fit.f_q * v.abs()) * v) / fit.m_z;
-    let mut out = Vec::with_capacity(n);
+    let mut zs = Vec::with_capacity(n);
+    let mut vs = Vec::with_capacity(n);
     for i in 0..n {
-        out.push(z);
-        let force = u[i.saturating_sub(shift)];
+        zs.push(z);
+        vs.push(v);
+        let b = fit.drift.get(i).copied().unwrap_or(fit.offset);
+        let accel = |v: f64, force: f64| (force + b - (fit.f - fit.f_q * v.abs()) * v) / fit.m_z;
+        let force = (1.0 - w) * u[i.saturating_sub(k)] + w * u[i.saturating_sub(k + 1)];
         // RK4 with the force held over the step.
         let k1 = accel(v, force);
         let k2 = accel(v + 0.5 * dt * k1, force);
@@ -426,11 +626,12 @@ pub fn simulate(fit: &HeaveFit, data: &Dataset) -> Vec<f64> {
         z += dt * (v + dt / 6.0 * (k1 + k2 + k3));
         v += dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
         if !z.is_finite() || !v.is_finite() {
-            out.resize(n, f64::NAN);
+            zs.resize(n, f64::NAN);
+            vs.resize(n, f64::NAN);
             break;
         }
     }
-    out
+    (zs, vs)
 }
 
 /// R^2 and RMSE of `model` against `measured` (finite pairs only).
@@ -469,6 +670,7 @@ mod tests {
             r2: 1.0,
             samples: 0,
             dt: 0.01,
+            drift: Vec::new(),
         };
         let n = 9000;
         let mut u = Vec::with_capacity(n);

@@ -81,11 +81,36 @@ const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
 
 impl RunLog {
     /// Creates `<stem>.tlog` and `<stem>.csv` in `dir` (created if missing) and starts the writer.
+    /// Existing logs are never overwritten: if the stem is taken (two runs started in the same
+    /// second), `<stem>-1`, `<stem>-2`, ... is used.
     pub fn create(dir: &Path, stem: &str) -> io::Result<RunLog> {
         std::fs::create_dir_all(dir)?;
-        let tlog_path = dir.join(format!("{stem}.tlog"));
-        let csv_path = dir.join(format!("{stem}.csv"));
-        let tlog = BufWriter::new(File::create(&tlog_path)?);
+        let (tlog_path, csv_path, tlog) = (0..1000)
+            .find_map(|n| {
+                let stem = if n == 0 {
+                    stem.to_string()
+                } else {
+                    format!("{stem}-{n}")
+                };
+                let (tlog_path, csv_path) = (
+                    dir.join(format!("{stem}.tlog")),
+                    dir.join(format!("{stem}.csv")),
+                );
+                if csv_path.exists() {
+                    return None;
+                }
+                match File::options()
+                    .write(true)
+                    .create_new(true)
+                    .open(&tlog_path)
+                {
+                    Ok(file) => Some(Ok((tlog_path, csv_path, file))),
+                    Err(e) if e.kind() == io::ErrorKind::AlreadyExists => None,
+                    Err(e) => Some(Err(e)),
+                }
+            })
+            .unwrap_or_else(|| Err(io::Error::other("no free log file name")))?;
+        let tlog = BufWriter::new(tlog);
         let mut csv = BufWriter::new(File::create(&csv_path)?);
         writeln!(csv, "{STEP_CSV_HEADER}")?;
         csv.flush()?;
@@ -219,6 +244,25 @@ mod tests {
         assert_eq!(
             lines.next(),
             Some("1.5000,1.00000,0.01000,2.00000,2.00000,30.0000,0.00000,30,1.25,AUTO")
+        );
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn a_second_run_with_the_same_stem_does_not_overwrite_the_first() {
+        let dir = std::env::temp_dir().join(format!("depthpilot-log-stem-{}", std::process::id()));
+        let first = RunLog::create(&dir, "run").unwrap();
+        first.frame(1, &[0xFD]);
+        let first_tlog = first.tlog_path().to_owned();
+        first.close().unwrap();
+        let second = RunLog::create(&dir, "run").unwrap();
+        assert_eq!(second.tlog_path(), dir.join("run-1.tlog"));
+        assert_eq!(second.csv_path(), dir.join("run-1.csv"));
+        second.close().unwrap();
+        assert_eq!(
+            std::fs::read(first_tlog).unwrap().len(),
+            9,
+            "first log kept"
         );
         std::fs::remove_dir_all(dir).unwrap();
     }

@@ -90,6 +90,26 @@ pub fn step_response(
     }
 }
 
+/// Time from `t_step` until the depth first comes within `band * |to_depth - from_depth|` of
+/// `to_depth` (the paper's Table 1 wording: "the time consumed for the error to be reduced from
+/// 1 m to 0.05 m"), judged on samples up to `t_end`; None if it never does. Unlike
+/// [`step_response`]'s settling time, leaving the band again later does not count.
+pub fn reach_time(
+    t: &[f64],
+    actual: &[f64],
+    t_step: f64,
+    t_end: f64,
+    from_depth: f64,
+    to_depth: f64,
+    band: f64,
+) -> Option<f64> {
+    let tolerance = band * (to_depth - from_depth).abs();
+    t.iter()
+        .zip(actual)
+        .find(|(&ti, &a)| ti >= t_step && ti <= t_end && (a - to_depth).abs() <= tolerance)
+        .map(|(&ti, _)| ti - t_step)
+}
+
 /// Relative change from `before` to `after` in percent (negative = reduction).
 pub fn change_percent(before: f64, after: f64) -> f64 {
     if before == 0.0 {
@@ -139,6 +159,16 @@ mod tests {
         let down: Vec<f64> = t.iter().map(|&ti| 1.0 + (-ti / 10.0).exp()).collect();
         let r4 = step_response(&t, &down, 0.0, 199.9, 2.0, 1.0, 0.05);
         assert!((r4.settling_time.unwrap() - 30.0).abs() < 0.11);
+    }
+
+    #[test]
+    fn reach_time_is_the_first_entry_into_the_band() {
+        let t: Vec<f64> = (0..2000).map(|i| i as f64 * 0.1).collect();
+        let mut y: Vec<f64> = t.iter().map(|&ti| 2.0 - (-ti / 10.0).exp()).collect();
+        y[1500] = 2.2;
+        let r = reach_time(&t, &y, 0.0, 199.9, 1.0, 2.0, 0.05).unwrap();
+        assert!((r - 30.0).abs() < 0.11, "{r}");
+        assert_eq!(reach_time(&t, &vec![1.0; 2000], 0.0, 199.9, 1.0, 2.0, 0.05), None);
     }
 
     #[test]

@@ -339,7 +339,15 @@ pub async fn run(
 
     let start = Instant::now();
     let wall = |now: Instant| now.duration_since(start).as_secs_f64();
-    let mut ticker = tokio::time::interval(Duration::from_millis(5));
+    // The embedded simulator advances in 5 ms slices. For a remote vehicle the tick only serves
+    // timeouts, heartbeats, keep-alives and paced streaming (which catches up several items per
+    // tick), and every wake-up costs CPU: 20 ms keeps an idle daemon well under 1 % of a core.
+    let tick_ms = if matches!(core, Core::Embedded { .. }) {
+        5
+    } else {
+        20
+    };
+    let mut ticker = tokio::time::interval(Duration::from_millis(tick_ms));
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut status_every = tokio::time::interval(Duration::from_secs(1));
     let tty = std::io::stdout().is_terminal();

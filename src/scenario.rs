@@ -126,7 +126,8 @@ impl Profile {
 
     /// The mission flown in AUTO (None for a setpoint).
     pub fn mission(&self) -> Result<Option<Mission>, ScenarioError> {
-        let refused = |e: crate::mission::MissionRefusal| ScenarioError::Setup(format!("mission: {e}"));
+        let refused =
+            |e: crate::mission::MissionRefusal| ScenarioError::Setup(format!("mission: {e}"));
         Ok(match self {
             Profile::Step => Some(paper::step_mission().map_err(refused)?),
             Profile::Sinusoid { duration } => Some(
@@ -201,10 +202,12 @@ impl Scenario {
 
     /// The paper's controller: fixed (`scheduled = false`, MPC_ALPHA) or error-scheduled weight,
     /// look-ahead `n` as one point held over the horizon (REF_PREVIEW 0), no online adaptation,
-    /// differencing speed estimate (EST_MODE 0). Every parameter the daemon defaults differently
-    /// is set explicitly.
+    /// differencing speed estimate (EST_MODE 0), and thrust/slew limits as the only constraints
+    /// (MPC_ENVELOPE 0: the paper has no depth envelope). Every parameter the daemon defaults
+    /// differently is set explicitly.
     pub fn paper(profile: Profile, scheduled: bool, n: usize) -> Scenario {
         Scenario::new(profile)
+            .param("MPC_ENVELOPE", 0.0)
             .param("MPC_ALPHA_MODE", if scheduled { 1.0 } else { 0.0 })
             .param("REF_LOOKAHEAD_N", n as f64)
             .param("REF_PREVIEW", 0.0)
@@ -593,8 +596,14 @@ pub fn run_pid_baseline(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
     };
     let mut ignore = |_: &Simulator, _: f64, _: f64| {};
     run_for(&mut sim, &mut gcs, PRE_ARM_S, None, &mut ignore);
-    gcs.send(&mut sim, &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
-    gcs.send(&mut sim, &command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, modes::ALT_HOLD as f32));
+    gcs.send(
+        &mut sim,
+        &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0),
+    );
+    gcs.send(
+        &mut sim,
+        &command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, modes::ALT_HOLD as f32),
+    );
     if !sim.armed() || sim.mode() != modes::ALT_HOLD {
         return Err(ScenarioError::Setup(
             "simulator refused ARM or ALT_HOLD".to_string(),

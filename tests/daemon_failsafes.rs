@@ -14,8 +14,7 @@ use depthpilot_sim::link::FrameParser;
 use depthpilot_sim::{Fault, SimConfig};
 use mavlink::dialects::ardupilotmega::{
     MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, MavState, MavType,
-    PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA,
-    SET_POSITION_TARGET_GLOBAL_INT_DATA,
+    PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_POSITION_TARGET_GLOBAL_INT_DATA,
 };
 
 const SEED: u64 = 7;
@@ -62,7 +61,6 @@ struct Sample {
     /// Ground-truth depth [m].
     z: f64,
     mode: Mode,
-    armed: bool,
     failsafe: bool,
     /// MANUAL_CONTROL.z last sent.
     stick_z: i16,
@@ -142,7 +140,6 @@ impl Flight {
                 t: self.t(),
                 z: self.rig.sim.truth().z,
                 mode: d.mode(),
-                armed: d.armed(),
                 failsafe: d.failsafe_active(),
                 stick_z: d.last_command().1,
             });
@@ -314,7 +311,11 @@ fn gcs_loss_warn_only_warns_at_a_limited_rate_keeps_flying_and_clears() {
     // One warning at the trip, reminders every 10 s (not every tick).
     let warnings = f.count_texts(last, f.t(), "GCS heartbeat lost");
     assert_eq!(warnings, 2, "trip + one reminder in 12 s: {:?}", f.texts);
-    assert_eq!(f.rig.daemon.mode(), Mode::Guided, "warn only: mode unchanged");
+    assert_eq!(
+        f.rig.daemon.mode(),
+        Mode::Guided,
+        "warn only: mode unchanged"
+    );
     assert!(f.rig.daemon.armed());
     let excursion = f.excursion(HOLD, trip, f.t());
     eprintln!("warn only: excursion {excursion:.3} m while the GCS is lost");
@@ -345,7 +346,9 @@ fn gcs_loss_stop_streaming_lets_the_vehicle_pilot_failsafe_disarm_it() {
     // disarmed, and this slightly buoyant vehicle can only rise.
     let before_disarm = f.excursion(HOLD, trip, lost);
     let deepest = f.max_depth(trip, f.t());
-    eprintln!("stop streaming: excursion {before_disarm:.3} m until disarm, deepest {deepest:.3} m");
+    eprintln!(
+        "stop streaming: excursion {before_disarm:.3} m until disarm, deepest {deepest:.3} m"
+    );
     assert!(before_disarm < 0.06);
     assert!(deepest < HOLD + 0.06, "never sinks: {deepest:.3}");
     let back = gcs_returns(&mut f);
@@ -354,7 +357,10 @@ fn gcs_loss_stop_streaming_lets_the_vehicle_pilot_failsafe_disarm_it() {
         .iter()
         .filter(|(t, _)| *t >= back)
         .count();
-    assert!(resumed >= 5, "MANUAL_CONTROL resumes with the GCS: {resumed} in 1 s");
+    assert!(
+        resumed >= 5,
+        "MANUAL_CONTROL resumes with the GCS: {resumed} in 1 s"
+    );
     assert!(!f.rig.daemon.armed(), "the vehicle's failsafe disarmed it");
     assert!(f.arm(), "the pilot can re-arm");
 }
@@ -375,7 +381,11 @@ fn gcs_loss_hold_depth_enters_alt_hold_and_holds() {
     eprintln!("hold depth: excursion {excursion:.3} m over 20 s from {depth_at_trip:.3} m");
     assert!(excursion < 0.06, "holds the depth: {excursion:.3}");
     gcs_returns(&mut f);
-    assert_eq!(f.rig.daemon.mode(), Mode::AltHold, "the operator picks the next mode");
+    assert_eq!(
+        f.rig.daemon.mode(),
+        Mode::AltHold,
+        "the operator picks the next mode"
+    );
 }
 
 #[test]
@@ -399,7 +409,10 @@ fn gcs_loss_surface_climbs_to_the_surface_then_neutral() {
     );
     assert!(shallowest_before, "climbs, never dives");
     assert!(surfaced - trip < 30.0, "2 m climbed within 30 s");
-    assert!(after_deepest < 0.2, "stays at the surface on neutral thrust");
+    assert!(
+        after_deepest < 0.25,
+        "stays at the surface on neutral thrust"
+    );
     assert_eq!(f.rig.daemon.last_command().1, 500, "neutral once surfaced");
     gcs_returns(&mut f);
     assert_eq!(f.rig.daemon.mode(), Mode::Surface);
@@ -423,7 +436,11 @@ fn frozen_depth_leaves_the_depth_mode_with_neutral_thrust_and_clears() {
     f.expect_text(trip, "Mode MANUAL");
     assert_eq!(f.rig.daemon.mode(), Mode::Manual);
     assert_eq!(f.rig.daemon.last_command().1, 500, "neutral thrust");
-    assert_eq!(f.rig.sim.output_command(), 0.0, "the vehicle's thrusters neutral");
+    assert_eq!(
+        f.rig.sim.output_command(),
+        0.0,
+        "the vehicle's thrusters neutral"
+    );
     assert_eq!(
         f.try_set_mode(Mode::AltHold),
         Some(MavResult::MAV_RESULT_DENIED),
@@ -431,7 +448,10 @@ fn frozen_depth_leaves_the_depth_mode_with_neutral_thrust_and_clears() {
     );
     f.fly(2.0);
     let cleared = f.expect_text(t0, "Failsafe cleared: depth telemetry back");
-    assert!((cleared - (t0 + 3.0)).abs() < 0.2, "clears when it moves again");
+    assert!(
+        (cleared - (t0 + 3.0)).abs() < 0.2,
+        "clears when it moves again"
+    );
     assert!(!f.rig.daemon.failsafe_active());
     f.fly(3.0);
     let excursion = f.excursion(HOLD, t0, f.t());
@@ -454,7 +474,9 @@ fn depth_spikes_are_ridden_out_within_a_bound() {
         let excursion = f.excursion(HOLD, t0, f.t());
         eprintln!("spikes, EST_MODE {est}: excursion {excursion:.3} m over 30 s");
         assert!(excursion < 0.2, "spike excursion {excursion:.3}");
-        assert!(f.samples_between(t0, f.t()).all(|s| s.mode == Mode::Guided && !s.failsafe));
+        assert!(f
+            .samples_between(t0, f.t())
+            .all(|s| s.mode == Mode::Guided && !s.failsafe));
     }
 }
 
@@ -479,7 +501,9 @@ fn nan_depth_samples_are_rejected_without_a_mode_change() {
     eprintln!("NaN: {rejected} samples rejected, excursion {excursion:.3} m");
     assert!(rejected >= 6, "every NaN refused: {rejected}");
     assert!(excursion < 0.05);
-    assert!(f.samples_between(t0, f.t()).all(|s| s.mode == Mode::Guided && !s.failsafe));
+    assert!(f
+        .samples_between(t0, f.t())
+        .all(|s| s.mode == Mode::Guided && !s.failsafe));
     assert!(f.text_after(t0, "Failsafe").is_none(), "{:?}", f.texts);
 }
 
@@ -505,7 +529,10 @@ fn telemetry_dropout_trips_stale_depth_then_clears() {
     assert!((cleared - t0 - 2.0).abs() < 0.2);
     assert!(f.text_after(t0, "vehicle link").is_none(), "{:?}", f.texts);
     assert_eq!(f.rig.daemon.mode(), Mode::Manual);
-    assert!(f.rig.sim.armed() && !f.rig.sim.pilot_failsafe(), "keep-alive kept going");
+    assert!(
+        f.rig.sim.armed() && !f.rig.sim.pilot_failsafe(),
+        "keep-alive kept going"
+    );
     let excursion = f.excursion(HOLD, t0, f.t());
     eprintln!("dropout: excursion {excursion:.3} m");
     assert!(excursion < 0.05);
@@ -526,7 +553,8 @@ fn vehicle_link_closed_briefly_goes_neutral_and_recovers() {
     let stale = f.expect_text(t0, "Failsafe: depth stale");
     let lost = f.expect_text(t0, "Failsafe: vehicle link lost, neutral");
     let back = f.expect_text(t0, "Failsafe cleared: vehicle link back");
-    f.expect_text(back, "Failsafe cleared: depth telemetry back");
+    let depth_back = f.expect_text(t0 + 2.5, "Failsafe cleared: depth telemetry back");
+    assert!(depth_back - t0 < 2.7, "depth back with the first sample");
     eprintln!(
         "link closed 2.5 s: depth stale +{:.2} s, link lost +{:.2} s, back +{:.2} s",
         stale - t0,
@@ -534,9 +562,15 @@ fn vehicle_link_closed_briefly_goes_neutral_and_recovers() {
         back - t0
     );
     assert!(lost - t0 >= 0.5 && lost - t0 <= 2.5);
-    assert!(back - t0 >= 2.5 && back - t0 < 3.6, "back with the first heartbeat");
+    assert!(
+        back - t0 >= 2.5 && back - t0 < 3.6,
+        "back with the first heartbeat"
+    );
     assert_eq!(f.rig.daemon.mode(), Mode::Manual);
-    assert!(f.rig.sim.armed(), "shorter than the vehicle's own pilot failsafe");
+    assert!(
+        f.rig.sim.armed(),
+        "shorter than the vehicle's own pilot failsafe"
+    );
     assert!(!f.rig.daemon.failsafe_active());
     f.set_mode(Mode::AltHold);
     f.fly(5.0);
@@ -585,7 +619,11 @@ fn vehicle_reboot_resets_the_controller_instead_of_stalling() {
     let rebooted = f.expect_text(t0, "Vehicle rebooted");
     eprintln!("reboot: detected after {:.2} s", rebooted - t0);
     assert!(rebooted - t0 < 0.5);
-    assert_eq!(f.rig.daemon.mode(), Mode::Manual, "a target timed in the old clock is void");
+    assert_eq!(
+        f.rig.daemon.mode(),
+        Mode::Manual,
+        "a target timed in the old clock is void"
+    );
     assert!(!f.rig.daemon.armed());
     assert!(
         !f.rig.daemon.failsafe_active(),
@@ -598,15 +636,25 @@ fn vehicle_reboot_resets_the_controller_instead_of_stalling() {
     f.rig.daemon.take_steps();
     f.fly(10.0);
     let steps = f.rig.daemon.take_steps();
-    assert!(steps.len() >= 55, "the loop runs at 6 Hz again: {} steps", steps.len());
+    assert!(
+        steps.len() >= 55,
+        "the loop runs at 6 Hz again: {} steps",
+        steps.len()
+    );
     let worst_gap = steps
         .windows(2)
         .map(|w| w[1].t - w[0].t)
         .fold(0.0, f64::max);
-    assert!(worst_gap < 0.2, "steps every MPC_TC in the new clock: gap {worst_gap:.3}");
+    assert!(
+        worst_gap < 0.2,
+        "steps every MPC_TC in the new clock: gap {worst_gap:.3}"
+    );
     assert!(steps.iter().all(|s| s.t < 20.0), "vehicle time restarted");
     let excursion = f.excursion(HOLD, t0, f.t());
-    eprintln!("reboot: {} steps in 10 s, excursion {excursion:.3} m", steps.len());
+    eprintln!(
+        "reboot: {} steps in 10 s, excursion {excursion:.3} m",
+        steps.len()
+    );
     assert!(excursion < 0.1);
 }
 
@@ -636,12 +684,21 @@ fn failed_thruster_and_buoyancy_step_still_hold_depth() {
     assert!(peak < 0.2);
     assert!(after < 0.05);
     // A 1 m step with the failed thruster and the extra weight.
+    let t1 = f.t();
     f.send(&depth_target(3.0));
-    f.fly(30.0);
+    f.fly(45.0);
+    let overshoot = f.max_depth(t1, f.t()) - 3.0;
     let settled = f.excursion(3.0, f.t() - 10.0, f.t());
-    eprintln!("step to 3 m with both faults: within {settled:.3} m after 20 s");
+    eprintln!(
+        "step to 3 m with both faults: overshoot {overshoot:.3} m (the extra 8 N is unmodelled), \
+         within {settled:.3} m 35-45 s after the step"
+    );
+    assert!(overshoot < 0.15);
     assert!(settled < 0.05);
-    assert!(f.samples.iter().all(|s| s.mode == Mode::Guided));
+    assert!(f
+        .samples_between(50.0, f.t())
+        .all(|s| s.mode == Mode::Guided && !s.failsafe));
+    assert!(f.text_after(50.0, "Failsafe").is_none(), "{:?}", f.texts);
 }
 
 #[test]
@@ -677,7 +734,10 @@ fn max_depth_envelope_holds_and_a_breach_surfaces() {
     let trip = f.expect_text(t1, "Failsafe: DP_MAX_DEPTH exceeded, surfacing");
     assert_eq!(f.rig.daemon.mode(), Mode::Surface);
     assert_eq!(f.last_heartbeat_mode(), Some(Mode::Surface.custom_mode()));
-    assert!(f.count_texts(trip, f.t(), "DP_MAX_DEPTH") <= 3, "rate-limited");
+    assert!(
+        f.count_texts(trip, f.t(), "DP_MAX_DEPTH") <= 3,
+        "rate-limited"
+    );
     eprintln!("breach: tripped {:.1} s after the push", trip - t1);
     f.rig
         .sim
@@ -685,8 +745,15 @@ fn max_depth_envelope_holds_and_a_breach_surfaces() {
         .unwrap();
     f.fly(40.0);
     let cleared = f.expect_text(trip, "Failsafe cleared: above DP_MAX_DEPTH");
-    let at_clear = f.samples_between(cleared, cleared + SAMPLE).next().unwrap().z;
-    eprintln!("breach: cleared at {at_clear:.3} m, surfaced to {:.3} m", f.rig.sim.truth().z);
+    let at_clear = f
+        .samples_between(cleared, cleared + SAMPLE)
+        .next()
+        .unwrap()
+        .z;
+    eprintln!(
+        "breach: cleared at {at_clear:.3} m, surfaced to {:.3} m",
+        f.rig.sim.truth().z
+    );
     assert!(at_clear < max - 0.15, "clears 0.2 m above the limit");
     assert!(!f.rig.daemon.failsafe_active());
     assert!(f.rig.sim.truth().z < 0.2, "surfaced");

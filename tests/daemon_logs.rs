@@ -5,7 +5,7 @@
 
 mod common;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use common::{run_python, DaemonProcess};
 
@@ -15,7 +15,7 @@ fn fresh_dir(name: &str) -> PathBuf {
     dir
 }
 
-fn start_and_fly(dir: &PathBuf, seconds: &str) -> DaemonProcess {
+fn start_and_fly(dir: &Path, seconds: &str) -> DaemonProcess {
     let daemon = DaemonProcess::start(
         "tcpin:127.0.0.1:0",
         &[
@@ -47,7 +47,7 @@ fn start_and_fly(dir: &PathBuf, seconds: &str) -> DaemonProcess {
     daemon
 }
 
-fn check_logs(dir: &PathBuf, killed: bool) {
+fn check_logs(dir: &Path, killed: bool) {
     let mut args = vec![
         "check",
         "--dir",

@@ -64,8 +64,8 @@ const MAX_DEPTH_CLEAR_MARGIN: f64 = 0.2;
 const SURFACED_DEPTH: f64 = 0.15;
 /// Failsafe reminder interval [s].
 const FAILSAFE_REMINDER: f64 = 10.0;
-/// A vehicle time_boot_ms this far behind the newest one seen means the vehicle rebooted [s]
-/// (more than any reordering of a link; less than any real boot).
+/// A depth sample this far behind the last accepted one means the vehicle rebooted [s] (more
+/// than any reordering of a link; less than any real boot).
 const REBOOT_TIME_STEP_BACK: f64 = 1.0;
 
 /// A mission being flown: its profile and the vehicle time it started.
@@ -713,7 +713,6 @@ impl Daemon {
         }
         let was_armed = self.view.armed;
         let had_heartbeat = self.view.last_heartbeat;
-        let time_before = self.view.vehicle_time;
         let gain_before = self.view.pilot_gain;
         let pressure = PressureModel {
             surface_hpa: self.surface_pressure(message),
@@ -727,11 +726,6 @@ impl Daemon {
             self.depth_source(),
             pressure,
         );
-        if let (Some(before), Some(now)) = (time_before, self.view.vehicle_time) {
-            if now + REBOOT_TIME_STEP_BACK < before {
-                self.vehicle_rebooted(wall, before, now, out);
-            }
-        }
         match message {
             MavMessage::HEARTBEAT(_) if self.view.last_heartbeat != had_heartbeat => {
                 self.vehicle_heartbeat(wall, had_heartbeat, was_armed, out);
@@ -892,6 +886,13 @@ impl Daemon {
         if !sample.depth.is_finite() {
             self.depth_watch.rejected += 1;
             return;
+        }
+        if let Some(last) = self.depth_watch.last_t {
+            // Only depth samples (from the autopilot's depth message) decide: other components
+            // of the vehicle's system may stamp their own boot time.
+            if sample.t + REBOOT_TIME_STEP_BACK < last {
+                self.vehicle_rebooted(wall, last, sample.t, out);
+            }
         }
         self.update_frozen_watch(sample);
         let Some(controller) = &mut self.controller else {

@@ -1,17 +1,354 @@
-//! `depthpilot analyze` (being written; see issue 5).
+//! `depthpilot analyze LOG`: the paper's metrics for a run: settling time to 5 % and overshoot of
+//! every step of the desired profile, and MAE, standard deviation and maximum of the tracking
+//! error, all from [`crate::metrics`].
+//!
+//! Logs:
+//! - the daemon's step CSV (columns `t`, `depth`, `z_d`; `u` plotted when present);
+//! - a tlog with the daemon's NAMED_VALUE_FLOATs (`DP_Z` depth, `DP_ZD` desired, `DP_U`);
+//! - a plain ArduSub tlog: desired depth from the SET_POSITION_TARGET_GLOBAL_INT messages the GCS
+//!   sent (held between messages, mapped onto vehicle time), depth from `--depth-source`
+//!   (default LOCAL_POSITION_NED when present, the frame ArduSub's depth targets live in, else
+//!   GLOBAL_POSITION_INT).
+//!
+//! A step is a jump of the desired depth larger than `--step-min` between two samples (and the
+//! start, if the depth is further than that from the first desired depth); it is judged until
+//! the next step or the end of the log.
+
+use std::path::{Path, PathBuf};
 
 use clap::Args;
+use serde_json::json;
 
 use crate::cli::Exit;
+use crate::figures::{tracking_svg, TrackingRun};
+use crate::metrics::{error_stats, step_response};
+use crate::tlog::{read_tlog, Pressure, Series};
+use crate::tools::identify::parse_depth_source;
+use crate::vehicle::DepthSource;
 
 /// `depthpilot analyze` arguments.
 #[derive(Debug, Clone, Args)]
-pub struct AnalyzeArgs {}
+pub struct AnalyzeArgs {
+    /// The daemon's step CSV (t, depth, z_d, ...) or a tlog.
+    #[arg(value_name = "LOG")]
+    pub log: PathBuf,
+    /// Only samples at or after this time [s].
+    #[arg(long, value_name = "S")]
+    pub from: Option<f64>,
+    /// Only samples at or before this time [s].
+    #[arg(long, value_name = "S")]
+    pub to: Option<f64>,
+    /// Depth source of a plain tlog: gpi, local, vfr, press2.
+    #[arg(long, value_name = "SRC")]
+    pub depth_source: Option<String>,
+    /// Smallest jump of the desired depth counted as a step [m].
+    #[arg(long, value_name = "M", default_value_t = 0.05)]
+    pub step_min: f64,
+    /// Settling band as a fraction of the step.
+    #[arg(long, default_value_t = 0.05)]
+    pub band: f64,
+    /// Write a plot (depth vs desired, error, u) to this SVG.
+    #[arg(long, value_name = "FILE")]
+    pub svg: Option<PathBuf>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn bad(message: impl Into<String>) -> Exit {
+    Exit {
+        code: 2,
+        message: message.into(),
+    }
+}
+
+/// A run to analyse: samples of depth and desired depth on one time base.
+#[derive(Debug, Clone, Default)]
+pub struct Run {
+    /// Time [s].
+    pub t: Vec<f64>,
+    /// Depth [m].
+    pub depth: Vec<f64>,
+    /// Desired depth [m].
+    pub desired: Vec<f64>,
+    /// Thrust [N] if known (NaN otherwise).
+    pub u: Vec<f64>,
+    /// Where the columns came from.
+    pub description: String,
+}
+
+/// One step of the desired profile.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepMetrics {
+    /// Time of the step [s].
+    pub t: f64,
+    /// Desired depth before [m].
+    pub from: f64,
+    /// Desired depth after [m].
+    pub to: f64,
+    /// Settling time to the band [s]; None if it never settles before the next step.
+    pub settling_time: Option<f64>,
+    /// Overshoot [% of the step].
+    pub overshoot_percent: f64,
+}
+
+/// The metrics of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Analysis {
+    /// Mean absolute error [m].
+    pub mae: f64,
+    /// Error standard deviation [m].
+    pub std: f64,
+    /// Largest absolute error [m].
+    pub max: f64,
+    /// Samples.
+    pub samples: usize,
+    /// Time span [s].
+    pub span: (f64, f64),
+    /// The steps.
+    pub steps: Vec<StepMetrics>,
+}
+
+/// Reads the daemon's step CSV.
+pub fn run_from_csv(path: &Path) -> Result<Run, Exit> {
+    let mut reader = csv::Reader::from_path(path)
+        .map_err(|e| bad(format!("cannot read {}: {e}", path.display())))?;
+    let headers = reader
+        .headers()
+        .map_err(|e| bad(format!("{}: {e}", path.display())))?
+        .clone();
+    let col = |name: &str| headers.iter().position(|h| h.trim() == name);
+    let (Some(it), Some(id), Some(izd)) = (col("t"), col("depth"), col("z_d")) else {
+        return Err(bad(format!(
+            "{}: needs columns t, depth and z_d (has {})",
+            path.display(),
+            headers.iter().collect::<Vec<_>>().join(",")
+        )));
+    };
+    let iu = col("u");
+    let mut run = Run {
+        description: format!("{} (CSV t, depth, z_d)", path.display()),
+        ..Run::default()
+    };
+    for (line, row) in reader.records().enumerate() {
+        let row = row.map_err(|e| bad(format!("{}: {e}", path.display())))?;
+        let get = |i: usize| row.get(i).and_then(|s| s.trim().parse::<f64>().ok());
+        let (Some(t), Some(z), Some(zd)) = (get(it), get(id), get(izd)) else {
+            return Err(bad(format!(
+                "{}: row {}: t, depth or z_d is not a number",
+                path.display(),
+                line + 2
+            )));
+        };
+        run.t.push(t);
+        run.depth.push(z);
+        run.desired.push(zd);
+        run.u.push(iu.and_then(get).unwrap_or(f64::NAN));
+    }
+    Ok(run)
+}
+
+/// Reads a tlog: DP_Z / DP_ZD, else depth telemetry and SET_POSITION_TARGET_GLOBAL_INT.
+pub fn run_from_tlog(path: &Path, source: Option<DepthSource>) -> Result<Run, Exit> {
+    let tlog = read_tlog(path).map_err(|e| bad(e.to_string()))?;
+    let name = path.display();
+    let dp_z = tlog.named_value("DP_Z");
+    let dp_zd = tlog.named_value("DP_ZD");
+    if source.is_none() && !dp_z.is_empty() && !dp_zd.is_empty() {
+        let dp_u = tlog.named_value("DP_U");
+        let t = dp_z.t.clone();
+        return Ok(Run {
+            desired: t.iter().map(|&t| dp_zd.interpolate(t).unwrap_or(f64::NAN)).collect(),
+            u: t
+                .iter()
+                .map(|&t| if dp_u.is_empty() { f64::NAN } else { dp_u.interpolate(t).unwrap_or(f64::NAN) })
+                .collect(),
+            depth: dp_z.v,
+            t,
+            description: format!("{name}: depthpilot DP_Z and DP_ZD"),
+        });
+    }
+    let targets = tlog.position_targets();
+    if targets.is_empty() {
+        return Err(bad(format!(
+            "{name}: no desired depth (neither DP_ZD nor SET_POSITION_TARGET_GLOBAL_INT)"
+        )));
+    }
+    let source = match source {
+        Some(s) => s,
+        None if !tlog.depth(DepthSource::LocalPositionNed, Pressure::default()).is_empty() => {
+            DepthSource::LocalPositionNed
+        }
+        None => DepthSource::GlobalPositionInt,
+    };
+    let depth: Series = tlog.depth(source, Pressure::default());
+    if depth.is_empty() {
+        return Err(bad(format!("{name}: no {} depth telemetry", source.name())));
+    }
+    // Samples from the first target to one message period after the last.
+    let (first, last) = (targets.t[0], targets.t[targets.len() - 1]);
+    let mut run = Run {
+        description: format!(
+            "{name}: depth {}, desired from SET_POSITION_TARGET_GLOBAL_INT (held)",
+            source.name()
+        ),
+        ..Run::default()
+    };
+    for (&t, &z) in depth.t.iter().zip(&depth.v) {
+        if t < first || t > last + 0.5 {
+            continue;
+        }
+        if let Some(zd) = targets.hold(t) {
+            run.t.push(t);
+            run.depth.push(z);
+            run.desired.push(zd);
+            run.u.push(f64::NAN);
+        }
+    }
+    Ok(run)
+}
+
+/// The metrics of `run` within `[from, to]`.
+pub fn analyze(run: &Run, from: f64, to: f64, step_min: f64, band: f64) -> Option<Analysis> {
+    let stats = error_stats(&run.t, &run.depth, &run.desired, from, to)?;
+    let idx: Vec<usize> = (0..run.t.len())
+        .filter(|&i| run.t[i] >= from && run.t[i] <= to)
+        .collect();
+    let mut step_at = Vec::new();
+    // A run that starts away from its first target (e.g. a descent from the surface) counts as
+    // a step from the starting depth.
+    if let Some(&i0) = idx.first() {
+        if (run.depth[i0] - run.desired[i0]).abs() > step_min {
+            step_at.push((i0, run.depth[i0], run.desired[i0]));
+        }
+    }
+    for w in idx.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        if (run.desired[b] - run.desired[a]).abs() > step_min {
+            step_at.push((b, run.desired[a], run.desired[b]));
+        }
+    }
+    let end = run.t[*idx.last()?];
+    let steps = step_at
+        .iter()
+        .enumerate()
+        .map(|(k, &(i, a, b))| {
+            let t_step = run.t[i];
+            let t_end = step_at.get(k + 1).map(|s| run.t[s.0] - 1e-9).unwrap_or(end);
+            let r = step_response(&run.t, &run.depth, t_step, t_end, a, b, band);
+            StepMetrics {
+                t: t_step,
+                from: a,
+                to: b,
+                settling_time: r.settling_time,
+                overshoot_percent: r.overshoot_percent,
+            }
+        })
+        .collect();
+    Some(Analysis {
+        mae: stats.mae,
+        std: stats.std,
+        max: stats.max,
+        samples: stats.samples,
+        span: (run.t[idx[0]], end),
+        steps,
+    })
+}
 
 /// Runs `depthpilot analyze`.
-pub fn run(_args: AnalyzeArgs) -> Result<(), Exit> {
-    Err(Exit {
-        code: 1,
-        message: "analyze: not implemented yet".to_string(),
-    })
+pub fn run(args: AnalyzeArgs) -> Result<(), Exit> {
+    if !(args.step_min.is_finite() && args.step_min > 0.0) {
+        return Err(bad(format!("--step-min {}: must be > 0", args.step_min)));
+    }
+    if !(args.band.is_finite() && args.band > 0.0 && args.band < 1.0) {
+        return Err(bad(format!("--band {}: must be in (0, 1)", args.band)));
+    }
+    let source = args.depth_source.as_deref().map(parse_depth_source).transpose()?;
+    let is_csv = args
+        .log
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("csv"));
+    let run = if is_csv {
+        run_from_csv(&args.log)?
+    } else {
+        run_from_tlog(&args.log, source)?
+    };
+    let from = args.from.unwrap_or(f64::NEG_INFINITY);
+    let to = args.to.unwrap_or(f64::INFINITY);
+    let analysis = analyze(&run, from, to, args.step_min, args.band).ok_or_else(|| {
+        bad(format!(
+            "{}: no usable samples of depth and desired depth in the window",
+            args.log.display()
+        ))
+    })?;
+    let settled: Vec<f64> = analysis.steps.iter().filter_map(|s| s.settling_time).collect();
+    let average_settling = (!settled.is_empty() && settled.len() == analysis.steps.len())
+        .then(|| settled.iter().sum::<f64>() / settled.len() as f64);
+    if args.json {
+        let out = json!({
+            "source": run.description,
+            "span": [analysis.span.0, analysis.span.1],
+            "samples": analysis.samples,
+            "mae": analysis.mae,
+            "std": analysis.std,
+            "max_error": analysis.max,
+            "steps": analysis.steps.iter().map(|s| json!({
+                "t": s.t, "from": s.from, "to": s.to,
+                "settling_time": s.settling_time,
+                "overshoot_percent": s.overshoot_percent,
+            })).collect::<Vec<_>>(),
+            "average_settling_time": average_settling,
+        });
+        println!("{out}");
+    } else {
+        println!("analyze: {}", run.description);
+        println!(
+            "  {:.2}..{:.2} s, {} samples",
+            analysis.span.0, analysis.span.1, analysis.samples
+        );
+        println!(
+            "  MAE {:.4} m   error std {:.4} m   max error {:.4} m",
+            analysis.mae, analysis.std, analysis.max
+        );
+        for s in &analysis.steps {
+            let ts = s
+                .settling_time
+                .map(|t| format!("{t:.2} s"))
+                .unwrap_or_else(|| "not settled".to_string());
+            println!(
+                "  step at {:.2} s: {:.3} -> {:.3} m, settling ({:.0} %) {ts}, overshoot {:.1} %",
+                s.t,
+                s.from,
+                s.to,
+                args.band * 100.0,
+                s.overshoot_percent
+            );
+        }
+        if let Some(avg) = average_settling {
+            println!("  average settling time {avg:.2} s");
+        }
+    }
+    if let Some(path) = &args.svg {
+        let keep: Vec<usize> = (0..run.t.len())
+            .filter(|&i| run.t[i] >= from && run.t[i] <= to)
+            .collect();
+        let pick = |v: &[f64]| keep.iter().map(|&i| v[i]).collect::<Vec<f64>>();
+        let (t, depth, desired, u) = (pick(&run.t), pick(&run.depth), pick(&run.desired), pick(&run.u));
+        tracking_svg(
+            path,
+            &format!("analyze: MAE {:.4} m, std {:.4} m", analysis.mae, analysis.std),
+            &[TrackingRun {
+                label: "depth",
+                t: &t,
+                depth: &depth,
+                desired: &desired,
+                u: &u,
+            }],
+        )
+        .map_err(|e| Exit {
+            code: 1,
+            message: e.to_string(),
+        })?;
+    }
+    Ok(())
 }

@@ -62,10 +62,9 @@ const SETTLE_FOR: f64 = 10.0;
 /// Longest wait for the hold depth [s].
 const SETTLE_TIMEOUT: f64 = 240.0;
 
-/// `depthpilot calibrate` arguments.
-#[derive(Debug, Clone, Args)]
-#[command(
-    long_about = "Measure the look-ahead N on a vehicle (paper section 4.2): hold --depth, track \
+/// The design and procedure, for `calibrate --help`.
+const CALIBRATE_HELP: &str =
+    "Measure the look-ahead N on a vehicle (paper section 4.2): hold --depth, track \
 sinusoids of --amplitude with the given --periods at N = 0, measure dt = (t1 + t2)/2 - t3 per \
 period and N = round(dt / Tc).\n\nDesign: calibrate embeds the daemon core and is its ground \
 station in-process. With --vehicle sim: the core flies the bundled simulator in lockstep (fast, \
@@ -75,8 +74,13 @@ be armed (or pass --arm) and report depth; depth outside --min-depth..--max-dept
 neutral thrust.\n\n--apply writes REF_LOOKAHEAD_N with PARAM_SET and checks the PARAM_VALUE \
 echo: to a running depthpilot at --gcs ADDR (its GCS link as a client sees it, e.g. udpout: to \
 its udpin:), or without --gcs to the embedded daemon, whose state directory (the one \
-`depthpilot run` uses) persists it.",
-    after_help = ADDRESS_HELP
+`depthpilot run` uses) persists it.";
+
+/// `depthpilot calibrate` arguments.
+#[derive(Debug, Clone, Args)]
+#[command(
+    after_help = ADDRESS_HELP,
+    after_long_help = format!("{CALIBRATE_HELP}\n\n{ADDRESS_HELP}")
 )]
 pub struct CalibrateArgs {
     /// The vehicle link.
@@ -89,7 +93,12 @@ pub struct CalibrateArgs {
     #[arg(long, value_name = "ADDR")]
     pub gcs: Option<LinkAddress>,
     /// Sinusoid periods [s], comma-separated.
-    #[arg(long, value_name = "S,S", value_delimiter = ',', default_value = "100,200")]
+    #[arg(
+        long,
+        value_name = "S,S",
+        value_delimiter = ',',
+        default_value = "100,200"
+    )]
     pub periods: Vec<f64>,
     /// Cycles flown per period (>= 2; each gives 2 * cycles - 2 measured peaks).
     #[arg(long, default_value_t = 2)]
@@ -270,7 +279,9 @@ impl CalibrationPlan {
             prev = z;
         }
         let tail = self.tail();
-        push(&mut items, &|s| MissionItem::change_speed(s, SPEED_TYPE_CLIMB, 0.0));
+        push(&mut items, &|s| {
+            MissionItem::change_speed(s, SPEED_TYPE_CLIMB, 0.0)
+        });
         push(&mut items, &|s| {
             MissionItem::change_speed(s, SPEED_TYPE_DESCENT, 0.0)
         });
@@ -349,7 +360,7 @@ fn sinusoid_start(records: &[StepRecord], plan: &CalibrationPlan) -> Option<f64>
         .iter()
         .find(|r| r.mode == "AUTO" && (r.z_d - z0).abs() > 1e-5)?;
     let back = (first.z_d - z0) / slope;
-    (back.is_finite() && (0.0..=SPACING_S).contains(&back)).then(|| first.t - back)
+    (back.is_finite() && (0.0..=SPACING_S).contains(&back)).then_some(first.t - back)
 }
 
 /// Measures the lag per period from the control steps of a calibration flight.
@@ -393,7 +404,11 @@ pub fn analyze(
     }
     let dt = periods.iter().map(|p| p.dt).sum::<f64>() / periods.len() as f64;
     let n = (dt / tc).round();
-    let n = if n.is_finite() && n > 0.0 { n as usize } else { 0 };
+    let n = if n.is_finite() && n > 0.0 {
+        n as usize
+    } else {
+        0
+    };
     Ok(CalibrationReport {
         periods,
         dt,
@@ -672,7 +687,9 @@ pub fn apply_over_mavlink(
     timeout: Duration,
 ) -> Result<Vec<(ParamId, f64)>, Exit> {
     if *address == LinkAddress::Sim {
-        return Err(bad("sim: is not a ground-station link of a running depthpilot"));
+        return Err(bad(
+            "sim: is not a ground-station link of a running depthpilot",
+        ));
     }
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -798,10 +815,28 @@ fn command_and_wait(
     }
 }
 
-/// The latest estimated depth from the daemon's steps; `records` collects them.
-fn collect(rig: &mut dyn Rig, records: &mut Vec<StepRecord>) -> Option<f64> {
-    records.extend(rig.daemon().take_steps());
-    records.last().map(|r| r.depth)
+/// A GCS heartbeat and half a second (simulated or wall) of flight; the new control steps go to
+/// `records`. Fails when no step arrived for `connect_timeout` seconds of wall time.
+fn pump(
+    rig: &mut dyn Rig,
+    records: &mut Vec<StepRecord>,
+    limits: &FlightLimits,
+) -> Result<usize, Exit> {
+    let wall = Instant::now();
+    let mut new = 0;
+    while new == 0 {
+        rig.send(&gcs_heartbeat());
+        rig.advance(0.5)?;
+        rig.take_gcs_messages();
+        let steps = rig.daemon().take_steps();
+        new = steps.len();
+        records.extend(steps);
+        if new == 0 && wall.elapsed().as_secs_f64() > limits.connect_timeout {
+            let sysid = rig.daemon().params().snapshot().sysid_thismav;
+            return Err(abort(rig, sysid, "depth telemetry lost".to_string()));
+        }
+    }
+    Ok(new)
 }
 
 fn abort(rig: &mut dyn Rig, sysid: u8, why: String) -> Exit {
@@ -864,26 +899,33 @@ pub fn fly(
             return Err(failed(format!("arming failed: {why}")));
         }
     }
-    // 3. Hold the equilibrium depth.
+    // 3. Hold the equilibrium depth. Times are the vehicle's (the step records'), so a
+    // simulator served faster than real time is judged as the real thing would be.
     let mut records = Vec::new();
     rig.send(&depth_target(sysid, plan.depth));
-    let (mut settled_for, mut waited) = (0.0, 0.0);
-    while settled_for < SETTLE_FOR {
-        rig.send(&gcs_heartbeat());
-        rig.advance(0.5)?;
-        waited += 0.5;
-        let z = collect(rig, &mut records);
-        if let Some(z) = z {
-            if !(limits.min_depth..=limits.max_depth).contains(&z) && waited > 60.0 {
-                return Err(abort(rig, sysid, format!("depth {z:.2} m outside the safe band")));
+    let mut settled_since: Option<f64> = None;
+    let mut first_t: Option<f64> = None;
+    loop {
+        pump(rig, &mut records, limits)?;
+        let Some(last) = records.last() else { continue };
+        let (t, z) = (last.t, last.depth);
+        let t0 = *first_t.get_or_insert(t);
+        if (z - plan.depth).abs() <= SETTLE_BAND {
+            let since = *settled_since.get_or_insert(t);
+            if t - since >= SETTLE_FOR {
+                break;
             }
-            if (z - plan.depth).abs() <= SETTLE_BAND {
-                settled_for += 0.5;
-            } else {
-                settled_for = 0.0;
-            }
+        } else {
+            settled_since = None;
         }
-        if waited >= SETTLE_TIMEOUT {
+        if t - t0 > 60.0 && !(limits.min_depth..=limits.max_depth).contains(&z) {
+            return Err(abort(
+                rig,
+                sysid,
+                format!("depth {z:.2} m outside the safe band"),
+            ));
+        }
+        if t - t0 > SETTLE_TIMEOUT {
             return Err(abort(
                 rig,
                 sysid,
@@ -904,27 +946,26 @@ pub fn fly(
         return Err(abort(rig, sysid, format!("AUTO refused ({why})")));
     }
     records.clear();
-    rig.daemon().take_steps();
     let total = plan.duration();
     progress.set_length(total.ceil() as u64);
-    let mut flown = 0.0;
-    while flown < total {
-        rig.send(&gcs_heartbeat());
-        let dt = (total - flown).min(1.0);
-        rig.advance(dt)?;
-        flown += dt;
-        progress.set_position(flown as u64);
-        if let Some(z) = collect(rig, &mut records) {
-            if !(limits.min_depth..=limits.max_depth).contains(&z) {
-                return Err(abort(
-                    rig,
-                    sysid,
-                    format!(
-                        "depth {z:.2} m left the safe band {}..{} m",
-                        limits.min_depth, limits.max_depth
-                    ),
-                ));
-            }
+    let mut start: Option<f64> = None;
+    loop {
+        pump(rig, &mut records, limits)?;
+        let Some(last) = records.last() else { continue };
+        let (t, z) = (last.t, last.depth);
+        let t_start = *start
+            .get_or_insert_with(|| records.iter().find(|r| r.mode == "AUTO").map_or(t, |r| r.t));
+        let flown = (t - t_start).max(0.0);
+        progress.set_position((flown as u64).min(total.ceil() as u64));
+        if !(limits.min_depth..=limits.max_depth).contains(&z) {
+            return Err(abort(
+                rig,
+                sysid,
+                format!(
+                    "depth {z:.2} m left the safe band {}..{} m",
+                    limits.min_depth, limits.max_depth
+                ),
+            ));
         }
         if rig.daemon().failsafe_active() {
             return Err(abort(rig, sysid, "a daemon failsafe fired".to_string()));
@@ -933,6 +974,9 @@ pub fn fly(
         if mode != crate::autopilot::Mode::Auto {
             let why = format!("the daemon left AUTO ({})", mode.name());
             return Err(abort(rig, sysid, why));
+        }
+        if flown >= total {
+            break;
         }
     }
     progress.finish_and_clear();
@@ -960,7 +1004,11 @@ pub fn startup_params(
     params: &[String],
 ) -> Result<ParamStore, Exit> {
     let config = match config {
-        Some(path) => load_config(path, &[]).map_err(|e| bad(e.to_string()))?.params,
+        Some(path) => {
+            load_config(path, &[])
+                .map_err(|e| bad(e.to_string()))?
+                .params
+        }
         None => Vec::new(),
     };
     let cli: Vec<_> = params
@@ -1021,7 +1069,11 @@ pub fn run(args: CalibrateArgs) -> Result<(), Exit> {
     };
     let mut store = startup_params(args.config.as_deref(), state_dir.as_deref(), &args.params)?;
     // The paper's conventional reference for the measurement; code-set, so never persisted.
-    for (name, v) in [("REF_LOOKAHEAD_N", 0.0), ("REF_PREVIEW", 0.0), ("REF_N_ADAPT", 0.0)] {
+    for (name, v) in [
+        ("REF_LOOKAHEAD_N", 0.0),
+        ("REF_PREVIEW", 0.0),
+        ("REF_N_ADAPT", 0.0),
+    ] {
         store.set(name, v).map_err(|e| bad(e.to_string()))?;
     }
     let tc = store.snapshot().mpc_tc;
@@ -1045,19 +1097,22 @@ pub fn run(args: CalibrateArgs) -> Result<(), Exit> {
         eprintln!(
             "calibrate: vehicle {} ({}), profile {:.0} s",
             args.vehicle,
-            if rig.is_sim() { "lockstep simulator" } else { "real time" },
+            if rig.is_sim() {
+                "lockstep simulator"
+            } else {
+                "real time"
+            },
             plan.duration()
         );
     }
     let wall = Instant::now();
     let records = fly(rig.as_mut(), &plan, &limits, &progress)?;
-    let report = analyze(&records, &plan, tc).map_err(|e| {
-        rig.shutdown();
-        failed(format!("lag measurement failed: {e}"))
-    });
-    let report = match report {
+    let report = match analyze(&records, &plan, tc) {
         Ok(r) => r,
-        Err(e) => return Err(e),
+        Err(e) => {
+            rig.shutdown();
+            return Err(failed(format!("lag measurement failed: {e}")));
+        }
     };
     let mut applied = None;
     if args.apply {
@@ -1065,7 +1120,8 @@ pub fn run(args: CalibrateArgs) -> Result<(), Exit> {
         match &args.gcs {
             Some(addr) => {
                 rig.shutdown();
-                let echo = apply_over_mavlink(addr, &[(id, report.n as f64)], Duration::from_secs(10))?;
+                let echo =
+                    apply_over_mavlink(addr, &[(id, report.n as f64)], Duration::from_secs(10))?;
                 applied = Some(format!("{addr}: REF_LOOKAHEAD_N = {}", echo[0].1));
             }
             None => {
@@ -1076,7 +1132,9 @@ pub fn run(args: CalibrateArgs) -> Result<(), Exit> {
                 let seen = rig.take_gcs_messages();
                 let echo = echo_of(&seen, id).ok_or_else(|| failed("no PARAM_VALUE echo"))?;
                 if !echo_matches(id, report.n as f64, echo) {
-                    return Err(failed(format!("REF_LOOKAHEAD_N refused: the echo says {echo}")));
+                    return Err(failed(format!(
+                        "REF_LOOKAHEAD_N refused: the echo says {echo}"
+                    )));
                 }
                 persistence.save_if_changed(rig.daemon());
                 rig.shutdown();

@@ -1,17 +1,1150 @@
-//! `depthpilot experiment` (being written; see issue 5).
+//! `depthpilot experiment paper [--out DIR] [--json] [--seed N]`: the paper's Tables 1-4 in the
+//! bundled simulator, and beyond them, every case flown through the real control path
+//! ([`crate::scenario`]: daemon core + simulator in lockstep, real MAVLink frames).
+//!
+//! Phases: (1) every case that needs no calibration, in parallel on the available cores;
+//! (2) N from the N = 0 sinusoid run (paper section 4.2, [`estimate_lag`]) and the cases that
+//! use it. Then tables (with the paper's numbers and the change in percent), CSVs and SVG
+//! figures shaped like the paper's Figures 8-11 in `--out` (default `out/experiment`), or one
+//! JSON object with `--json` (keys documented in README, "Experiments").
+//!
+//! Metrics are [`crate::metrics`] on the true depth in the depth source's frame
+//! ([`ScenarioRun::tracked`]), sampled at every control step from profile start.
+
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+use std::time::Instant;
 
 use clap::Args;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use serde_json::{json, Value};
 
 use crate::cli::Exit;
+use crate::control::reference::{estimate_lag, LagOptions, Sinusoid};
+use crate::figures::{tracking_svg, FigureError, TrackingRun};
+use crate::metrics::{self, change_percent};
+use crate::scenario::{self, Profile, Scenario, ScenarioRun};
 
 /// `depthpilot experiment` arguments.
 #[derive(Debug, Clone, Args)]
-pub struct ExperimentArgs {}
+pub struct ExperimentArgs {
+    /// Experiment to run: `paper` (the paper's Tables 1-4 and beyond).
+    #[arg(value_name = "NAME")]
+    pub name: String,
+    /// Directory for CSVs and SVG figures.
+    #[arg(long, value_name = "DIR", default_value = "out/experiment")]
+    pub out: PathBuf,
+    /// Print one JSON object instead of tables.
+    #[arg(long)]
+    pub json: bool,
+    /// Seed of the simulator (noise, disturbance) for the main runs.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// Experiments `depthpilot experiment` knows.
+pub const EXPERIMENTS: [&str; 1] = ["paper"];
+
+/// Extra seeds Table 1 is averaged over (settling times of single runs scatter with the noise).
+pub const TABLE1_SEEDS: u64 = 5;
+/// Buoyancy step of the disturbed cases: +10 N (down) at 150 s after profile start.
+pub const BUOYANCY_STEP_N: f64 = 10.0;
+/// When the buoyancy step happens [s after profile start].
+pub const BUOYANCY_STEP_AT: f64 = 150.0;
+/// The paper's look-ahead.
+pub const PAPER_N: usize = 30;
+/// Settling band (5 % of the 1 m step).
+pub const BAND: f64 = 0.05;
+/// Each step is judged over this many seconds after it: the 100 s hold minus the 13.3 s a full
+/// preview (p Tc) sees ahead, so a controller that anticipates the next step is not counted as
+/// leaving the band of this one.
+pub const STEP_WINDOW_S: f64 = 85.0;
+
+/// The paper's numbers (NOTES.md section 5).
+mod paper {
+    /// Table 1 per step (0->1, 1->2, 2->1): fixed, scheduled [s].
+    pub const T1_FIXED: [f64; 3] = [27.00, 27.00, 26.50];
+    pub const T1_SCHED: [f64; 3] = [24.50, 26.17, 24.00];
+    /// (MAE, std) [m].
+    pub const T2_SIN_FIXED: (f64, f64) = (0.04174, 0.04736);
+    pub const T2_SIN_SCHED: (f64, f64) = (0.04067, 0.04677);
+    pub const T2_TRI_FIXED: (f64, f64) = (0.04123, 0.04933);
+    pub const T2_TRI_SCHED: (f64, f64) = (0.04154, 0.04934);
+    pub const T3_N0: (f64, f64) = (0.05000, 0.05196);
+    pub const T3_N30: (f64, f64) = (0.04260, 0.04305);
+    pub const T4_N0: (f64, f64) = (0.04733, 0.05346);
+    pub const T4_N30: (f64, f64) = (0.03928, 0.04373);
+}
+
+/// The three 1 m steps of the step profile: (t_step, from, to, label).
+const STEPS: [(f64, f64, f64, &str); 3] = [
+    (0.0, 0.0, 1.0, "0->1 m"),
+    (100.0, 1.0, 2.0, "1->2 m"),
+    (200.0, 2.0, 1.0, "2->1 m"),
+];
+
+/// Controller variants. `n` is filled in for the calibrated ones in phase 2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Mode {
+    /// Paper, fixed alpha = 1, N = 0.
+    FixedN0,
+    /// Paper, scheduled alpha, N = 0.
+    SchedN0,
+    /// Paper, scheduled, N = 30.
+    SchedN30,
+    /// Paper, scheduled, N calibrated.
+    SchedNcal,
+    /// Full preview (REF_PREVIEW 1), N = 0, differencing.
+    Preview,
+    /// Online N adaptation from N = 30, differencing.
+    OnlineN,
+    /// Calibrated look-ahead with the Kalman estimator.
+    NcalKalman,
+    /// Full preview with the Kalman estimator.
+    PreviewKalman,
+    /// Online N from 30 with the Kalman estimator.
+    OnlineNKalman,
+    /// The daemon's defaults (scheduled, preview, Kalman, depth envelope on).
+    Defaults,
+    /// Step only: fixed alpha with Kalman.
+    FixedKalman,
+    /// Step only: scheduled alpha with Kalman.
+    SchedKalman,
+    /// The daemon defaults with the vehicle's full thrust (JS_GAIN 1, MPC_U_MAX 72 N), as the
+    /// PID has.
+    FullThrust,
+    /// The simulator's PID depth hold (ALT_HOLD), no daemon.
+    Pid,
+}
+
+impl Mode {
+    fn key(self) -> &'static str {
+        match self {
+            Mode::FixedN0 => "fixed-n0",
+            Mode::SchedN0 => "sched-n0",
+            Mode::SchedN30 => "sched-n30",
+            Mode::SchedNcal => "sched-ncal",
+            Mode::Preview => "preview",
+            Mode::OnlineN => "online-n",
+            Mode::NcalKalman => "ncal-kalman",
+            Mode::PreviewKalman => "preview-kalman",
+            Mode::OnlineNKalman => "online-n-kalman",
+            Mode::Defaults => "defaults",
+            Mode::FixedKalman => "fixed-kalman",
+            Mode::SchedKalman => "sched-kalman",
+            Mode::FullThrust => "full-thrust",
+            Mode::Pid => "pid",
+        }
+    }
+
+    fn describe(self) -> &'static str {
+        match self {
+            Mode::FixedN0 => "paper MPC, fixed alpha=1, N=0",
+            Mode::SchedN0 => "paper MPC, scheduled alpha, N=0",
+            Mode::SchedN30 => "paper MPC, scheduled, N=30 (paper)",
+            Mode::SchedNcal => "paper MPC, scheduled, N calibrated",
+            Mode::Preview => "full preview, differencing",
+            Mode::OnlineN => "online N (from 30), differencing",
+            Mode::NcalKalman => "N calibrated + Kalman",
+            Mode::PreviewKalman => "full preview + Kalman",
+            Mode::OnlineNKalman => "online N (from 30) + Kalman",
+            Mode::Defaults => "daemon defaults (preview, Kalman, envelope)",
+            Mode::FixedKalman => "fixed alpha=1 + Kalman",
+            Mode::SchedKalman => "scheduled alpha + Kalman",
+            Mode::FullThrust => "defaults + full thrust (JS_GAIN 1, U_MAX 72)",
+            Mode::Pid => "simulator PID depth hold (ALT_HOLD)",
+        }
+    }
+
+    fn needs_calibration(self) -> bool {
+        matches!(self, Mode::SchedNcal | Mode::NcalKalman)
+    }
+
+    fn scenario(self, profile: Profile, ncal: usize) -> Scenario {
+        let p = |scheduled, n| Scenario::paper(profile.clone(), scheduled, n);
+        match self {
+            Mode::FixedN0 => p(false, 0),
+            Mode::SchedN0 => p(true, 0),
+            Mode::SchedN30 => p(true, PAPER_N),
+            Mode::SchedNcal => p(true, ncal),
+            Mode::Preview => p(true, 0).param("REF_PREVIEW", 1.0),
+            Mode::OnlineN => p(true, PAPER_N).param("REF_N_ADAPT", 1.0),
+            Mode::NcalKalman => p(true, ncal).param("EST_MODE", 1.0),
+            Mode::PreviewKalman => p(true, 0).param("REF_PREVIEW", 1.0).param("EST_MODE", 1.0),
+            Mode::OnlineNKalman => p(true, PAPER_N)
+                .param("REF_N_ADAPT", 1.0)
+                .param("EST_MODE", 1.0),
+            Mode::Defaults | Mode::Pid => Scenario::new(profile),
+            Mode::FixedKalman => p(false, 0).param("EST_MODE", 1.0),
+            Mode::SchedKalman => p(true, 0).param("EST_MODE", 1.0),
+            Mode::FullThrust => Scenario::new(profile)
+                .sim_param("JS_GAIN", 1.0)
+                .param("MPC_U_MAX", 72.0),
+        }
+    }
+}
+
+/// Tracking modes flown on the sinusoid and the triangle.
+const TRACKING_MODES: [Mode; 12] = [
+    Mode::FixedN0,
+    Mode::SchedN0,
+    Mode::SchedN30,
+    Mode::SchedNcal,
+    Mode::Preview,
+    Mode::OnlineN,
+    Mode::NcalKalman,
+    Mode::PreviewKalman,
+    Mode::OnlineNKalman,
+    Mode::Defaults,
+    Mode::FullThrust,
+    Mode::Pid,
+];
+/// Modes flown on the step profile.
+const STEP_MODES: [Mode; 7] = [
+    Mode::FixedN0,
+    Mode::SchedN0,
+    Mode::FixedKalman,
+    Mode::SchedKalman,
+    Mode::Defaults,
+    Mode::FullThrust,
+    Mode::Pid,
+];
+/// Beyond-the-paper modes a "best mode" is chosen from.
+const BEST_CANDIDATES: [Mode; 6] = [
+    Mode::Preview,
+    Mode::OnlineN,
+    Mode::NcalKalman,
+    Mode::PreviewKalman,
+    Mode::OnlineNKalman,
+    Mode::Defaults,
+];
+
+/// One job of the worker pool.
+#[derive(Debug, Clone)]
+struct Job {
+    key: CaseKey,
+    scenario: Scenario,
+}
+
+/// Identifies a case: profile name, mode, disturbed, seed.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+struct CaseKey {
+    profile: &'static str,
+    mode: Mode,
+    disturbed: bool,
+    seed: u64,
+}
+
+impl CaseKey {
+    fn name(&self) -> String {
+        let mut s = format!("{}-{}", self.profile, self.mode.key());
+        if self.disturbed {
+            s.push_str("-buoy");
+        }
+        s
+    }
+}
+
+fn profile_of(name: &str) -> Profile {
+    match name {
+        "step" => Profile::Step,
+        "sinusoid" => Profile::sinusoid(),
+        _ => Profile::Triangle,
+    }
+}
+
+fn job(profile: &'static str, mode: Mode, disturbed: bool, seed: u64, ncal: usize) -> Job {
+    let mut scenario = mode.scenario(profile_of(profile), ncal).seed(seed);
+    if disturbed {
+        scenario = scenario.buoyancy_step(BUOYANCY_STEP_N, BUOYANCY_STEP_AT);
+    }
+    Job {
+        key: CaseKey {
+            profile,
+            mode,
+            disturbed,
+            seed,
+        },
+        scenario,
+    }
+}
+
+/// Runs `jobs` on `workers` threads; results in job order.
+fn run_jobs(
+    jobs: &[Job],
+    workers: usize,
+    bar: &ProgressBar,
+) -> Result<Vec<(CaseKey, ScenarioRun)>, Exit> {
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Result<ScenarioRun, String>>>> =
+        Mutex::new(vec![None; jobs.len()]);
+    std::thread::scope(|s| {
+        for _ in 0..workers.max(1) {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(job) = jobs.get(i) else { break };
+                let result = if job.key.mode == Mode::Pid {
+                    scenario::run_pid_baseline(&job.scenario)
+                } else {
+                    scenario::run(&job.scenario)
+                }
+                .map_err(|e| format!("{}: {e}", job.key.name()));
+                if let Ok(mut r) = results.lock() {
+                    r[i] = Some(result);
+                }
+                bar.inc(1);
+            });
+        }
+    });
+    let results = results.into_inner().map_err(|_| Exit {
+        code: 1,
+        message: "experiment: a worker panicked".to_string(),
+    })?;
+    jobs.iter()
+        .zip(results)
+        .map(|(job, r)| match r {
+            Some(Ok(run)) => Ok((job.key.clone(), run)),
+            Some(Err(message)) => Err(Exit {
+                code: 1,
+                message: format!("experiment: {message}"),
+            }),
+            None => Err(Exit {
+                code: 1,
+                message: format!("experiment: {} did not run", job.key.name()),
+            }),
+        })
+        .collect()
+}
+
+/// Summary of one run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Summary {
+    mae: f64,
+    std: f64,
+    max: f64,
+}
+
+fn summary(run: &ScenarioRun) -> Summary {
+    run.error_stats(0.0, run.duration)
+        .map(|s| Summary {
+            mae: s.mae,
+            std: s.std,
+            max: s.max,
+        })
+        .unwrap_or(Summary {
+            mae: f64::NAN,
+            std: f64::NAN,
+            max: f64::NAN,
+        })
+}
+
+/// Settling times of the three steps (None = did not settle inside its 100 s window).
+fn settling(run: &ScenarioRun) -> [Option<f64>; 3] {
+    STEPS.map(|(t, from, to, _)| {
+        run.step_response(t, t + STEP_WINDOW_S, from, to, BAND)
+            .settling_time
+    })
+}
+
+/// Time to first reach the 5 % band of each step (the paper's wording, [`metrics::reach_time`]).
+fn reach(run: &ScenarioRun) -> [Option<f64>; 3] {
+    let (t, z) = (run.times(), &run.tracked);
+    STEPS
+        .map(|(ts, from, to, _)| metrics::reach_time(&t, z, ts, ts + STEP_WINDOW_S, from, to, BAND))
+}
+
+/// Mean of the settling times, counting an unsettled step as 100 s.
+fn settling_mean(s: &[Option<f64>]) -> f64 {
+    s.iter().map(|v| v.unwrap_or(100.0)).sum::<f64>() / s.len() as f64
+}
+
+fn fmt_opt(v: Option<f64>) -> String {
+    v.map_or(">100".to_string(), |v| format!("{v:.2}"))
+}
+
+fn json_opt(v: Option<f64>) -> Value {
+    v.map_or(Value::Null, |v| json!(v))
+}
 
 /// Runs `depthpilot experiment`.
-pub fn run(_args: ExperimentArgs) -> Result<(), Exit> {
-    Err(Exit {
+pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
+    if !EXPERIMENTS.contains(&args.name.as_str()) {
+        return Err(Exit {
+            code: 2,
+            message: format!(
+                "experiment: unknown experiment '{}' (known: {})",
+                args.name,
+                EXPERIMENTS.join(", ")
+            ),
+        });
+    }
+    let started = Instant::now();
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let seed = args.seed;
+
+    // Phase 1: everything that needs no calibration.
+    let mut phase1 = Vec::new();
+    let mut phase2_modes = Vec::new();
+    for disturbed in [false, true] {
+        for mode in STEP_MODES {
+            phase1.push(job("step", mode, disturbed, seed, 0));
+        }
+        for profile in ["sinusoid", "triangle"] {
+            for mode in TRACKING_MODES {
+                if mode.needs_calibration() {
+                    phase2_modes.push((profile, mode, disturbed));
+                } else {
+                    phase1.push(job(profile, mode, disturbed, seed, 0));
+                }
+            }
+        }
+    }
+    for k in 1..TABLE1_SEEDS {
+        let s = seed.wrapping_add(k * 1000);
+        phase1.push(job("step", Mode::FixedN0, false, s, 0));
+        phase1.push(job("step", Mode::SchedN0, false, s, 0));
+    }
+    let total = phase1.len() + phase2_modes.len();
+    let bar = if std::io::stderr().is_terminal() {
+        ProgressBar::with_draw_target(Some(total as u64), ProgressDrawTarget::stderr())
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} cases {elapsed}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_prefix("experiment paper");
+    let mut runs: BTreeMap<CaseKey, ScenarioRun> = BTreeMap::new();
+    runs.extend(run_jobs(&phase1, workers, &bar)?);
+
+    // Calibration: N from the N = 0 sinusoid run (paper section 4.2).
+    let cal_key = CaseKey {
+        profile: "sinusoid",
+        mode: Mode::SchedN0,
+        disturbed: false,
+        seed,
+    };
+    let cal_run = &runs[&cal_key];
+    let tc = Scenario::paper(Profile::sinusoid(), true, 0)
+        .param_store()
+        .ok()
+        .and_then(|s| s.get("MPC_TC"))
+        .unwrap_or(0.166667);
+    let times = cal_run.times();
+    let depths: Vec<f64> = cal_run.steps.iter().map(|s| s.depth).collect();
+    let lag = estimate_lag(
+        &times,
+        &depths,
+        &Sinusoid::paper(),
+        tc,
+        &LagOptions::default(),
+    )
+    .map_err(|e| Exit {
         code: 1,
-        message: "experiment: not implemented yet".to_string(),
-    })
+        message: format!("experiment: calibration failed: {e}"),
+    })?;
+    let ncal = lag.n;
+
+    // Phase 2: the cases using the calibrated N.
+    let phase2: Vec<Job> = phase2_modes
+        .iter()
+        .map(|&(p, m, d)| job(p, m, d, seed, ncal))
+        .collect();
+    runs.extend(run_jobs(&phase2, workers, &bar)?);
+    bar.finish_and_clear();
+    let sim_seconds: f64 = runs.values().map(|r| r.sim_seconds).sum();
+    let flown_seconds: f64 = runs.values().map(|r| r.duration).sum();
+
+    let get = |profile: &'static str, mode: Mode, disturbed: bool| -> &ScenarioRun {
+        &runs[&CaseKey {
+            profile,
+            mode,
+            disturbed,
+            seed,
+        }]
+    };
+
+    // ---- Table 1
+    let fixed = settling(get("step", Mode::FixedN0, false));
+    let sched = settling(get("step", Mode::SchedN0, false));
+    let (fixed_avg, sched_avg) = (settling_mean(&fixed), settling_mean(&sched));
+    let fixed_r = reach(get("step", Mode::FixedN0, false));
+    let sched_r = reach(get("step", Mode::SchedN0, false));
+    let (fixed_r_avg, sched_r_avg) = (settling_mean(&fixed_r), settling_mean(&sched_r));
+    let (mut seed_fixed, mut seed_sched) = (Vec::new(), Vec::new());
+    let (mut seed_fixed_r, mut seed_sched_r) = (Vec::new(), Vec::new());
+    for (key, run) in &runs {
+        if key.profile == "step" && !key.disturbed {
+            match key.mode {
+                Mode::FixedN0 => {
+                    seed_fixed.push(settling_mean(&settling(run)));
+                    seed_fixed_r.push(settling_mean(&reach(run)));
+                }
+                Mode::SchedN0 => {
+                    seed_sched.push(settling_mean(&settling(run)));
+                    seed_sched_r.push(settling_mean(&reach(run)));
+                }
+                _ => {}
+            }
+        }
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let (seeds_fixed_avg, seeds_sched_avg) = (mean(&seed_fixed), mean(&seed_sched));
+    let (seeds_fixed_r_avg, seeds_sched_r_avg) = (mean(&seed_fixed_r), mean(&seed_sched_r));
+    let paper_fixed_avg = paper::T1_FIXED.iter().sum::<f64>() / 3.0;
+    let paper_sched_avg = paper::T1_SCHED.iter().sum::<f64>() / 3.0;
+
+    // ---- Tables 2-4
+    let s = |profile, mode| summary(get(profile, mode, false));
+    let t2 = [
+        ("sinusoid", paper::T2_SIN_FIXED, paper::T2_SIN_SCHED),
+        ("triangle", paper::T2_TRI_FIXED, paper::T2_TRI_SCHED),
+    ];
+    let t34 = [
+        ("sinusoid", 3, paper::T3_N0, paper::T3_N30),
+        ("triangle", 4, paper::T4_N0, paper::T4_N30),
+    ];
+
+    // ---- Best mode and targets
+    let best = |profile: &'static str| -> (Mode, Summary) {
+        BEST_CANDIDATES.iter().map(|&m| (m, s(profile, m))).fold(
+            (Mode::Defaults, s(profile, Mode::Defaults)),
+            |b, c| {
+                if c.1.mae < b.1.mae {
+                    c
+                } else {
+                    b
+                }
+            },
+        )
+    };
+    let (best_sin, best_tri) = (best("sinusoid"), best("triangle"));
+    let pid_sin = s("sinusoid", Mode::Pid);
+    let pid_tri = s("triangle", Mode::Pid);
+    let reduction = seeds_fixed_avg - seeds_sched_avg;
+    let cut = |profile, base: Mode, new: Mode| {
+        let (a, b) = (s(profile, base), s(profile, new));
+        (change_percent(a.mae, b.mae), change_percent(a.std, b.std))
+    };
+    let (sin_mae_cut, sin_std_cut) = cut("sinusoid", Mode::SchedN0, Mode::SchedNcal);
+    let (tri_mae_cut, tri_std_cut) = cut("triangle", Mode::SchedN0, Mode::SchedNcal);
+    let targets: Vec<(String, String, f64, bool)> = vec![
+        (
+            "table1_settling_reduction_s".into(),
+            ">= 1.94 s (mean over seeds)".into(),
+            reduction,
+            reduction >= 1.94,
+        ),
+        (
+            "sinusoid_mae_cut_ncal_percent".into(),
+            "<= -14.8 %".into(),
+            sin_mae_cut,
+            sin_mae_cut <= -14.8,
+        ),
+        (
+            "sinusoid_std_cut_ncal_percent".into(),
+            "<= -17.2 %".into(),
+            sin_std_cut,
+            sin_std_cut <= -17.2,
+        ),
+        (
+            "triangle_mae_cut_ncal_percent".into(),
+            "<= -17.0 %".into(),
+            tri_mae_cut,
+            tri_mae_cut <= -17.0,
+        ),
+        (
+            "triangle_std_cut_ncal_percent".into(),
+            "<= -18.2 %".into(),
+            tri_std_cut,
+            tri_std_cut <= -18.2,
+        ),
+        (
+            "sinusoid_best_mae_m".into(),
+            format!("<= 0.014 m ({})", best_sin.0.key()),
+            best_sin.1.mae,
+            best_sin.1.mae <= 0.014,
+        ),
+        (
+            "triangle_best_mae_m".into(),
+            format!("<= 0.013 m ({})", best_tri.0.key()),
+            best_tri.1.mae,
+            best_tri.1.mae <= 0.013,
+        ),
+        (
+            "sinusoid_mpc_beats_pid_mae_m".into(),
+            format!("< PID {:.4} m", pid_sin.mae),
+            best_sin.1.mae,
+            best_sin.1.mae < pid_sin.mae,
+        ),
+        (
+            "triangle_mpc_beats_pid_mae_m".into(),
+            format!("< PID {:.4} m", pid_tri.mae),
+            best_tri.1.mae,
+            best_tri.1.mae < pid_tri.mae,
+        ),
+    ];
+
+    // ---- Files
+    let runs_wall = started.elapsed().as_secs_f64();
+    write_outputs(&args.out, &runs, seed).map_err(|message| Exit { code: 1, message })?;
+    let wall = started.elapsed().as_secs_f64();
+    let speedup = sim_seconds / wall.max(1e-9);
+
+    if args.json {
+        let case_json: Vec<Value> = runs
+            .iter()
+            .filter(|(k, _)| k.seed == seed)
+            .map(|(k, r)| {
+                let sm = summary(r);
+                let mut v = json!({
+                    "name": k.name(),
+                    "profile": k.profile,
+                    "mode": k.mode.key(),
+                    "description": k.mode.describe(),
+                    "disturbed": k.disturbed,
+                    "mae_m": sm.mae,
+                    "std_m": sm.std,
+                    "max_m": sm.max,
+                    "non_optimal_steps": r.non_optimal_steps,
+                    "n_end": r.steps.last().map_or(0, |s| s.n),
+                });
+                if k.profile == "step" {
+                    v["settling_s"] = json!(settling(r).map(json_opt));
+                }
+                v
+            })
+            .collect();
+        let pair = |(mae, std): (f64, f64)| json!({"mae_m": mae, "std_m": std});
+        let ours = |sm: Summary| json!({"mae_m": sm.mae, "std_m": sm.std});
+        let table2: serde_json::Map<String, Value> = t2
+            .iter()
+            .map(|&(p, pf, ps)| {
+                let (f, sc) = (s(p, Mode::FixedN0), s(p, Mode::SchedN0));
+                (
+                    p.to_string(),
+                    json!({
+                        "paper": {"fixed": pair(pf), "scheduled": pair(ps)},
+                        "fixed": ours(f),
+                        "scheduled": ours(sc),
+                        "mae_change_percent": change_percent(f.mae, sc.mae),
+                        "std_change_percent": change_percent(f.std, sc.std),
+                    }),
+                )
+            })
+            .collect();
+        let t34_json = |p: &'static str, p0, p30| {
+            let (a, b, c) = (
+                s(p, Mode::SchedN0),
+                s(p, Mode::SchedN30),
+                s(p, Mode::SchedNcal),
+            );
+            json!({
+                "paper": {"n0": pair(p0), "n30": pair(p30)},
+                "n0": ours(a),
+                "n30": ours(b),
+                "ncal": ours(c),
+                "ncal_n": ncal,
+                "n30_mae_change_percent": change_percent(a.mae, b.mae),
+                "n30_std_change_percent": change_percent(a.std, b.std),
+                "ncal_mae_change_percent": change_percent(a.mae, c.mae),
+                "ncal_std_change_percent": change_percent(a.std, c.std),
+            })
+        };
+        let object = json!({
+            "experiment": "paper",
+            "seed": seed,
+            "wall_s": wall,
+            "sim_s": sim_seconds,
+            "flown_s": flown_seconds,
+            "speedup": speedup,
+            "runs_wall_s": runs_wall,
+            "workers": workers,
+            "out_dir": args.out.display().to_string(),
+            "calibration": {
+                "dt_s": lag.dt,
+                "n": ncal,
+                "tc_s": tc,
+                "peaks": lag.peaks.iter().map(|p| json!({"t1": p.t1, "t2": p.t2, "t3": p.t3, "dt": p.dt, "deep": p.deep})).collect::<Vec<_>>(),
+            },
+            "table1": {
+                "steps": STEPS.iter().enumerate().map(|(i, st)| json!({
+                    "step": st.3,
+                    "fixed_s": json_opt(fixed[i]),
+                    "scheduled_s": json_opt(sched[i]),
+                    "paper_fixed_s": paper::T1_FIXED[i],
+                    "paper_scheduled_s": paper::T1_SCHED[i],
+                    "fixed_reach_s": json_opt(fixed_r[i]),
+                    "scheduled_reach_s": json_opt(sched_r[i]),
+                })).collect::<Vec<_>>(),
+                "fixed_reach_avg_s": fixed_r_avg,
+                "scheduled_reach_avg_s": sched_r_avg,
+                "seeds_fixed_reach_avg_s": seeds_fixed_r_avg,
+                "seeds_scheduled_reach_avg_s": seeds_sched_r_avg,
+                "reach_reduction_s": seeds_fixed_r_avg - seeds_sched_r_avg,
+                "fixed_avg_s": fixed_avg,
+                "scheduled_avg_s": sched_avg,
+                "seeds": TABLE1_SEEDS,
+                "seeds_fixed_avg_s": seeds_fixed_avg,
+                "seeds_scheduled_avg_s": seeds_sched_avg,
+                "reduction_s": reduction,
+                "paper_fixed_avg_s": paper_fixed_avg,
+                "paper_scheduled_avg_s": paper_sched_avg,
+                "paper_reduction_s": 1.94,
+            },
+            "table2": table2,
+            "table3": t34_json("sinusoid", paper::T3_N0, paper::T3_N30),
+            "table4": t34_json("triangle", paper::T4_N0, paper::T4_N30),
+            "best": {
+                "sinusoid": {"mode": best_sin.0.key(), "mae_m": best_sin.1.mae, "std_m": best_sin.1.std},
+                "triangle": {"mode": best_tri.0.key(), "mae_m": best_tri.1.mae, "std_m": best_tri.1.std},
+            },
+            "cases": case_json,
+            "targets": targets.iter().map(|(n, t, m, ok)| json!({"name": n, "target": t, "measured": m, "met": ok})).collect::<Vec<_>>(),
+        });
+        println!("{object}");
+        return Ok(());
+    }
+
+    // ---- Text
+    let mut o = String::new();
+    let line = |o: &mut String, s: String| {
+        o.push_str(&s);
+        o.push('\n');
+    };
+    line(
+        &mut o,
+        format!(
+        "depthpilot experiment paper: seed {seed}, lockstep daemon + simulator, real MAVLink frames"
+    ),
+    );
+    line(&mut o, "Metrics on the true depth in the depth source's frame at every control step (metrics.rs); paper numbers from NOTES.md.".to_string());
+    line(&mut o, String::new());
+    line(&mut o, format!(
+        "Calibration (paper 4.2) on the N=0 sinusoid run: dt = {:.3} s over {} peaks -> N = {ncal} (paper: 5 s, N = 30)",
+        lag.dt,
+        lag.peaks.len()
+    ));
+    line(&mut o, String::new());
+    line(&mut o, "Table 1. Settling time to 5 % (stays within), paper MPC (differencing, N=0): fixed alpha=1 vs scheduled".to_string());
+    line(
+        &mut o,
+        format!(
+            "  {:<9} {:>11} {:>11} {:>8}   {:>11} {:>11} {:>8}",
+            "step", "paper fixed", "paper sched", "change", "ours fixed", "ours sched", "change"
+        ),
+    );
+    for (i, st) in STEPS.iter().enumerate() {
+        let ch = match (fixed[i], sched[i]) {
+            (Some(a), Some(b)) => format!("{:+.2} s", b - a),
+            _ => "-".to_string(),
+        };
+        line(
+            &mut o,
+            format!(
+                "  {:<9} {:>11.2} {:>11.2} {:>+6.2} s   {:>11} {:>11} {:>8}",
+                st.3,
+                paper::T1_FIXED[i],
+                paper::T1_SCHED[i],
+                paper::T1_SCHED[i] - paper::T1_FIXED[i],
+                fmt_opt(fixed[i]),
+                fmt_opt(sched[i]),
+                ch
+            ),
+        );
+    }
+    line(
+        &mut o,
+        format!(
+            "  {:<9} {:>11.2} {:>11.2} {:>+6.2} s   {:>11.2} {:>11.2} {:>+6.2} s",
+            "average",
+            paper_fixed_avg,
+            paper_sched_avg,
+            paper_sched_avg - paper_fixed_avg,
+            fixed_avg,
+            sched_avg,
+            sched_avg - fixed_avg
+        ),
+    );
+    line(&mut o, format!(
+        "  {:<9} {:>11} {:>11} {:>8}   {:>11.2} {:>11.2} {:>+6.2} s   (mean of {} seeds; unsettled = 100 s)",
+        "seeds", "", "", "", seeds_fixed_avg, seeds_sched_avg, -reduction, TABLE1_SEEDS
+    ));
+    line(&mut o, format!(
+        "  first reach of the 5 % band (the paper's wording): fixed {} / scheduled {} s, average {:.2} -> {:.2} s; mean of {} seeds {:.2} -> {:.2} s",
+        fixed_r.map(fmt_opt).join(", "),
+        sched_r.map(fmt_opt).join(", "),
+        fixed_r_avg, sched_r_avg, TABLE1_SEEDS, seeds_fixed_r_avg, seeds_sched_r_avg
+    ));
+    let kal_f = settling(get("step", Mode::FixedKalman, false));
+    let kal_s = settling(get("step", Mode::SchedKalman, false));
+    line(
+        &mut o,
+        format!(
+            "  with Kalman: fixed {} / scheduled {} s per step, average {:.2} -> {:.2} s",
+            kal_f.map(fmt_opt).join(", "),
+            kal_s.map(fmt_opt).join(", "),
+            settling_mean(&kal_f),
+            settling_mean(&kal_s)
+        ),
+    );
+    line(&mut o, String::new());
+    line(
+        &mut o,
+        "Table 2. Fixed vs scheduled alpha (N=0, differencing): MAE / std of error [m]".to_string(),
+    );
+    line(
+        &mut o,
+        format!(
+            "  {:<9} {:>17} {:>17} {:>15}   {:>17} {:>17} {:>15}",
+            "profile",
+            "paper fixed",
+            "paper sched",
+            "change %",
+            "ours fixed",
+            "ours sched",
+            "change %"
+        ),
+    );
+    for &(p, pf, ps) in &t2 {
+        let (f, sc) = (s(p, Mode::FixedN0), s(p, Mode::SchedN0));
+        line(&mut o, format!(
+            "  {:<9} {:>8.5}/{:>8.5} {:>8.5}/{:>8.5} {:>+7.1}/{:>+6.1}   {:>8.5}/{:>8.5} {:>8.5}/{:>8.5} {:>+7.1}/{:>+6.1}",
+            p, pf.0, pf.1, ps.0, ps.1,
+            change_percent(pf.0, ps.0), change_percent(pf.1, ps.1),
+            f.mae, f.std, sc.mae, sc.std,
+            change_percent(f.mae, sc.mae), change_percent(f.std, sc.std)
+        ));
+    }
+    for &(p, table, p0, p30) in &t34 {
+        line(&mut o, String::new());
+        line(&mut o, format!(
+            "Table {table}. {p}, scheduled alpha, differencing: N=0 vs N=30 vs N={ncal} (calibrated): MAE / std [m]"
+        ));
+        line(
+            &mut o,
+            format!(
+                "  {:<10} {:>17} {:>15}   {:>17} {:>15}",
+                "N", "paper", "change %", "ours", "change %"
+            ),
+        );
+        let base = s(p, Mode::SchedN0);
+        for (label, paper_v, mode) in [
+            ("0".to_string(), Some(p0), Mode::SchedN0),
+            ("30".to_string(), Some(p30), Mode::SchedN30),
+            (format!("{ncal} (cal)"), None, Mode::SchedNcal),
+        ] {
+            let v = s(p, mode);
+            let paper_cols =
+                paper_v.map_or(format!("{:>17} {:>15}", "-", "-"), |pv: (f64, f64)| {
+                    format!(
+                        "{:>8.5}/{:>8.5} {:>+7.1}/{:>+6.1}",
+                        pv.0,
+                        pv.1,
+                        change_percent(p0.0, pv.0),
+                        change_percent(p0.1, pv.1)
+                    )
+                });
+            line(
+                &mut o,
+                format!(
+                    "  {:<10} {}   {:>8.5}/{:>8.5} {:>+7.1}/{:>+6.1}",
+                    label,
+                    paper_cols,
+                    v.mae,
+                    v.std,
+                    change_percent(base.mae, v.mae),
+                    change_percent(base.std, v.std)
+                ),
+            );
+        }
+    }
+    line(&mut o, String::new());
+    line(&mut o, format!(
+        "Beyond the paper: MAE / std / max of error [m]; '+10 N' = the same with a +10 N buoyancy step at t = {BUOYANCY_STEP_AT} s (default disturbances on in all cases)"
+    ));
+    for p in ["sinusoid", "triangle"] {
+        let base = s(p, Mode::SchedN0);
+        line(
+            &mut o,
+            format!(
+                "  {p:<9} {:<44} {:>26} {:>9} {:>9}   {:>26}",
+                "mode", "nominal", "vs N=0", "vs PID", "+10 N"
+            ),
+        );
+        for mode in TRACKING_MODES {
+            let (a, b) = (s(p, mode), summary(get(p, mode, true)));
+            line(&mut o, format!(
+                "  {:<9} {:<44} {:>8.4}/{:>8.4}/{:>8.4} {:>+8.1}% {:>+8.1}%   {:>8.4}/{:>8.4}/{:>8.4}",
+                "", mode.describe(), a.mae, a.std, a.max,
+                change_percent(base.mae, a.mae), change_percent(s(p, Mode::Pid).mae, a.mae),
+                b.mae, b.std, b.max
+            ));
+        }
+    }
+    line(
+        &mut o,
+        format!(
+            "  {:<9} {:<44} {:>28}   {:>28}",
+            "step", "mode", "settling s (nominal)", "settling s (+10 N)"
+        ),
+    );
+    for mode in STEP_MODES {
+        let (a, b) = (
+            settling(get("step", mode, false)),
+            settling(get("step", mode, true)),
+        );
+        line(
+            &mut o,
+            format!(
+                "  {:<9} {:<44} {:>28}   {:>28}",
+                "",
+                mode.describe(),
+                a.map(fmt_opt).join(" "),
+                b.map(fmt_opt).join(" ")
+            ),
+        );
+    }
+    line(&mut o, String::new());
+    line(&mut o, "Targets".to_string());
+    for (name, target, measured, ok) in &targets {
+        line(
+            &mut o,
+            format!(
+                "  [{}] {:<32} {:>10.4}  target {}",
+                if *ok { "met" } else { "NOT met" },
+                name,
+                measured,
+                target
+            ),
+        );
+    }
+    line(&mut o, String::new());
+    line(&mut o, format!(
+        "{} cases, {:.0} s simulated ({:.0} s flown) in {:.2} s wall ({:.2} s flying, the rest files) on {} threads: {:.0}x real time. Files in {}",
+        runs.len(), sim_seconds, flown_seconds, wall, runs_wall, workers, speedup, args.out.display()
+    ));
+    print!("{o}");
+    Ok(())
+}
+
+/// CSV of one run: `t,depth_true,depth_tracked,depth_est,z_d,z_ref,error,u,alpha,n,mode`.
+fn write_run_csv(path: &Path, run: &ScenarioRun) -> Result<(), String> {
+    let mut w = csv::Writer::from_path(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let err = |e: csv::Error| format!("{}: {e}", path.display());
+    w.write_record([
+        "t",
+        "depth_true",
+        "depth_tracked",
+        "depth_est",
+        "z_d",
+        "z_ref",
+        "error",
+        "u",
+        "alpha",
+        "n",
+        "mode",
+    ])
+    .map_err(err)?;
+    for ((s, truth), tracked) in run.steps.iter().zip(&run.truth).zip(&run.tracked) {
+        w.write_record([
+            format!("{:.3}", s.t),
+            format!("{truth:.5}"),
+            format!("{tracked:.5}"),
+            format!("{:.5}", s.depth),
+            format!("{:.5}", s.z_d),
+            format!("{:.5}", s.z_ref),
+            format!("{:.5}", tracked - s.z_d),
+            format!("{:.3}", s.u),
+            format!("{:.4}", s.alpha),
+            s.n.to_string(),
+            s.mode.to_string(),
+        ])
+        .map_err(err)?;
+    }
+    w.flush().map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// Per-case CSVs, a summary CSV and the figures.
+fn write_outputs(
+    dir: &Path,
+    runs: &BTreeMap<CaseKey, ScenarioRun>,
+    seed: u64,
+) -> Result<(), String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("experiment: {}: {e}", dir.display()))?;
+    let summary_path = dir.join("summary.csv");
+    let mut w = csv::Writer::from_path(&summary_path)
+        .map_err(|e| format!("experiment: {}: {e}", summary_path.display()))?;
+    let err = |e: csv::Error| format!("experiment: {}: {e}", summary_path.display());
+    w.write_record([
+        "case",
+        "profile",
+        "mode",
+        "disturbed",
+        "seed",
+        "mae_m",
+        "std_m",
+        "max_m",
+        "settle1_s",
+        "settle2_s",
+        "settle3_s",
+        "non_optimal_steps",
+    ])
+    .map_err(err)?;
+    for (k, run) in runs {
+        let sm = summary(run);
+        let st = if k.profile == "step" {
+            settling(run).map(|v| v.map_or(String::new(), |v| format!("{v:.3}")))
+        } else {
+            [String::new(), String::new(), String::new()]
+        };
+        w.write_record([
+            k.name(),
+            k.profile.to_string(),
+            k.mode.key().to_string(),
+            k.disturbed.to_string(),
+            k.seed.to_string(),
+            format!("{:.6}", sm.mae),
+            format!("{:.6}", sm.std),
+            format!("{:.6}", sm.max),
+            st[0].clone(),
+            st[1].clone(),
+            st[2].clone(),
+            run.non_optimal_steps.to_string(),
+        ])
+        .map_err(err)?;
+        if k.seed == seed {
+            write_run_csv(&dir.join(format!("{}.csv", k.name())), run)
+                .map_err(|e| format!("experiment: {e}"))?;
+        }
+    }
+    w.flush()
+        .map_err(|e| format!("experiment: {}: {e}", summary_path.display()))?;
+
+    let figure = |file: &str,
+                  title: &str,
+                  profile: &'static str,
+                  disturbed: bool,
+                  modes: &[Mode]|
+     -> Result<(), String> {
+        struct Cols {
+            label: String,
+            t: Vec<f64>,
+            depth: Vec<f64>,
+            desired: Vec<f64>,
+            u: Vec<f64>,
+        }
+        let cols: Vec<Cols> = modes
+            .iter()
+            .filter_map(|&mode| {
+                runs.get(&CaseKey {
+                    profile,
+                    mode,
+                    disturbed,
+                    seed,
+                })
+                .map(|r| Cols {
+                    label: mode.describe().to_string(),
+                    t: r.times(),
+                    depth: r.tracked.clone(),
+                    desired: r.desired(),
+                    u: r.steps.iter().map(|s| s.u).collect(),
+                })
+            })
+            .collect();
+        let tracks: Vec<TrackingRun<'_>> = cols
+            .iter()
+            .map(|c| TrackingRun {
+                label: &c.label,
+                t: &c.t,
+                depth: &c.depth,
+                desired: &c.desired,
+                u: &c.u,
+            })
+            .collect();
+        tracking_svg(&dir.join(file), title, &tracks)
+            .map_err(|e: FigureError| format!("experiment: {e}"))
+    };
+    figure(
+        "fig8_step.svg",
+        "Step: fixed vs scheduled alpha (paper Fig. 8)",
+        "step",
+        false,
+        &[Mode::FixedN0, Mode::SchedN0],
+    )?;
+    for p in ["sinusoid", "triangle"] {
+        figure(
+            &format!("fig9_{p}.svg"),
+            &format!("{p}: fixed vs scheduled alpha, N=0 (paper Fig. 9)"),
+            p,
+            false,
+            &[Mode::FixedN0, Mode::SchedN0],
+        )?;
+    }
+    figure(
+        "fig10_sinusoid.svg",
+        "Sinusoid: N=0 vs N=30 vs calibrated N (paper Fig. 10)",
+        "sinusoid",
+        false,
+        &[Mode::SchedN0, Mode::SchedN30, Mode::SchedNcal],
+    )?;
+    figure(
+        "fig11_triangle.svg",
+        "Triangle: N=0 vs N=30 vs calibrated N (paper Fig. 11)",
+        "triangle",
+        false,
+        &[Mode::SchedN0, Mode::SchedN30, Mode::SchedNcal],
+    )?;
+    for p in ["sinusoid", "triangle"] {
+        let modes = [
+            Mode::NcalKalman,
+            Mode::PreviewKalman,
+            Mode::OnlineNKalman,
+            Mode::Pid,
+        ];
+        figure(
+            &format!("beyond_{p}.svg"),
+            &format!("{p}: beyond the paper vs the simulator's PID"),
+            p,
+            false,
+            &modes,
+        )?;
+        figure(
+            &format!("buoyancy_{p}.svg"),
+            &format!("{p}: +10 N buoyancy step at {BUOYANCY_STEP_AT} s"),
+            p,
+            true,
+            &[
+                Mode::SchedNcal,
+                Mode::NcalKalman,
+                Mode::PreviewKalman,
+                Mode::Pid,
+            ],
+        )?;
+    }
+    figure(
+        "beyond_step.svg",
+        "Step: Kalman and defaults vs the simulator's PID",
+        "step",
+        false,
+        &[
+            Mode::FixedKalman,
+            Mode::SchedKalman,
+            Mode::Defaults,
+            Mode::Pid,
+        ],
+    )?;
+    figure(
+        "buoyancy_step.svg",
+        &format!("Step: +10 N buoyancy step at {BUOYANCY_STEP_AT} s"),
+        "step",
+        true,
+        &[Mode::SchedN0, Mode::SchedKalman, Mode::Defaults, Mode::Pid],
+    )?;
+    Ok(())
 }

@@ -1,17 +1,1124 @@
-//! `depthpilot identify` (being written; see issue 5).
+//! `depthpilot identify`: least-squares fit of the heave model `m_z a + (f - f_q|v|) v = u + b`
+//! (paper eq. 16, plus a constant force b for buoyancy) from a log, or from an excitation run it
+//! flies itself.
+//!
+//! Inputs:
+//! - a CSV with columns `t`, `depth`, `u` (the daemon's step CSV has them; u in newtons);
+//! - a tlog: the daemon's DP_Z / DP_U values when present (u in newtons), else the vehicle's
+//!   depth telemetry and the MANUAL_CONTROL.z sent to it, turned into force with the thrust map
+//!   `force = -THR_FMAX * shape(gain * (z - 500) / 500)` (deadband `shape`). For a vehicle whose
+//!   real force scale is unknown (ArduSub SITL) the fit is then in units of the assumed THR_FMAX;
+//! - `--excite --vehicle ADDR`: drives the vehicle (any link address, or `sim:` for the embedded
+//!   simulator in lockstep) in MANUAL with a PRBS, multi-level PRBS or chirp through
+//!   MANUAL_CONTROL as the GCS (sysid 255), inside a depth band, records everything and fits it.
+//!
+//! `--apply ADDR` writes MDL_MZ, MDL_F, MDL_FQ with PARAM_SET to a running depthpilot and checks
+//! the PARAM_VALUE echoes.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use clap::Args;
+use depthpilot_sim::link::{FrameEncoder, FrameParser, FramedLink, LinkAddress};
+use depthpilot_sim::Simulator;
+use mavlink::dialects::ardupilotmega::{
+    MavCmd, MavMessage, MavModeFlag, MavParamType, MavType, PARAM_SET_DATA,
+};
+use mavlink::MavHeader;
+use serde_json::json;
 
 use crate::cli::Exit;
+use crate::figures::{time_series_svg, Panel, Series as FigSeries};
+use crate::identify::{agreement, fit, resample, simulate, Dataset, FitOptions, HeaveFit};
+use crate::thrust::ThrustMap;
+use crate::tlog::{read_tlog, Pressure, Series, Tlog, TlogRecord};
+use crate::vehicle::{
+    command, gcs_heartbeat, manual_control, set_manual_mode, set_message_interval, DepthSource,
+    PilotSticks,
+};
 
 /// `depthpilot identify` arguments.
 #[derive(Debug, Clone, Args)]
-pub struct IdentifyArgs {}
+pub struct IdentifyArgs {
+    /// A CSV (columns t, depth, u) or a .tlog to fit; not with --excite.
+    #[arg(value_name = "LOG")]
+    pub log: Option<PathBuf>,
+    /// Fly an excitation run on --vehicle and fit it.
+    #[arg(long)]
+    pub excite: bool,
+    /// Vehicle for --excite (udpin:/udpout:/tcpin:/tcpout:/serial:/sim:).
+    #[arg(long, value_name = "ADDR")]
+    pub vehicle: Option<LinkAddress>,
+    /// Fit only samples at or after this time [s] (vehicle time for tlogs).
+    #[arg(long, value_name = "S")]
+    pub from: Option<f64>,
+    /// Fit only samples at or before this time [s].
+    #[arg(long, value_name = "S")]
+    pub to: Option<f64>,
+    /// Depth source of a tlog: gpi (GLOBAL_POSITION_INT), local (LOCAL_POSITION_NED), vfr
+    /// (VFR_HUD), press2 (SCALED_PRESSURE2) [default: DP_Z, else local if present, else gpi].
+    #[arg(long, value_name = "SRC")]
+    pub depth_source: Option<String>,
+    /// Water density for press2 [kg/m^3].
+    #[arg(long, default_value_t = 997.0)]
+    pub density: f64,
+    /// Net vertical force at normalised thrust 1 assumed for MANUAL_CONTROL.z [N] (THR_FMAX).
+    #[arg(long, value_name = "N", default_value_t = 80.0)]
+    pub fmax: f64,
+    /// Pilot gain for MANUAL_CONTROL.z [default: the log's PilotGain, else 0.5].
+    #[arg(long)]
+    pub gain: Option<f64>,
+    /// Thruster deadband in normalised thrust.
+    #[arg(long, default_value_t = 0.06)]
+    pub deadband: f64,
+    /// Fit linear damping only (f_q = 0).
+    #[arg(long)]
+    pub linear: bool,
+    /// Also fit a slowly varying force b(t), piecewise linear with knots this far apart [s]
+    /// (currents, slow disturbances); 0 = a constant b.
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    pub drift: f64,
+    /// Do not fit a constant force.
+    #[arg(long)]
+    pub no_offset: bool,
+    /// Half-width of the smoothing kernel [s].
+    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    pub kernel: f64,
+    /// Resampling step [s] [default: the median depth interval].
+    #[arg(long, value_name = "S")]
+    pub dt: Option<f64>,
+    /// Largest input dead time searched [s].
+    #[arg(long, value_name = "S", default_value_t = 0.4)]
+    pub max_delay: f64,
+    /// Largest first-order thruster lag searched [s].
+    #[arg(long, value_name = "S", default_value_t = 0.5)]
+    pub max_lag: f64,
+    /// Write the validation plot (measured vs simulated depth, and u) to this SVG.
+    #[arg(long, value_name = "FILE")]
+    pub svg: Option<PathBuf>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Write MDL_MZ, MDL_F, MDL_FQ to the depthpilot at this GCS address (or --gcs).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "")]
+    pub apply: Option<String>,
+    /// The depthpilot GCS address for a bare --apply.
+    #[arg(long, value_name = "ADDR")]
+    pub gcs: Option<LinkAddress>,
+    /// --excite: signal: prbs (two levels), mprbs (random levels), chirp.
+    #[arg(long, default_value = "mprbs")]
+    pub signal: String,
+    /// --excite: seconds of excitation.
+    #[arg(long, value_name = "S", default_value_t = 120.0)]
+    pub duration: f64,
+    /// --excite: depth band MIN:MAX [m]; the PRBS flips toward the band when it leaves it.
+    #[arg(long, value_name = "MIN:MAX", default_value = "1:3")]
+    pub band: String,
+    /// --excite: abort to neutral thrust when depth is this far outside the band [m].
+    #[arg(long, value_name = "M", default_value_t = 0.5)]
+    pub abort_margin: f64,
+    /// --excite: stick amplitude from neutral LO:HI (mprbs picks in between, prbs and chirp use HI).
+    #[arg(long, value_name = "LO:HI", default_value = "120:450")]
+    pub amplitude: String,
+    /// --excite: hold time range MIN:MAX [s] of the PRBS.
+    #[arg(long, value_name = "MIN:MAX", default_value = "1:4")]
+    pub hold: String,
+    /// --excite: seed of the PRBS (and of the simulator for sim:).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// --excite on sim:: a simulator parameter NAME=VALUE (repeatable).
+    #[arg(long = "sim-param", value_name = "NAME=VALUE")]
+    pub sim_params: Vec<String>,
+    /// --excite: do not arm the vehicle; refuse to start unless it is armed already.
+    #[arg(long)]
+    pub no_arm: bool,
+    /// --excite: also write the recorded run as a tlog.
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
+}
+
+fn bad(message: impl Into<String>) -> Exit {
+    Exit {
+        code: 2,
+        message: message.into(),
+    }
+}
+
+fn failure(message: impl Into<String>) -> Exit {
+    Exit {
+        code: 1,
+        message: message.into(),
+    }
+}
+
+fn parse_pair(name: &str, s: &str) -> Result<(f64, f64), Exit> {
+    let (a, b) = s
+        .split_once(':')
+        .ok_or_else(|| bad(format!("--{name} {s}: expected A:B")))?;
+    let a: f64 = a.trim().parse().map_err(|_| bad(format!("--{name} {s}: not a number")))?;
+    let b: f64 = b.trim().parse().map_err(|_| bad(format!("--{name} {s}: not a number")))?;
+    if !(a.is_finite() && b.is_finite() && a < b) {
+        return Err(bad(format!("--{name} {s}: need A < B")));
+    }
+    Ok((a, b))
+}
+
+/// Parses a depth-source name.
+pub fn parse_depth_source(s: &str) -> Result<DepthSource, Exit> {
+    Ok(match s.to_ascii_lowercase().as_str() {
+        "gpi" | "global_position_int" => DepthSource::GlobalPositionInt,
+        "local" | "local_position_ned" => DepthSource::LocalPositionNed,
+        "vfr" | "vfr_hud" => DepthSource::VfrHud,
+        "press2" | "scaled_pressure2" => DepthSource::ScaledPressure2,
+        _ => {
+            return Err(bad(format!(
+                "--depth-source {s}: expected gpi, local, vfr or press2"
+            )))
+        }
+    })
+}
+
+/// The (t, depth, u) record to fit, with where it came from.
+#[derive(Debug, Clone)]
+pub struct Record {
+    /// Depth series.
+    pub depth: Series,
+    /// Force series [N or assumed-THR_FMAX units, + down], held between samples.
+    pub u: Series,
+    /// Default fit window.
+    pub window: (f64, f64),
+    /// Human description of the sources.
+    pub description: String,
+    /// True when u is a real force (daemon log), false when it is assumed from the stick.
+    pub force_is_newtons: bool,
+}
+
+/// Reads a CSV with columns t, depth, u.
+pub fn record_from_csv(path: &Path) -> Result<Record, Exit> {
+    let mut reader = csv::Reader::from_path(path)
+        .map_err(|e| bad(format!("cannot read {}: {e}", path.display())))?;
+    let headers = reader
+        .headers()
+        .map_err(|e| bad(format!("{}: {e}", path.display())))?
+        .clone();
+    let col = |name: &str| headers.iter().position(|h| h.trim() == name);
+    let (Some(it), Some(id), Some(iu)) = (col("t"), col("depth"), col("u")) else {
+        return Err(bad(format!(
+            "{}: needs columns t, depth and u (has {})",
+            path.display(),
+            headers.iter().collect::<Vec<_>>().join(",")
+        )));
+    };
+    let mut depth = Series::default();
+    let mut u = Series::default();
+    for (line, row) in reader.records().enumerate() {
+        let row = row.map_err(|e| bad(format!("{}: {e}", path.display())))?;
+        let get = |i: usize| row.get(i).and_then(|s| s.trim().parse::<f64>().ok());
+        let (Some(t), Some(z), Some(uu)) = (get(it), get(id), get(iu)) else {
+            return Err(bad(format!(
+                "{}: row {}: t, depth or u is not a number",
+                path.display(),
+                line + 2
+            )));
+        };
+        if t.is_finite() && z.is_finite() && uu.is_finite() {
+            depth.t.push(t);
+            depth.v.push(z);
+            u.t.push(t);
+            u.v.push(uu);
+        }
+    }
+    if depth.len() < 10 {
+        return Err(bad(format!("{}: fewer than 10 usable rows", path.display())));
+    }
+    let window = (depth.t[0], depth.t[depth.len() - 1]);
+    Ok(Record {
+        depth,
+        u,
+        window,
+        description: format!("{} (CSV t, depth, u)", path.display()),
+        force_is_newtons: true,
+    })
+}
+
+/// Thrust-map settings for MANUAL_CONTROL.z.
+#[derive(Debug, Clone, Copy)]
+pub struct StickForce {
+    /// THR_FMAX [N].
+    pub fmax: f64,
+    /// Pilot gain override.
+    pub gain: Option<f64>,
+    /// Deadband.
+    pub deadband: f64,
+}
+
+/// The (t, depth, u) record of a tlog.
+pub fn record_from_tlog(
+    tlog: &Tlog,
+    name: &str,
+    source: Option<DepthSource>,
+    pressure: Pressure,
+    stick: StickForce,
+) -> Result<Record, Exit> {
+    let dp_z = tlog.named_value("DP_Z");
+    let dp_u = tlog.named_value("DP_U");
+    if source.is_none() && dp_z.len() >= 10 && dp_u.len() >= 10 {
+        let window = (dp_z.t[0], dp_z.t[dp_z.len() - 1]);
+        return Ok(Record {
+            depth: dp_z,
+            u: dp_u,
+            window,
+            description: format!("{name}: depthpilot DP_Z and DP_U (force in N)"),
+            force_is_newtons: true,
+        });
+    }
+    let source = match source {
+        Some(s) => s,
+        None if !tlog.depth(DepthSource::LocalPositionNed, pressure).is_empty() => {
+            DepthSource::LocalPositionNed
+        }
+        None => DepthSource::GlobalPositionInt,
+    };
+    let depth = tlog.depth(source, pressure);
+    if depth.len() < 10 {
+        return Err(bad(format!("{name}: no {} depth telemetry", source.name())));
+    }
+    let z = tlog.manual_control_z();
+    if z.len() < 10 {
+        return Err(bad(format!(
+            "{name}: no MANUAL_CONTROL sent to the vehicle (and no DP_U)"
+        )));
+    }
+    let gain = stick.gain.or_else(|| tlog.pilot_gain()).unwrap_or(0.5);
+    let map = ThrustMap {
+        full_force: stick.fmax,
+        pilot_gain: gain,
+        deadband: stick.deadband,
+    };
+    let u = Series {
+        t: z.t.clone(),
+        v: z.v.iter().map(|&z| map.force_for_z(z.round() as i16)).collect(),
+    };
+    // Default window: the longest armed stretch, from the first non-neutral stick on, and from
+    // where the vehicle is clear of the surface.
+    let armed = tlog.armed_intervals();
+    let (a0, a1) = armed
+        .iter()
+        .copied()
+        .max_by(|a, b| (a.1 - a.0).total_cmp(&(b.1 - b.0)))
+        .unwrap_or((depth.t[0], depth.t[depth.len() - 1]));
+    let active: Vec<f64> = z
+        .t
+        .iter()
+        .zip(&z.v)
+        .filter(|(t, v)| **t >= a0 && **t <= a1 && (**v - 500.0).abs() > 0.5)
+        .map(|(t, _)| *t)
+        .collect();
+    let (mut w0, w1) = match (active.first(), active.last()) {
+        (Some(&s), Some(&e)) => (s, (e + 1.0).min(a1)),
+        _ => (a0, a1),
+    };
+    if let Some(i) = depth
+        .t
+        .iter()
+        .zip(&depth.v)
+        .position(|(t, d)| *t >= w0 && *d >= 0.5)
+    {
+        w0 = depth.t[i];
+    }
+    Ok(Record {
+        depth,
+        u,
+        window: (w0, w1),
+        description: format!(
+            "{name}: depth {} , u from MANUAL_CONTROL.z with THR_FMAX {} N (assumed), gain {gain}, deadband {}",
+            source.name(),
+            stick.fmax,
+            stick.deadband
+        ),
+        force_is_newtons: false,
+    })
+}
+
+/// A fit with its data and validation.
+#[derive(Debug, Clone)]
+pub struct Identified {
+    /// The fit.
+    pub fit: HeaveFit,
+    /// The resampled data.
+    pub data: Dataset,
+    /// Depth of the fitted model driven by the same u.
+    pub simulated: Vec<f64>,
+    /// R^2 of simulated vs measured depth.
+    pub depth_r2: f64,
+    /// RMSE of simulated vs measured depth [m].
+    pub depth_rmse: f64,
+}
+
+/// Fits a record in `window` and validates it by simulation.
+pub fn identify_record(record: &Record, window: (f64, f64), opts: &FitOptions) -> Result<Identified, Exit> {
+    let data = resample(
+        &record.depth.t,
+        &record.depth.v,
+        &record.u.t,
+        &record.u.v,
+        window,
+        opts.dt,
+    )
+    .map_err(|e| failure(format!("identify: {e}")))?;
+    let fit = fit(&data, opts).map_err(|e| failure(format!("identify: {e}")))?;
+    let simulated = simulate(&fit, &data);
+    let (depth_r2, depth_rmse) = agreement(&data.depth, &simulated);
+    Ok(Identified {
+        fit,
+        data,
+        simulated,
+        depth_r2,
+        depth_rmse,
+    })
+}
+
+fn fit_options(args: &IdentifyArgs) -> Result<FitOptions, Exit> {
+    for (name, v) in [
+        ("kernel", args.kernel),
+        ("max-delay", args.max_delay),
+        ("max-lag", args.max_lag),
+    ] {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(bad(format!("--{name} {v}: must be >= 0")));
+        }
+    }
+    if args.kernel < 0.05 {
+        return Err(bad(format!("--kernel {}: must be >= 0.05 s", args.kernel)));
+    }
+    Ok(FitOptions {
+        half_width: args.kernel,
+        max_delay: args.max_delay,
+        max_tau: args.max_lag,
+        quadratic: !args.linear,
+        offset: !args.no_offset,
+        dt: args.dt,
+        drift_knots: (args.drift > 0.0).then_some(args.drift),
+        ..FitOptions::default()
+    })
+}
+
+fn stick_force(args: &IdentifyArgs) -> Result<StickForce, Exit> {
+    if !(args.fmax.is_finite() && args.fmax > 0.0) {
+        return Err(bad(format!("--fmax {}: must be > 0", args.fmax)));
+    }
+    if let Some(g) = args.gain {
+        if !(g > 0.0 && g <= 1.0) {
+            return Err(bad(format!("--gain {g}: must be in (0, 1]")));
+        }
+    }
+    if !(0.0..1.0).contains(&args.deadband) {
+        return Err(bad(format!("--deadband {}: must be in [0, 1)", args.deadband)));
+    }
+    Ok(StickForce {
+        fmax: args.fmax,
+        gain: args.gain,
+        deadband: args.deadband,
+    })
+}
+
+fn load_record(path: &Path, args: &IdentifyArgs) -> Result<Record, Exit> {
+    let source = args.depth_source.as_deref().map(parse_depth_source).transpose()?;
+    let is_csv = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("csv"));
+    if is_csv {
+        return record_from_csv(path);
+    }
+    let tlog = read_tlog(path).map_err(|e| bad(e.to_string()))?;
+    record_from_tlog(
+        &tlog,
+        &path.display().to_string(),
+        source,
+        Pressure {
+            density: args.density,
+            ..Pressure::default()
+        },
+        stick_force(args)?,
+    )
+}
 
 /// Runs `depthpilot identify`.
-pub fn run(_args: IdentifyArgs) -> Result<(), Exit> {
-    Err(Exit {
-        code: 1,
-        message: "identify: not implemented yet".to_string(),
+pub fn run(args: IdentifyArgs) -> Result<(), Exit> {
+    let opts = fit_options(&args)?;
+    let record = match (&args.log, args.excite) {
+        (Some(_), true) => return Err(bad("identify: give a LOG or --excite, not both")),
+        (None, false) => return Err(bad("identify: give a LOG (CSV or tlog) or --excite --vehicle ADDR")),
+        (Some(path), false) => load_record(path, &args)?,
+        (None, true) => {
+            let vehicle = args
+                .vehicle
+                .clone()
+                .ok_or_else(|| bad("identify --excite: needs --vehicle ADDR (e.g. sim:)"))?;
+            let config = excite_config(&args)?;
+            let (tlog, window) = match &vehicle {
+                LinkAddress::Sim => {
+                    let sim_config = crate::cli::sim_config(args.seed, &args.sim_params)?;
+                    excite_sim(Simulator::new(sim_config), &config)?
+                }
+                other => excite_link(other, &config)?,
+            };
+            if let Some(path) = &args.record {
+                write_tlog(path, &tlog).map_err(|e| failure(format!("{}: {e}", path.display())))?;
+            }
+            let mut record = record_from_tlog(
+                &tlog,
+                &format!("excitation on {vehicle}"),
+                Some(DepthSource::GlobalPositionInt),
+                Pressure::default(),
+                stick_force(&args)?,
+            )?;
+            record.window = window;
+            record
+        }
+    };
+    let window = (
+        args.from.unwrap_or(record.window.0),
+        args.to.unwrap_or(record.window.1),
+    );
+    let result = identify_record(&record, window, &opts)?;
+    report(&args, &record, window, &result)?;
+    if let Some(path) = &args.svg {
+        validation_svg(path, &result).map_err(|e| failure(e.to_string()))?;
+    }
+    if let Some(target) = &args.apply {
+        let address = if target.is_empty() {
+            args.gcs
+                .clone()
+                .ok_or_else(|| bad("--apply without ADDR needs --gcs ADDR"))?
+        } else {
+            target
+                .parse::<LinkAddress>()
+                .map_err(|e| bad(format!("--apply {target}: {e}")))?
+        };
+        let f = &result.fit;
+        if !(f.m_z >= 1.0 && f.f >= 0.1 && f.f_q >= 0.0) {
+            return Err(failure(format!(
+                "identify --apply: refusing to write an unphysical fit (m_z {:.3}, f {:.3}, f_q {:.3})",
+                f.m_z, f.f, f.f_q
+            )));
+        }
+        let echoes = apply_params(
+            &address,
+            &[("MDL_MZ", f.m_z), ("MDL_F", f.f), ("MDL_FQ", f.f_q)],
+        )?;
+        if !args.json {
+            for (name, value) in echoes {
+                println!("  applied {name} = {value} (echo checked)");
+            }
+        }
+    }
+    Ok(())
+}
+
+fn report(args: &IdentifyArgs, record: &Record, window: (f64, f64), r: &Identified) -> Result<(), Exit> {
+    let f = &r.fit;
+    let units = if record.force_is_newtons {
+        "N"
+    } else {
+        "units of the assumed THR_FMAX"
+    };
+    if args.json {
+        let out = json!({
+            "source": record.description,
+            "force_in_newtons": record.force_is_newtons,
+            "window": [window.0, window.1],
+            "samples": f.samples,
+            "dt": f.dt,
+            "m_z": f.m_z,
+            "f": f.f,
+            "f_q": f.f_q,
+            "offset_force": f.offset,
+            "delay_s": f.delay,
+            "lag_s": f.tau,
+            "r2": f.r2,
+            "depth_r2": r.depth_r2,
+            "depth_rmse": r.depth_rmse,
+        });
+        println!("{out}");
+        return Ok(());
+    }
+    println!("identify: {}", record.description);
+    println!(
+        "  window {:.2}..{:.2} s, {} samples at {:.0} Hz",
+        window.0,
+        window.1,
+        f.samples,
+        1.0 / f.dt
+    );
+    println!("  model  m_z a + (f - f_q|v|) v = u + b   (force in {units})");
+    println!("  m_z = {:.3}   f = {:.3}   f_q = {:.3}   b = {:.3} (+ down)", f.m_z, f.f, f.f_q, f.offset);
+    println!("  input dead time {:.3} s, thruster lag {:.3} s", f.delay, f.tau);
+    println!(
+        "  R^2 = {:.4} (force equation); validation: simulated depth R^2 = {:.4}, RMSE = {:.4} m",
+        f.r2, r.depth_r2, r.depth_rmse
+    );
+    Ok(())
+}
+
+/// The validation figure: measured and simulated depth, and u.
+pub fn validation_svg(path: &Path, r: &Identified) -> Result<(), crate::figures::FigureError> {
+    let t = &r.data.t;
+    let depth = Panel::new("Measured depth vs the fitted model driven by the same u", "depth [m]")
+        .with(FigSeries::new("measured", t, &r.data.depth))
+        .with(FigSeries::new("fitted model", t, &r.simulated).dashed())
+        .inverted();
+    let error: Vec<f64> = r.simulated.iter().zip(&r.data.depth).map(|(s, m)| s - m).collect();
+    let err = Panel::new("Model minus measurement", "error [m]").with(FigSeries::new("model - measured", t, &error));
+    let u = Panel::new("Input", "u [+ down]").with(FigSeries::new("u", t, &r.data.u));
+    time_series_svg(
+        path,
+        &format!(
+            "identify: m_z {:.2}, f {:.2}, f_q {:.2}, R^2 {:.3}",
+            r.fit.m_z, r.fit.f, r.fit.f_q, r.fit.r2
+        ),
+        &[depth, err, u],
+    )
+}
+
+// ------------------------------------------------------------------------------------------
+// Excitation
+// ------------------------------------------------------------------------------------------
+
+/// The excitation signal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Signal {
+    /// Two levels, random holds.
+    Prbs,
+    /// Alternating sign, random amplitude and hold.
+    MultiLevel,
+    /// A sine sweeping 0.02 -> 0.5 Hz.
+    Chirp,
+}
+
+/// Settings of an excitation run.
+#[derive(Debug, Clone, Copy)]
+pub struct ExciteConfig {
+    /// Signal.
+    pub signal: Signal,
+    /// Seconds of excitation.
+    pub duration: f64,
+    /// Depth band [m].
+    pub band: (f64, f64),
+    /// Abort margin outside the band [m].
+    pub abort_margin: f64,
+    /// Stick amplitude range from neutral.
+    pub amplitude: (f64, f64),
+    /// Hold range [s].
+    pub hold: (f64, f64),
+    /// Seed.
+    pub seed: u64,
+    /// Arm the vehicle (else require it armed).
+    pub arm: bool,
+}
+
+fn excite_config(args: &IdentifyArgs) -> Result<ExciteConfig, Exit> {
+    let signal = match args.signal.as_str() {
+        "prbs" => Signal::Prbs,
+        "mprbs" => Signal::MultiLevel,
+        "chirp" => Signal::Chirp,
+        s => return Err(bad(format!("--signal {s}: expected prbs, mprbs or chirp"))),
+    };
+    let band = parse_pair("band", &args.band)?;
+    if band.0 < 0.0 {
+        return Err(bad("--band: depths must be >= 0"));
+    }
+    let amplitude = parse_pair("amplitude", &args.amplitude)?;
+    if amplitude.0 < 0.0 || amplitude.1 > 500.0 {
+        return Err(bad("--amplitude: stick counts within 0..500"));
+    }
+    let hold = parse_pair("hold", &args.hold)?;
+    if hold.0 <= 0.0 {
+        return Err(bad("--hold: must be > 0"));
+    }
+    if !(args.duration.is_finite() && args.duration >= 10.0 && args.duration <= 7200.0) {
+        return Err(bad(format!("--duration {}: 10..7200 s", args.duration)));
+    }
+    if !(args.abort_margin.is_finite() && args.abort_margin > 0.0) {
+        return Err(bad("--abort-margin: must be > 0"));
+    }
+    Ok(ExciteConfig {
+        signal,
+        duration: args.duration,
+        band,
+        abort_margin: args.abort_margin,
+        amplitude,
+        hold,
+        seed: args.seed,
+        arm: !args.no_arm,
+    })
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    /// Waiting for the vehicle's heartbeat and first depth; arming.
+    Start { since: f64 },
+    /// Moving into the band.
+    Approach { since: f64 },
+    /// Exciting.
+    Excite { start: f64 },
+    /// Neutral before finishing.
+    Finish { since: f64 },
+    Done,
+}
+
+/// The sans-IO excitation pilot: telemetry in, MANUAL_CONTROL and commands out.
+#[derive(Debug)]
+pub struct Exciter {
+    cfg: ExciteConfig,
+    phase: Phase,
+    sysid: Option<u8>,
+    armed: bool,
+    mode: Option<u32>,
+    /// (wall of arrival, vehicle time, depth)
+    depth: Option<(f64, f64, f64)>,
+    z: i16,
+    up: bool,
+    level: f64,
+    hold_until: f64,
+    rng: u64,
+    next_send: f64,
+    next_heartbeat: f64,
+    next_setup: f64,
+    /// Vehicle-time window of the excitation.
+    pub window: (f64, f64),
+    /// Everything received and sent.
+    pub record: Vec<TlogRecord>,
+    failure: Option<String>,
+    we_armed: bool,
+    sequence: u8,
+}
+
+const GCS_SYSID: u8 = 255;
+const GCS_COMPID: u8 = 190;
+
+impl Exciter {
+    /// A pilot for `cfg`, starting at wall time `now`.
+    pub fn new(cfg: ExciteConfig, now: f64) -> Exciter {
+        Exciter {
+            cfg,
+            phase: Phase::Start { since: now },
+            sysid: None,
+            armed: false,
+            mode: None,
+            depth: None,
+            z: 500,
+            up: false,
+            level: 0.0,
+            hold_until: 0.0,
+            rng: cfg.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xD1B5_4A32_D192_ED03,
+            next_send: now,
+            next_heartbeat: now,
+            next_setup: now,
+            window: (f64::NAN, f64::NAN),
+            record: Vec::new(),
+            failure: None,
+            we_armed: false,
+            sequence: 0,
+        }
+    }
+
+    fn random(&mut self) -> f64 {
+        // splitmix64
+        self.rng = self.rng.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.rng;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Takes in one message from the vehicle.
+    pub fn on_message(&mut self, wall: f64, header: &MavHeader, message: &MavMessage) {
+        self.record.push(TlogRecord {
+            wall,
+            header: *header,
+            message: message.clone(),
+        });
+        match message {
+            MavMessage::HEARTBEAT(hb) if hb.mavtype != MavType::MAV_TYPE_GCS && header.component_id == 1 => {
+                self.sysid.get_or_insert(header.system_id as u8);
+                if Some(header.system_id as u8) == self.sysid {
+                    self.armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                    self.mode = Some(hb.custom_mode);
+                }
+            }
+            MavMessage::GLOBAL_POSITION_INT(m) if Some(header.system_id as u8) == self.sysid => {
+                self.depth = Some((wall, f64::from(m.time_boot_ms) / 1000.0, -f64::from(m.relative_alt) / 1000.0));
+            }
+            _ => {}
+        }
+    }
+
+    /// Why the run failed, once it has.
+    pub fn failure(&self) -> Option<&str> {
+        self.failure.as_deref()
+    }
+
+    /// True when finished (successfully or not).
+    pub fn done(&self) -> bool {
+        self.phase == Phase::Done
+    }
+
+    fn fail(&mut self, now: f64, why: String) {
+        if self.failure.is_none() {
+            self.failure = Some(why);
+        }
+        self.z = 500;
+        self.phase = Phase::Finish { since: now };
+    }
+
+    fn new_hold(&mut self, now: f64) {
+        let (lo, hi) = self.cfg.hold;
+        self.hold_until = now + lo + (hi - lo) * self.random();
+        let (alo, ahi) = self.cfg.amplitude;
+        self.level = match self.cfg.signal {
+            Signal::MultiLevel => alo + (ahi - alo) * self.random(),
+            _ => ahi,
+        };
+    }
+
+    fn stick(&self, now: f64, start: f64) -> i16 {
+        let z = match self.cfg.signal {
+            Signal::Chirp => {
+                let (f0, f1) = (0.02, 0.5);
+                let t = now - start;
+                let k = (f1 - f0) / self.cfg.duration;
+                let phase = 2.0 * std::f64::consts::PI * (f0 * t + 0.5 * k * t * t);
+                500.0 + self.cfg.amplitude.1 * phase.sin()
+            }
+            _ => {
+                if self.up {
+                    500.0 + self.level
+                } else {
+                    500.0 - self.level
+                }
+            }
+        };
+        z.round().clamp(0.0, 1000.0) as i16
+    }
+
+    /// Messages to send at wall time `now` (call every 10 ms or so).
+    pub fn poll(&mut self, now: f64) -> Vec<MavMessage> {
+        let mut out = Vec::new();
+        let Some(target) = self.sysid else {
+            if let Phase::Start { since } = self.phase {
+                if now - since > 10.0 {
+                    self.failure = Some("identify --excite: no vehicle heartbeat in 10 s".into());
+                    self.phase = Phase::Done;
+                }
+            }
+            return out;
+        };
+        let (band_lo, band_hi) = self.cfg.band;
+        let fresh_depth = self.depth.filter(|d| now - d.0 < 1.0).map(|d| d.2);
+        match self.phase {
+            Phase::Start { since } => {
+                if now >= self.next_setup {
+                    self.next_setup = now + 1.0;
+                    out.push(set_message_interval(target, 33, 10_000.0));
+                    out.push(set_message_interval(target, 0, 1_000_000.0));
+                    if self.mode != Some(19) {
+                        out.push(set_manual_mode(target));
+                    }
+                    if self.cfg.arm && !self.armed {
+                        out.push(command(
+                            target,
+                            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                        ));
+                        self.we_armed = true;
+                    }
+                }
+                if self.armed && self.mode == Some(19) && fresh_depth.is_some() {
+                    self.phase = Phase::Approach { since: now };
+                } else if now - since > 5.0 {
+                    let why = if !self.armed {
+                        "vehicle is not armed"
+                    } else if self.mode != Some(19) {
+                        "vehicle is not in MANUAL"
+                    } else {
+                        "depth is unknown (no GLOBAL_POSITION_INT)"
+                    };
+                    self.fail(now, format!("identify --excite: refusing to start: {why}"));
+                }
+            }
+            Phase::Approach { since } => match fresh_depth {
+                None => self.fail(now, "identify --excite: depth telemetry lost".into()),
+                Some(d) if d > band_hi + self.cfg.abort_margin => {
+                    self.fail(now, format!("identify --excite: depth {d:.2} m below the safe band; aborted"))
+                }
+                Some(_) if !self.armed => self.fail(now, "identify --excite: vehicle disarmed".into()),
+                Some(d) => {
+                    let mid_lo = band_lo + 0.25 * (band_hi - band_lo);
+                    let mid_hi = band_lo + 0.75 * (band_hi - band_lo);
+                    let push = (self.cfg.amplitude.1 * 0.6).max(self.cfg.amplitude.0).round() as i16;
+                    if d < mid_lo {
+                        self.z = 500 - push;
+                    } else if d > mid_hi {
+                        self.z = 500 + push;
+                    } else {
+                        self.phase = Phase::Excite { start: now };
+                        self.window.0 = self.depth.map(|d| d.1).unwrap_or(f64::NAN);
+                        self.up = true;
+                        self.new_hold(now);
+                    }
+                    if now - since > 120.0 {
+                        self.fail(now, "identify --excite: could not reach the depth band in 120 s".into());
+                    }
+                }
+            },
+            Phase::Excite { start } => match fresh_depth {
+                None => self.fail(now, "identify --excite: depth telemetry lost; neutral thrust".into()),
+                Some(_) if !self.armed || self.mode != Some(19) => {
+                    self.fail(now, "identify --excite: vehicle left MANUAL or disarmed".into())
+                }
+                Some(d) if d < band_lo - self.cfg.abort_margin || d > band_hi + self.cfg.abort_margin => self.fail(
+                    now,
+                    format!("identify --excite: depth {d:.2} m left the safe band; aborted to neutral"),
+                ),
+                Some(d) => {
+                    if now - start >= self.cfg.duration {
+                        self.window.1 = self.depth.map(|d| d.1).unwrap_or(f64::NAN);
+                        self.z = 500;
+                        self.phase = Phase::Finish { since: now };
+                    } else {
+                        if now >= self.hold_until {
+                            self.up = !self.up;
+                            self.new_hold(now);
+                        }
+                        // Keep the band: flip toward it when outside.
+                        if d > band_hi && !self.up {
+                            self.up = true;
+                            self.new_hold(now);
+                        } else if d < band_lo && self.up {
+                            self.up = false;
+                            self.new_hold(now);
+                        }
+                        self.z = self.stick(now, start);
+                        if self.cfg.signal == Signal::Chirp && (d > band_hi || d < band_lo) {
+                            self.z = if d > band_hi { 500 + self.cfg.amplitude.1 as i16 } else { 500 - self.cfg.amplitude.1 as i16 };
+                        }
+                    }
+                }
+            },
+            Phase::Finish { since } => {
+                self.z = 500;
+                if now - since >= 0.5 {
+                    if self.we_armed && self.armed {
+                        out.push(command(
+                            target,
+                            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                        ));
+                    }
+                    self.phase = Phase::Done;
+                }
+            }
+            Phase::Done => {}
+        }
+        if now >= self.next_heartbeat {
+            self.next_heartbeat = now + 1.0;
+            out.push(gcs_heartbeat());
+        }
+        if now >= self.next_send {
+            self.next_send += 0.05;
+            if self.next_send < now {
+                self.next_send = now + 0.05;
+            }
+            out.push(manual_control(target, PilotSticks::NEUTRAL, self.z));
+        }
+        for message in &out {
+            self.record.push(TlogRecord {
+                wall: now,
+                header: MavHeader {
+                    system_id: u32::from(GCS_SYSID),
+                    component_id: GCS_COMPID,
+                    sequence: self.sequence,
+                },
+                message: message.clone(),
+            });
+            self.sequence = self.sequence.wrapping_add(1);
+        }
+        out
+    }
+
+    fn finish(self) -> Result<(Tlog, (f64, f64)), Exit> {
+        if let Some(why) = self.failure {
+            return Err(failure(why));
+        }
+        Ok((
+            Tlog {
+                records: self.record,
+                ..Tlog::default()
+            },
+            self.window,
+        ))
+    }
+}
+
+/// Flies an excitation run on the in-process simulator in lockstep (real encoded frames both
+/// ways) and returns the recording and its vehicle-time window.
+pub fn excite_sim(mut sim: Simulator, cfg: &ExciteConfig) -> Result<(Tlog, (f64, f64)), Exit> {
+    let mut pilot = Exciter::new(*cfg, sim.time_s());
+    let mut encoder = FrameEncoder::new(GCS_SYSID, GCS_COMPID);
+    let mut parser = FrameParser::new();
+    let mut bytes = Vec::new();
+    let limit = cfg.duration + 400.0;
+    while !pilot.done() {
+        sim.advance(0.005);
+        let now = sim.time_s();
+        parser.push(&sim.drain_output());
+        while let Some(frame) = parser.next_frame() {
+            pilot.on_message(now, &frame.header, &frame.message);
+        }
+        for message in pilot.poll(now) {
+            bytes.clear();
+            encoder.encode(&message, &mut bytes);
+            sim.receive_bytes(&bytes);
+        }
+        if now > limit {
+            return Err(failure("identify --excite: the run did not finish"));
+        }
+    }
+    pilot.finish()
+}
+
+fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
+}
+
+/// Flies an excitation run on a real link.
+pub fn excite_link(address: &LinkAddress, cfg: &ExciteConfig) -> Result<(Tlog, (f64, f64)), Exit> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| failure(format!("identify: {e}")))?;
+    runtime.block_on(async {
+        let mut link = FramedLink::open(address, GCS_SYSID, GCS_COMPID)
+            .await
+            .map_err(|e| failure(format!("identify --excite: cannot open {address}: {e}")))?;
+        let mut pilot = Exciter::new(*cfg, unix_now());
+        let ctrl_c = tokio::signal::ctrl_c();
+        tokio::pin!(ctrl_c);
+        while !pilot.done() {
+            tokio::select! {
+                frame = link.recv() => {
+                    if let Ok(frame) = frame {
+                        pilot.on_message(unix_now(), &frame.header, &frame.message);
+                    }
+                }
+                _ = tokio::time::sleep(Duration::from_millis(10)) => {}
+                _ = &mut ctrl_c => {
+                    pilot.fail(unix_now(), "identify --excite: interrupted; neutral thrust sent".into());
+                }
+            }
+            for message in pilot.poll(unix_now()) {
+                let _ = link.send(&message).await;
+            }
+        }
+        // Neutral once more for good measure.
+        if let Some(target) = pilot.sysid {
+            let _ = link.send(&manual_control(target, PilotSticks::NEUTRAL, 500)).await;
+        }
+        pilot.finish()
+    })
+}
+
+/// Writes a recording as a tlog.
+pub fn write_tlog(path: &Path, tlog: &Tlog) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let mut bytes = Vec::new();
+    for r in &tlog.records {
+        let mut encoder = FrameEncoder::new(r.header.system_id as u8, r.header.component_id);
+        bytes.clear();
+        encoder.encode(&r.message, &mut bytes);
+        out.write_all(&((r.wall * 1e6) as u64).to_be_bytes())?;
+        out.write_all(&bytes)?;
+    }
+    out.flush()
+}
+
+/// Writes parameters to a running depthpilot over MAVLink (PARAM_SET) and checks every
+/// PARAM_VALUE echo; returns the echoed values.
+pub fn apply_params(address: &LinkAddress, params: &[(&str, f64)]) -> Result<Vec<(String, f32)>, Exit> {
+    if *address == LinkAddress::Sim {
+        return Err(bad("--apply sim: is not a depthpilot ground-station address"));
+    }
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| failure(format!("identify: {e}")))?;
+    runtime.block_on(async {
+        let mut link = FramedLink::open(address, GCS_SYSID, GCS_COMPID)
+            .await
+            .map_err(|e| failure(format!("--apply: cannot open {address}: {e}")))?;
+        // A heartbeat first so a udpin/udpout peer learns our address.
+        let _ = link.send(&gcs_heartbeat()).await;
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let target = loop {
+            let remaining = deadline.saturating_duration_since(Instant::now());
+            if remaining.is_zero() {
+                return Err(failure(format!("--apply: no depthpilot heartbeat on {address} in 10 s")));
+            }
+            match tokio::time::timeout(remaining.min(Duration::from_millis(500)), link.recv()).await {
+                Ok(Ok(frame)) => {
+                    if let MavMessage::HEARTBEAT(hb) = &frame.message {
+                        if hb.mavtype != MavType::MAV_TYPE_GCS {
+                            break (frame.header.system_id as u8, frame.header.component_id);
+                        }
+                    }
+                }
+                Ok(Err(_)) => tokio::time::sleep(Duration::from_millis(50)).await,
+                Err(_) => {
+                    let _ = link.send(&gcs_heartbeat()).await;
+                }
+            }
+        };
+        let mut echoes = Vec::new();
+        for &(name, value) in params {
+            let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
+                param_value: value as f32,
+                target_system: target.0,
+                target_component: target.1,
+                param_id: name.into(),
+                param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+            });
+            let mut echoed = None;
+            'tries: for _ in 0..3 {
+                let _ = link.send(&set).await;
+                let until = Instant::now() + Duration::from_secs(1);
+                while Instant::now() < until {
+                    let left = until.saturating_duration_since(Instant::now());
+                    let Ok(Ok(frame)) = tokio::time::timeout(left, link.recv()).await else {
+                        continue;
+                    };
+                    if let MavMessage::PARAM_VALUE(pv) = &frame.message {
+                        if crate::params::service::decode_param_id(&pv.param_id) == Some(name) {
+                            echoed = Some(pv.param_value);
+                            break 'tries;
+                        }
+                    }
+                }
+            }
+            let Some(echo) = echoed else {
+                return Err(failure(format!("--apply: no PARAM_VALUE echo for {name}")));
+            };
+            if (f64::from(echo) - f64::from(value as f32)).abs() > 1e-6 * value.abs().max(1.0) {
+                return Err(failure(format!(
+                    "--apply: {name} refused: sent {value}, vehicle holds {echo}"
+                )));
+            }
+            echoes.push((name.to_string(), echo));
+        }
+        Ok(echoes)
     })
 }

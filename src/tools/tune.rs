@@ -3,7 +3,9 @@
 //! cores, through the same control path the daemon flies ([`crate::scenario::run`]).
 //!
 //! Every weight setting flies the paper's step profile (settling time to 5 %, the average of its
-//! three 1 m steps; look-ahead 0, since look-ahead on a step only moves the step earlier in time),
+//! three 1 m steps) with the conventional reference (`REF_LOOKAHEAD_N` 0, `REF_PREVIEW` 0: a
+//! preview or look-ahead only moves a known step earlier in time, and that anticipation would
+//! count as leaving the band before the next step),
 //! and every (weight, N) pair flies the paper's sinusoid and triangle (mean absolute error of the
 //! true depth against z_d; the score is the mean of the two). The base configuration is the
 //! daemon's defaults with `--config` / `--param` on top, and the base values of the swept
@@ -51,29 +53,51 @@ pub enum Modes {
     Both,
 }
 
-/// `depthpilot tune` arguments.
-#[derive(Debug, Clone, Args)]
-#[command(
-    long_about = "Sweep MPC_E1 x MPC_E2 (scheduled weight), MPC_ALPHA (fixed weight) and \
+/// What the sweep does, for `tune --help`.
+const TUNE_HELP: &str = "Sweep MPC_E1 x MPC_E2 (scheduled weight), MPC_ALPHA (fixed weight) and \
 REF_LOOKAHEAD_N in the lockstep simulator, in parallel on all cores. Each weight flies the \
-paper's step profile (average settling time to 5 %, N = 0); each weight x N flies the paper's \
+paper's step profile (average settling time to 5 %, conventional reference: N = 0, no \
+preview); each weight x N flies the paper's \
 sinusoid and triangle (mean absolute error, the score is their mean). The base is the daemon's \
 defaults plus --config/--param; its own values are always in the grid (the 'defaults' row). \
 Prints the best settings by settling time and by MAE; --write FILE writes a config for \
-`depthpilot run --config FILE`, --apply ADDR writes the parameters to a running depthpilot."
-)]
+`depthpilot run --config FILE`, --apply ADDR writes the parameters to a running depthpilot.";
+
+/// `depthpilot tune` arguments.
+#[derive(Debug, Clone, Args)]
+#[command(after_long_help = TUNE_HELP)]
 pub struct TuneArgs {
     /// MPC_E1 values [m] for the scheduled weight (pairs with e1 >= e2 are skipped).
-    #[arg(long, value_name = "M,..", value_delimiter = ',', default_value = "0.02,0.05,0.1")]
+    #[arg(
+        long,
+        value_name = "M,..",
+        value_delimiter = ',',
+        default_value = "0.02,0.05,0.1"
+    )]
     pub e1: Vec<f64>,
     /// MPC_E2 values [m] for the scheduled weight.
-    #[arg(long, value_name = "M,..", value_delimiter = ',', default_value = "0.2,0.5,1.0")]
+    #[arg(
+        long,
+        value_name = "M,..",
+        value_delimiter = ',',
+        default_value = "0.2,0.5,1.0"
+    )]
     pub e2: Vec<f64>,
     /// MPC_ALPHA values for the fixed weight.
-    #[arg(long, value_name = "A,..", value_delimiter = ',', default_value = "0.1,0.3,1,3")]
+    #[arg(
+        long,
+        value_name = "A,..",
+        value_delimiter = ',',
+        default_value = "0.1,0.3,1,3"
+    )]
     pub alpha: Vec<f64>,
     /// REF_LOOKAHEAD_N values [steps].
-    #[arg(long, value_name = "N,..", value_delimiter = ',', default_value = "0,5,10,20,30,40,50,60")]
+    #[arg(
+        long,
+        value_name = "N,..",
+        value_delimiter = ',',
+        default_value = "0,5,10,20,30,40,50,60"
+    )]
     pub n: Vec<usize>,
     /// Weight modes to sweep.
     #[arg(long, value_enum, default_value_t = Modes::Both)]
@@ -143,7 +167,10 @@ pub struct Weight {
 impl Weight {
     fn params(&self) -> Vec<(ParamId, f64)> {
         let mut v = vec![
-            (ParamId::MPC_ALPHA_MODE, if self.scheduled { 1.0 } else { 0.0 }),
+            (
+                ParamId::MPC_ALPHA_MODE,
+                if self.scheduled { 1.0 } else { 0.0 },
+            ),
             (ParamId::MPC_ALPHA, self.alpha),
         ];
         if self.scheduled {
@@ -156,7 +183,10 @@ impl Weight {
 
     fn label(&self) -> String {
         if self.scheduled {
-            format!("sched e1 {:<5} e2 {:<4} a {}", self.e1, self.e2, self.alpha)
+            format!(
+                "sched e1 {:<5} e2 {:<4} alpha {}",
+                self.e1, self.e2, self.alpha
+            )
         } else {
             format!("fixed alpha {}", self.alpha)
         }
@@ -238,6 +268,11 @@ pub struct Grid {
     pub seed: u64,
 }
 
+/// A REAL32 parameter's value as its shortest decimal (0.05, not 0.05000000074505806).
+fn tidy(v: f64) -> f64 {
+    format!("{}", v as f32).parse().unwrap_or(v)
+}
+
 fn push_unique<T: PartialEq>(v: &mut Vec<T>, x: T) {
     if !v.contains(&x) {
         v.push(x);
@@ -261,7 +296,11 @@ impl Grid {
     /// The grid from the arguments; bad values are exit 2.
     pub fn from_args(args: &TuneArgs) -> Result<Grid, Exit> {
         let mut base_params = match &args.config {
-            Some(path) => load_config(path, &[]).map_err(|e| bad(e.to_string()))?.params,
+            Some(path) => {
+                load_config(path, &[])
+                    .map_err(|e| bad(e.to_string()))?
+                    .params
+            }
             None => Vec::new(),
         };
         for arg in &args.params {
@@ -274,13 +313,13 @@ impl Grid {
         let p = store.snapshot();
         let base_weight = Weight {
             scheduled: p.mpc_alpha_scheduled,
-            alpha: p.mpc_alpha,
-            e1: p.mpc_e1,
-            e2: p.mpc_e2,
+            alpha: tidy(p.mpc_alpha),
+            e1: tidy(p.mpc_e1),
+            e2: tidy(p.mpc_e2),
         };
         let base_n = p.ref_lookahead_n;
         let (mut e1, mut e2, mut alpha, mut n, modes) = if args.quick {
-            (vec![0.1], vec![0.5], vec![], vec![20, 40], Modes::Scheduled)
+            (vec![0.1], vec![0.5], vec![], vec![25, 50], Modes::Scheduled)
         } else {
             (
                 args.e1.clone(),
@@ -366,6 +405,9 @@ enum Job {
     Track { w: usize, n: usize, triangle: bool },
 }
 
+/// What a case gave and its simulated seconds, or why it failed.
+type CaseResult = Result<(Outcome, f64), String>;
+
 enum Outcome {
     Step(Vec<Option<f64>>),
     Track(f64),
@@ -384,6 +426,9 @@ fn scenario_for(grid: &Grid, profile: Profile, weight: &Weight, n: usize) -> Sce
     }
     let (e1, e2) = (grid.base.0.e1, grid.base.0.e2);
     case = case.param("MPC_E2", e2).param("MPC_E1", e1);
+    if weight.scheduled {
+        case = case.param("MPC_E1", ParamId::MPC_E1.def().min);
+    }
     for (id, v) in weight.params() {
         case = case.param(id.name(), v);
     }
@@ -393,9 +438,16 @@ fn scenario_for(grid: &Grid, profile: Profile, weight: &Weight, n: usize) -> Sce
 fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
     match job {
         Job::Step { w } => {
-            let case = scenario_for(grid, Profile::Step, &grid.weights[w], 0);
+            // The conventional reference: preview or look-ahead would only move a known step
+            // earlier in time, and the anticipation would count as not settled.
+            let case =
+                scenario_for(grid, Profile::Step, &grid.weights[w], 0).param("REF_PREVIEW", 0.0);
             let run = scenario::run(&case).map_err(|e| e.to_string())?;
-            let steps = [(0.0, 100.0, 0.0, 1.0), (100.0, 200.0, 1.0, 2.0), (200.0, 300.0, 2.0, 1.0)];
+            let steps = [
+                (0.0, 100.0, 0.0, 1.0),
+                (100.0, 200.0, 1.0, 2.0),
+                (200.0, 300.0, 2.0, 1.0),
+            ];
             let settling = steps
                 .iter()
                 .map(|&(t0, t1, from, to)| run.step_response(t0, t1, from, to, 0.05).settling_time)
@@ -427,13 +479,21 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
     for w in 0..grid.weights.len() {
         jobs.push(Job::Step { w });
         for n in 0..grid.n.len() {
-            jobs.push(Job::Track { w, n, triangle: false });
-            jobs.push(Job::Track { w, n, triangle: true });
+            jobs.push(Job::Track {
+                w,
+                n,
+                triangle: false,
+            });
+            jobs.push(Job::Track {
+                w,
+                n,
+                triangle: true,
+            });
         }
     }
     progress.set_length(jobs.len() as u64);
     let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<(Outcome, f64), String>>>> =
+    let results: Mutex<Vec<Option<CaseResult>>> =
         Mutex::new((0..jobs.len()).map(|_| None).collect());
     let threads = threads.clamp(1, jobs.len().max(1));
     std::thread::scope(|s| {
@@ -450,7 +510,9 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
         }
     });
     progress.finish_and_clear();
-    let results = results.into_inner().map_err(|_| failed("a worker panicked"))?;
+    let results = results
+        .into_inner()
+        .map_err(|_| failed("a worker panicked"))?;
     let mut settling: Vec<Option<Vec<Option<f64>>>> = vec![None; grid.weights.len()];
     let mut track = vec![[f64::NAN; 2]; grid.weights.len() * grid.n.len()];
     let mut sim_seconds = 0.0;
@@ -517,7 +579,11 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
 }
 
 /// The parameters of the chosen setting: base overrides, then the weight and N.
-pub fn chosen_params(grid: &Grid, report: &TuneReport, objective: Objective) -> Vec<(ParamId, f64)> {
+pub fn chosen_params(
+    grid: &Grid,
+    report: &TuneReport,
+    objective: Objective,
+) -> Vec<(ParamId, f64)> {
     let (weight, n) = match objective {
         Objective::Mae => report
             .tracking
@@ -565,8 +631,11 @@ fn settle_text(v: Option<f64>) -> String {
 }
 
 fn print_tables(report: &TuneReport, top: usize) {
-    println!("Best by settling time (step profile, N = 0; 5 % band):");
-    println!("  {:<34} {:>6} {:>6} {:>6} {:>7}", "weight", "0->1", "1->2", "2->1", "avg [s]");
+    println!("Best by settling time (step profile, N = 0, no preview; 5 % band):");
+    println!(
+        "  {:<34} {:>6} {:>6} {:>6} {:>7}",
+        "weight", "0->1", "1->2", "2->1", "avg [s]"
+    );
     let default = report.steps.iter().position(|s| s.is_default);
     for (i, s) in report.steps.iter().enumerate() {
         if i >= top && Some(i) != default {

@@ -153,6 +153,7 @@ def drive_mavproxy(url, mission_path, workdir):
         ack = mp.expect(r"Got MISSION_ACK: TYPE_MISSION: (\w+)", 10, since).group(1)
         check(ack == "ACCEPTED", f"MISSION_ACK {ack}")
         code = mp.exit()
+        # MAVProxy 1.8.75 ends with sys.exit(1) even after a clean `exit`: the status says nothing.
         print(f"MAVProxy exited with {code}", flush=True)
     finally:
         mp.kill()

@@ -1,0 +1,130 @@
+//! `depthpilot analyze`: metrics of the daemon's CSV and of tlogs (the ArduSub SITL fixture),
+//! bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use depthpilot::tools::analyze::{analyze, run_from_tlog};
+use depthpilot::vehicle::DepthSource;
+
+const FIXTURES: &str = "/work/shared/fixtures/ardusub-sitl";
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(FIXTURES).join(name)
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("depthpilot-analyze-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn depthpilot(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_depthpilot"))
+        .args(args)
+        .output()
+        .expect("run depthpilot");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// A daemon-shaped step CSV: 1 -> 2 -> 1 m steps at 0 and 100 s, first-order response (10 s),
+/// so each step settles to 5 % after 10 ln 20 = 29.96 s.
+fn step_csv(path: &Path) {
+    let mut text = String::from(depthpilot::log::STEP_CSV_HEADER);
+    text.push('\n');
+    for i in 0..2000 {
+        let t = i as f64 * 0.1;
+        let (z_d, depth) = if t < 100.0 {
+            (2.0, 2.0 - (-t / 10.0).exp())
+        } else {
+            (1.0, 1.0 + (-(t - 100.0) / 10.0).exp())
+        };
+        text.push_str(&format!(
+            "{t:.4},{depth:.5},0.0,{z_d:.5},{z_d:.5},1.0,0.0,30,10.0,AUTO\n"
+        ));
+    }
+    std::fs::write(path, text).unwrap();
+}
+
+#[test]
+fn step_csv_gives_settling_time_per_step_and_error_stats() {
+    let csv = tmp("steps.csv");
+    step_csv(&csv);
+    let svg = tmp("steps.svg");
+    let (code, out, err) = depthpilot(&[
+        "analyze",
+        csv.to_str().unwrap(),
+        "--json",
+        "--svg",
+        svg.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let j: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let steps = j["steps"].as_array().unwrap();
+    // The start (depth 1 m, desired 2 m) and the 2 -> 1 m step at 100 s.
+    assert_eq!(steps.len(), 2, "{j}");
+    for s in steps {
+        let ts = s["settling_time"].as_f64().unwrap();
+        assert!((ts - 30.0).abs() < 0.2, "{s}");
+        assert!(s["overshoot_percent"].as_f64().unwrap() < 1e-9);
+    }
+    assert!((steps[1]["t"].as_f64().unwrap() - 100.0).abs() < 1e-6);
+    assert!((j["average_settling_time"].as_f64().unwrap() - 30.0).abs() < 0.2);
+    assert!(j["mae"].as_f64().unwrap() > 0.0);
+    assert!((j["max_error"].as_f64().unwrap() - 1.0).abs() < 1e-3);
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
+    // Text output too.
+    let (code, out, _) = depthpilot(&["analyze", csv.to_str().unwrap()]);
+    assert_eq!(code, 0);
+    assert!(out.contains("MAE") && out.contains("average settling time 30.0"), "{out}");
+}
+
+#[test]
+fn althold_sine_fixture_tracks_within_the_readme_numbers() {
+    let run = run_from_tlog(&fixture("althold-sine.tlog"), None).unwrap();
+    assert!(run.description.contains("LOCAL_POSITION_NED"), "{}", run.description);
+    // The sine window (README: 54875 .. 255075 ms).
+    let a = analyze(&run, 54.875, 255.075, 0.05, 0.05).unwrap();
+    // README, against the analytic reference: MAE 4.9 mm, std 5.7 mm, max 13.8 mm.
+    assert!(a.mae > 0.002 && a.mae < 0.006, "{a:?}");
+    assert!(a.std > 0.002 && a.std < 0.007, "{a:?}");
+    assert!(a.max > 0.005 && a.max < 0.016, "{a:?}");
+    assert!(a.samples > 3900, "{a:?}");
+    assert!(a.steps.is_empty(), "a 6 Hz sine is not a step: {a:?}");
+    // GLOBAL_POSITION_INT sits 4 cm below the target frame: the MAE shows the datum offset.
+    let gpi = run_from_tlog(&fixture("althold-sine.tlog"), Some(DepthSource::GlobalPositionInt)).unwrap();
+    let b = analyze(&gpi, 54.875, 255.075, 0.05, 0.05).unwrap();
+    assert!((b.mae - 0.04).abs() < 0.01, "{b:?}");
+    // The whole log: the descent from the surface to 1.5 m is a step that settles.
+    let all = analyze(&run, f64::NEG_INFINITY, f64::INFINITY, 0.05, 0.05).unwrap();
+    assert_eq!(all.steps.len(), 1, "{all:?}");
+    assert!(all.steps[0].settling_time.is_some());
+}
+
+#[test]
+fn bad_logs_exit_2_with_one_line() {
+    let cases: Vec<(PathBuf, &str)> = {
+        let missing = tmp("missing.csv");
+        let no_zd = tmp("no_zd.csv");
+        std::fs::write(&no_zd, "t,depth,u\n0,1,0\n0.1,1,0\n").unwrap();
+        let junk = tmp("junk.tlog");
+        std::fs::write(&junk, b"this is not a telemetry log at all").unwrap();
+        vec![
+            (missing, "cannot read"),
+            (no_zd, "needs columns"),
+            (junk, "no MAVLink tlog records"),
+            (fixture("manual-prbs.tlog"), "no desired depth"),
+        ]
+    };
+    for (path, what) in cases {
+        let (code, out, err) = depthpilot(&["analyze", path.to_str().unwrap()]);
+        assert_eq!(code, 2, "{}: {err}", path.display());
+        assert!(out.is_empty());
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+        assert!(err.contains(what), "{err}");
+    }
+}

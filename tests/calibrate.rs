@@ -1,0 +1,340 @@
+//! `depthpilot calibrate`: the paper's section 4.2 lag measurement, on the lockstep simulator, on
+//! a simulator served over TCP (the real-vehicle path, in real time at a speed-up), and written to
+//! a running daemon with `--apply --gcs`.
+//!
+//! Measured on the bundled simulator (default sensor noise and lags, Kalman estimator, seed 1):
+//! dt ~ 8.6 s (100 s period) and ~ 8.9 s (200 s period), N = 53 at Tc = 1/6 s. The tests accept
+//! dt in 7.5..10.5 s and N in 45..63 (+-1.5 s around the measured lag).
+
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+use depthpilot::control::reference::{estimate_lag, LagOptions};
+use depthpilot::params::{file::load_state, ParamId, ParamStore};
+use depthpilot::scenario::{self, Profile, Scenario};
+use depthpilot::tools::calibrate::{analyze, CalibrationPlan};
+use depthpilot_sim::link::{ByteLink, LinkAddress};
+use depthpilot_sim::serve::{serve, ServeConfig};
+use depthpilot_sim::{SimConfig, Simulator};
+
+const N_RANGE: std::ops::RangeInclusive<u64> = 45..=63;
+
+fn depthpilot(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_depthpilot"))
+        .args(args)
+        .output()
+        .expect("run depthpilot")
+}
+
+fn json(out: &Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "exit {:?}: {}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text.lines().last().unwrap_or_default();
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("not JSON ({e}): {text}"))
+}
+
+fn state_n(dir: &Path) -> Option<f64> {
+    let path = dir.join("params.state");
+    if !path.exists() {
+        return None;
+    }
+    let mut store = ParamStore::new();
+    let warnings = load_state(&mut store, &path);
+    assert!(warnings.is_empty(), "{warnings:?}");
+    Some(store.value(ParamId::REF_LOOKAHEAD_N))
+}
+
+fn tempdir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("dp-calibrate-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn sim_calibration_measures_the_lag_deterministically_and_applies_n() {
+    let dir = tempdir("apply");
+    let dir_s = dir.to_str().unwrap();
+    let args = [
+        "calibrate",
+        "--vehicle",
+        "sim:",
+        "--seed",
+        "1",
+        "--json",
+        "--apply",
+        "--state-dir",
+        dir_s,
+    ];
+    let first = json(&depthpilot(&args));
+    eprintln!("{first}");
+    let n = first["n"].as_u64().unwrap();
+    let dt = first["dt"].as_f64().unwrap();
+    let tc = first["tc"].as_f64().unwrap();
+    assert!(N_RANGE.contains(&n), "N = {n}");
+    assert!((7.5..=10.5).contains(&dt), "dt = {dt}");
+    assert_eq!(n, (dt / tc).round() as u64);
+    let periods = first["periods"].as_array().unwrap();
+    assert_eq!(periods.len(), 2);
+    for (p, period) in periods.iter().zip([100.0, 200.0]) {
+        assert_eq!(p["period"].as_f64(), Some(period));
+        let peaks = p["peaks"].as_array().unwrap();
+        assert_eq!(peaks.len(), 2, "2 cycles give 2 clean peaks: {p}");
+        for k in peaks {
+            let (t1, t2, t3) = (
+                k["t1"].as_f64().unwrap(),
+                k["t2"].as_f64().unwrap(),
+                k["t3"].as_f64().unwrap(),
+            );
+            assert!(t1 < t3 && t3 < t2, "{k}");
+            assert!(((t1 + t2) / 2.0 - t3 - k["dt"].as_f64().unwrap()).abs() < 1e-9);
+        }
+        let pdt = p["dt"].as_f64().unwrap();
+        assert!(
+            (pdt - dt).abs() < 1.0,
+            "period {period}: {pdt} vs mean {dt}"
+        );
+    }
+    // Written to the embedded daemon, echoed, and persisted where `depthpilot run` reads it.
+    assert_eq!(state_n(&dir), Some(n as f64));
+    assert!(first["applied"]
+        .as_str()
+        .unwrap()
+        .contains("REF_LOOKAHEAD_N"));
+    // Same seed, same figures.
+    let again = json(&depthpilot(&[
+        "calibrate",
+        "--seed",
+        "1",
+        "--json",
+        "--no-state",
+    ]));
+    assert_eq!(again["periods"], first["periods"]);
+    assert_eq!(again["n"], first["n"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_estimate_agrees_with_true_depth_through_scenario_runner() {
+    // The calibration mission flown by the shared scenario runner; the lag read from the
+    // daemon's estimated depth and from the simulator's true depth agree.
+    let plan = CalibrationPlan {
+        depth: 1.5,
+        amplitude: 0.5,
+        periods: vec![100.0, 200.0],
+        cycles: 2,
+        hold: 20.0,
+    };
+    let mission = plan.mission(&Default::default()).unwrap();
+    let case = Scenario::new(Profile::Mission {
+        mission,
+        start_depth: Some(1.5),
+        duration: plan.duration(),
+    })
+    .param("REF_PREVIEW", 0.0)
+    .param("REF_LOOKAHEAD_N", 0.0)
+    .seed(2);
+    let run = scenario::run(&case).unwrap();
+    let tc = 0.166667;
+    let estimated = analyze(&run.steps, &plan, tc).unwrap();
+    let mut truth_steps = run.steps.clone();
+    for (s, z) in truth_steps.iter_mut().zip(&run.tracked) {
+        s.depth = *z;
+    }
+    let truth = analyze(&truth_steps, &plan, tc).unwrap();
+    eprintln!(
+        "estimated dt {:.3} s N {}, true dt {:.3} s N {}",
+        estimated.dt, estimated.n, truth.dt, truth.n
+    );
+    assert!(N_RANGE.contains(&(estimated.n as u64)));
+    assert!((estimated.dt - truth.dt).abs() < 0.5);
+    // The start found from the logged z_d is the scenario's t = 0 plus the hold.
+    assert!(
+        (estimated.sinusoid_start - plan.hold).abs() < 0.02,
+        "{}",
+        estimated.sinusoid_start
+    );
+    // The one lag estimator, on one period's window, gives the same as the report.
+    let p = &estimated.periods[0];
+    let (t, z): (Vec<f64>, Vec<f64>) = run
+        .steps
+        .iter()
+        .filter(|s| s.t >= plan.hold + 25.0 && s.t <= plan.hold + 200.0)
+        .map(|s| (s.t, s.depth))
+        .unzip();
+    let direct = estimate_lag(
+        &t,
+        &z,
+        &depthpilot::control::reference::Sinusoid {
+            amplitude: 0.5,
+            period: 100.0,
+            offset: 1.5,
+            phase: -std::f64::consts::TAU * estimated.sinusoid_start / 100.0,
+        },
+        tc,
+        &LagOptions::default(),
+    )
+    .unwrap();
+    assert!((direct.dt - p.dt).abs() < 1e-9);
+}
+
+/// A simulator served on TCP as `depthpilot-sim` serves it; returns its address.
+fn served_sim(speedup: f64, seed: u64) -> String {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        runtime.block_on(async move {
+            let link = ByteLink::open(&"tcpin:127.0.0.1:0".parse::<LinkAddress>().unwrap())
+                .await
+                .unwrap();
+            tx.send(link.local_addr().unwrap()).unwrap();
+            let mut sim = Simulator::new(SimConfig::new(seed));
+            let config = ServeConfig {
+                speedup,
+                ..ServeConfig::default()
+            };
+            let _ = serve(&mut sim, link, &config, std::future::pending::<()>()).await;
+        });
+    });
+    let addr = rx.recv_timeout(Duration::from_secs(5)).unwrap();
+    format!("tcpout:{addr}")
+}
+
+#[test]
+fn a_remote_vehicle_must_be_armed_and_is_calibrated_over_its_link() {
+    let vehicle = served_sim(20.0, 4);
+    // Not armed and no --arm: refused, exit 1, one line.
+    let out = depthpilot(&[
+        "calibrate",
+        "--vehicle",
+        &vehicle,
+        "--no-state",
+        "--connect-timeout",
+        "5",
+        "--quiet",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("not armed"), "{err}");
+    assert_eq!(
+        err.trim()
+            .lines()
+            .filter(|l| l.starts_with("depthpilot:"))
+            .count(),
+        1,
+        "{err}"
+    );
+    // With --arm the same procedure flies over the link (vehicle time at 20x real time).
+    let started = Instant::now();
+    let args = [
+        "calibrate",
+        "--vehicle",
+        &vehicle,
+        "--arm",
+        "--no-state",
+        "--json",
+        "--periods",
+        "40,80",
+        "--hold",
+        "5",
+    ];
+    let remote = json(&depthpilot(&args));
+    eprintln!(
+        "remote: {remote} in {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    let sim = json(&depthpilot(&[
+        "calibrate",
+        "--vehicle",
+        "sim:",
+        "--seed",
+        "4",
+        "--no-state",
+        "--json",
+        "--periods",
+        "40,80",
+        "--hold",
+        "5",
+    ]));
+    eprintln!("lockstep: {sim}");
+    let (rn, sn) = (remote["n"].as_i64().unwrap(), sim["n"].as_i64().unwrap());
+    // Over TCP at 20x the link adds ~0.1 s (5 ms ticks of the server) of lag.
+    assert!((rn - sn).abs() <= 3, "remote N {rn} vs lockstep N {sn}");
+    assert!((30..=70).contains(&rn));
+}
+
+#[test]
+fn apply_writes_n_to_a_running_daemon() {
+    let dir = tempdir("daemon");
+    let dir_s = dir.to_str().unwrap().to_string();
+    let daemon = common::DaemonProcess::start("udpin:127.0.0.1:0", &["--state-dir", &dir_s]);
+    let port = daemon.gcs.rsplit(':').next().unwrap().to_string();
+    let gcs = format!("udpout:127.0.0.1:{port}");
+    let out = depthpilot(&[
+        "calibrate",
+        "--seed",
+        "1",
+        "--no-state",
+        "--json",
+        "--apply",
+        "--gcs",
+        &gcs,
+    ]);
+    let report = json(&out);
+    let n = report["n"].as_f64().unwrap();
+    assert!(report["applied"]
+        .as_str()
+        .unwrap()
+        .contains(&format!("REF_LOOKAHEAD_N = {n}")));
+    // The daemon persists GCS-set parameters; wait for it.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while state_n(&dir) != Some(n) {
+        assert!(
+            Instant::now() < deadline,
+            "daemon state: {:?}",
+            state_n(&dir)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    drop(daemon);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_arguments_exit_2_with_one_line() {
+    for args in [
+        vec!["--periods", "0"],
+        vec!["--periods", "100,abc"],
+        vec!["--amplitude", "2"],
+        vec!["--cycles", "1"],
+        vec!["--min-depth", "1.2"],
+        vec!["--gcs", "udpout:127.0.0.1:14550"],
+        vec!["--apply", "--gcs", "sim:"],
+        vec!["--vehicle", "bogus:1"],
+        vec!["--param", "NOPE=1"],
+        vec!["--param", "MPC_E1=7"],
+        vec!["--connect-timeout", "0"],
+    ] {
+        let mut all = vec!["calibrate", "--no-state", "--quiet"];
+        all.extend(&args);
+        let out = depthpilot(&all);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+        assert!(
+            lines.len() == 1 || lines[0].starts_with("error:"),
+            "{args:?}: {err}"
+        );
+    }
+}

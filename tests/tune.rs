@@ -1,0 +1,218 @@
+//! `depthpilot tune`: the parallel lockstep sweep, its tables, the config it writes (loaded by
+//! `depthpilot run --config`) and `--apply` to a running daemon.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+use depthpilot::params::file::{load_config, load_state};
+use depthpilot::params::{ParamId, ParamStore, Source};
+
+fn depthpilot(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_depthpilot"))
+        .args(args)
+        .output()
+        .expect("run depthpilot")
+}
+
+fn json(out: &Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "exit {:?}: {}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(text.lines().last().unwrap_or_default())
+        .unwrap_or_else(|e| panic!("not JSON ({e}): {text}"))
+}
+
+fn tempdir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("dp-tune-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn chosen(report: &serde_json::Value) -> Vec<(ParamId, f64)> {
+    report["chosen"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (depthpilot::params::find(k).unwrap(), v.as_f64().unwrap()))
+        .collect()
+}
+
+#[test]
+fn quick_sweep_beats_or_matches_the_defaults_and_writes_a_loadable_config() {
+    let dir = tempdir("write");
+    let file = dir.join("tuned.toml");
+    let file_s = file.to_str().unwrap();
+    // The paper's reference (one look-ahead point) makes N matter.
+    let args = [
+        "tune",
+        "--quick",
+        "--json",
+        "--param",
+        "REF_PREVIEW=0",
+        "--write",
+        file_s,
+    ];
+    let report = json(&depthpilot(&args));
+    let tracking = report["tracking"].as_array().unwrap();
+    let steps = report["steps"].as_array().unwrap();
+    // 2 weights (the defaults and e1 0.1) x 3 N (0 = the default, 25, 50).
+    assert_eq!(tracking.len(), 6);
+    assert_eq!(steps.len(), 2);
+    assert_eq!(report["cases"].as_u64(), Some(14));
+    let mae = |t: &serde_json::Value| t["mae"].as_f64().unwrap();
+    let best = &tracking[0];
+    let default = tracking
+        .iter()
+        .find(|t| t["is_default"] == true)
+        .expect("defaults row");
+    eprintln!("best {best}\ndefault {default}");
+    assert!(
+        mae(best) <= mae(default),
+        "best {} > defaults {}",
+        mae(best),
+        mae(default)
+    );
+    assert!(
+        tracking.windows(2).all(|w| mae(&w[0]) <= mae(&w[1])),
+        "sorted by MAE"
+    );
+    for t in tracking {
+        let (s, tr) = (
+            t["sinusoid_mae"].as_f64().unwrap(),
+            t["triangle_mae"].as_f64().unwrap(),
+        );
+        assert!(s > 0.0 && s < 0.2 && tr > 0.0 && tr < 0.2, "{t}");
+        assert!((mae(t) - 0.5 * (s + tr)).abs() < 1e-12);
+    }
+    // With the paper's reference and our ~9 s lag, a look-ahead beats N = 0 clearly.
+    assert!(best["n"].as_u64().unwrap() > 0, "{best}");
+    assert!(mae(best) < 0.8 * mae(default));
+    // Settling times: the defaults settle every step.
+    let d = steps.iter().find(|s| s["is_default"] == true).unwrap();
+    let avg = d["average"].as_f64().expect("defaults settle");
+    assert!(avg > 1.0 && avg < 60.0, "{d}");
+
+    // The config: loadable as `depthpilot run --config` loads it, holding the chosen values
+    // (the base override included).
+    let config = load_config(&file, &[]).expect("config parses");
+    let mut store = ParamStore::new();
+    store
+        .apply_batch(&config.params, Source::Config)
+        .expect("values accepted");
+    for (id, v) in chosen(&report) {
+        assert!(
+            (store.value(id) - v).abs() < 1e-6,
+            "{}: {} vs {v}",
+            id.name(),
+            store.value(id)
+        );
+    }
+    assert_eq!(store.value(ParamId::REF_PREVIEW), 0.0);
+    assert_eq!(
+        store.value(ParamId::REF_LOOKAHEAD_N),
+        best["n"].as_f64().unwrap()
+    );
+    // And the daemon itself starts with it.
+    let mut daemon =
+        common::DaemonProcess::start("udpin:127.0.0.1:0", &["--no-state", "--config", file_s]);
+    assert!(daemon.child.try_wait().unwrap().is_none(), "daemon exited");
+    daemon.terminate();
+    // Deterministic.
+    let again = json(&depthpilot(&[
+        "tune",
+        "--quick",
+        "--json",
+        "--param",
+        "REF_PREVIEW=0",
+        "--threads",
+        "1",
+    ]));
+    assert_eq!(again["tracking"], report["tracking"]);
+    assert_eq!(again["steps"], report["steps"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn state(dir: &Path) -> Option<ParamStore> {
+    let path = dir.join("params.state");
+    if !path.exists() {
+        return None;
+    }
+    let mut store = ParamStore::new();
+    load_state(&mut store, &path);
+    Some(store)
+}
+
+#[test]
+fn apply_writes_the_best_setting_to_a_running_daemon() {
+    let dir = tempdir("apply");
+    let dir_s = dir.to_str().unwrap().to_string();
+    let daemon = common::DaemonProcess::start("udpin:127.0.0.1:0", &["--state-dir", &dir_s]);
+    let port = daemon.gcs.rsplit(':').next().unwrap().to_string();
+    let addr = format!("udpout:127.0.0.1:{port}");
+    let report = json(&depthpilot(&[
+        "tune",
+        "--quick",
+        "--json",
+        "--param",
+        "REF_PREVIEW=0",
+        "--objective",
+        "mae",
+        "--apply",
+        &addr,
+    ]));
+    assert_eq!(report["applied"].as_str(), Some(addr.as_str()));
+    let want = chosen(&report);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        if let Some(store) = state(&dir) {
+            if want
+                .iter()
+                .all(|&(id, v)| (store.value(id) - v).abs() < 1e-6)
+            {
+                break;
+            }
+        }
+        assert!(
+            Instant::now() < deadline,
+            "daemon state never showed {want:?}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    drop(daemon);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_arguments_exit_2_with_one_line() {
+    for args in [
+        vec!["--e1", "-1"],
+        vec!["--e1", "abc"],
+        vec!["--n", "500"],
+        vec!["--alpha", "1000"],
+        vec!["--threads", "0"],
+        vec!["--top", "0"],
+        vec!["--apply", "sim:"],
+        vec!["--param", "NOPE=1"],
+        vec!["--config", "/nonexistent/tuned.toml"],
+        vec!["--objective", "speed"],
+    ] {
+        let mut all = vec!["tune", "--quiet"];
+        all.extend(&args);
+        let out = depthpilot(&all);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+        assert!(
+            lines.len() == 1 || lines[0].starts_with("error:"),
+            "{args:?}: {err}"
+        );
+    }
+}
