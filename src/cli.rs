@@ -194,8 +194,9 @@ pub fn run_command(mut args: RunArgs) -> Result<(), Exit> {
         state_dir,
         status_line: !args.quiet,
     };
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
+    // One thread: the loop is a single task moving small frames; a multi-thread runtime only added
+    // cross-thread wake-ups (measured: loopback median 80 us vs 200 us, CPU at 6 Hz 0.4 % vs 0.9 %).
+    let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .map_err(|e| Exit {

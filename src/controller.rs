@@ -36,6 +36,28 @@ pub enum ControllerError {
     NoEstimate,
 }
 
+/// A depth sample further than this from the last one, beyond what the vehicle can move in the
+/// time between them, is a spike [m].
+pub const SPIKE_MARGIN: f64 = 0.15;
+/// Heave speed no vehicle of this class reaches [m/s] (UVIC-I: 0.15 m/s; BlueROV2: ~1 m/s).
+pub const SPIKE_SPEED: f64 = 1.5;
+/// Refusals in a row after which a jump is taken as real.
+pub const SPIKE_MAX_REJECTS: u32 = 5;
+
+/// Why a depth sample was refused.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum SampleError {
+    /// NaN, infinite or out of time order.
+    #[error("{0}")]
+    Estimator(#[from] EstimatorError),
+    /// A jump no vehicle can make: a sensor spike.
+    #[error("depth jumped {jump:.2} m: a sensor spike")]
+    Spike {
+        /// Size of the jump [m].
+        jump: f64,
+    },
+}
+
 /// The estimate the controller works from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Estimate {
@@ -96,6 +118,8 @@ pub struct DepthController {
     estimate: Option<Estimate>,
     /// Newest sample not yet given to a differencing estimator.
     pending_sample: Option<(f64, f64)>,
+    /// Consecutive samples refused as spikes.
+    spike_rejects: u32,
     next_step: Option<f64>,
     u: f64,
 }
@@ -154,6 +178,7 @@ impl DepthController {
             reference: vec![0.0; params.mpc_p],
             estimate: None,
             pending_sample: None,
+            spike_rejects: 0,
             next_step: None,
             u: 0.0,
         })
@@ -169,17 +194,19 @@ impl DepthController {
     /// Takes one depth sample. The Kalman filter takes every sample (with the thrust commanded
     /// last); differencing, as the paper does it, takes one per control period, because
     /// differencing 3 mm noise over a 20 ms sample gap would give 0.2 m/s of speed noise.
-    pub fn observe(&mut self, t: f64, depth: f64) -> Result<(), EstimatorError> {
+    pub fn observe(&mut self, t: f64, depth: f64) -> Result<(), SampleError> {
         if !(t.is_finite() && depth.is_finite()) {
             return Err(EstimatorError::NonFinite {
                 t,
                 depth,
                 u: self.u,
-            });
+            }
+            .into());
         }
-        match self.estimator {
-            Estimator::Kalman(_) => self.feed(t, depth),
-            Estimator::Differencing(_) if self.estimate.is_none() => self.feed(t, depth),
+        self.gate_spike(t, depth)?;
+        Ok(match self.estimator {
+            Estimator::Kalman(_) => self.feed(t, depth)?,
+            Estimator::Differencing(_) if self.estimate.is_none() => self.feed(t, depth)?,
             Estimator::Differencing(_) => {
                 if self.pending_sample.is_some_and(|(last, _)| t <= last)
                     || self.estimate.is_some_and(|e| t <= e.t)
@@ -187,12 +214,30 @@ impl DepthController {
                     return Err(EstimatorError::NonMonotonicTime {
                         t,
                         previous: self.estimate.map_or(t, |e| e.t),
-                    });
+                    }
+                    .into());
                 }
                 self.pending_sample = Some((t, depth));
-                Ok(())
             }
+        })
+    }
+
+    /// Refuses a sample that jumps further from the last accepted one than the vehicle can move
+    /// (a sensor spike). A jump that persists is real (a new depth source, a moved sensor): after
+    /// [`SPIKE_MAX_REJECTS`] refusals in a row the sample is taken.
+    fn gate_spike(&mut self, t: f64, depth: f64) -> Result<(), SampleError> {
+        let last = self.pending_sample.or(self.estimate.map(|e| (e.t, e.depth)));
+        let Some((last_t, last_depth)) = last else {
+            return Ok(());
+        };
+        let jump = (depth - last_depth).abs();
+        let plausible = SPIKE_MARGIN + SPIKE_SPEED * (t - last_t).abs();
+        if jump > plausible && self.spike_rejects < SPIKE_MAX_REJECTS {
+            self.spike_rejects += 1;
+            return Err(SampleError::Spike { jump });
         }
+        self.spike_rejects = 0;
+        Ok(())
     }
 
     fn feed(&mut self, t: f64, depth: f64) -> Result<(), EstimatorError> {
@@ -324,5 +369,35 @@ fn mpc_config(params: &Params, u_limit: f64) -> MpcConfig {
         u_max,
         du_max: params.mpc_du_max,
         max_depth: params.mpc_envelope.then_some(params.dp_max_depth),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::ParamStore;
+
+    #[test]
+    fn spikes_are_refused_but_a_lasting_jump_is_taken() {
+        let params = ParamStore::new().snapshot();
+        let mut c = DepthController::new(&params, 30.0).unwrap();
+        c.observe(0.0, 1.0).unwrap();
+        c.observe(0.02, 1.001).unwrap();
+        // A 0.5 m jump in 20 ms is a spike; the next sample back at 1 m is fine.
+        assert!(matches!(c.observe(0.04, 1.5), Err(SampleError::Spike { .. })));
+        c.observe(0.06, 1.002).unwrap();
+        assert!((c.estimate().unwrap().depth - 1.0).abs() < 0.01);
+        // A jump that stays is real: taken after SPIKE_MAX_REJECTS refusals.
+        let mut t = 0.08;
+        for _ in 0..SPIKE_MAX_REJECTS {
+            assert!(c.observe(t, 3.0).is_err());
+            t += 0.02;
+        }
+        c.observe(t, 3.0).unwrap();
+        // NaN is refused as before and does not count as a spike.
+        assert!(matches!(
+            c.observe(t + 0.02, f64::NAN),
+            Err(SampleError::Estimator(_))
+        ));
     }
 }

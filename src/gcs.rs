@@ -205,13 +205,16 @@ pub fn named_value(time_boot_ms: u32, name: &str, value: f64) -> MavMessage {
 pub fn sys_status(depth_healthy: bool, drop_rate_comm: u16) -> MavMessage {
     let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
         | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL;
+    // ArduPilot reports the geofence healthy when there is no breach; without it MAVProxy and QGC
+    // announce a fence breach. depthpilot's depth envelope never "breaches" as a fence would.
+    let fence = MavSysStatusSensor::MAV_SYS_STATUS_GEOFENCE;
     MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-        onboard_control_sensors_present: sensors,
-        onboard_control_sensors_enabled: sensors,
+        onboard_control_sensors_present: sensors | fence,
+        onboard_control_sensors_enabled: sensors | fence,
         onboard_control_sensors_health: if depth_healthy {
-            sensors
+            sensors | fence
         } else {
-            MavSysStatusSensor::empty()
+            fence
         },
         voltage_battery: u16::MAX,
         current_battery: -1,

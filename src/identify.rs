@@ -16,8 +16,11 @@
 //!
 //! Actuator dynamics: the command reaches the water through thruster lag and the depth reading
 //! comes late, so `u` is passed through a first-order lag `tau` and a dead time `delay` before the
-//! fit; both are chosen by a grid search that maximises R^2 (each point is one small linear
-//! solve on pre-filtered signals).
+//! fit. A grid search picks, per lag, the dead time with the best least-squares R^2; the lag is
+//! then chosen by the R^2 of an instrumental-variable refit (instruments: the regressors of the
+//! fitted model's own simulated, noise-free response, which removes the bias sensor noise puts
+//! on f_q), refined on a half-step neighbourhood, and the final coefficients are IV estimates.
+//! An optional piecewise-linear force b(t) (`drift_knots`) absorbs slow disturbances.
 
 /// What to fit and how.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -52,7 +55,7 @@ impl Default for FitOptions {
             half_width: 1.0,
             speed_half_width: 0.25,
             max_delay: 0.4,
-            max_tau: 0.5,
+            max_tau: 0.3,
             tau_step: 0.025,
             quadratic: true,
             offset: true,
@@ -128,7 +131,9 @@ pub fn resample(
     if depth_t.len() != depth.len() || u_t.len() != u.len() {
         return Err(FitError::Invalid("series lengths differ".into()));
     }
-    let ok = |t: &[f64], v: &[f64]| t.iter().chain(v).all(|x| x.is_finite()) && t.windows(2).all(|w| w[1] >= w[0]);
+    let ok = |t: &[f64], v: &[f64]| {
+        t.iter().chain(v).all(|x| x.is_finite()) && t.windows(2).all(|w| w[1] >= w[0])
+    };
     if !ok(depth_t, depth) || !ok(u_t, u) {
         return Err(FitError::Invalid("non-finite or unsorted samples".into()));
     }
@@ -139,14 +144,21 @@ pub fn resample(
         Some(dt) if dt.is_finite() && dt > 0.0 => dt,
         Some(dt) => return Err(FitError::Invalid(format!("dt {dt}"))),
         None => {
-            let mut d: Vec<f64> = depth_t.windows(2).map(|w| w[1] - w[0]).filter(|d| *d > 0.0).collect();
+            let mut d: Vec<f64> = depth_t
+                .windows(2)
+                .map(|w| w[1] - w[0])
+                .filter(|d| *d > 0.0)
+                .collect();
             d.sort_by(f64::total_cmp);
-            d.get(d.len() / 2).copied().unwrap_or(0.01).clamp(0.005, 0.1)
+            d.get(d.len() / 2)
+                .copied()
+                .unwrap_or(0.01)
+                .clamp(0.005, 0.1)
         }
     };
     let start = depth_t[0].max(u_t[0]).max(window.0);
     let end = depth_t[depth_t.len() - 1].min(window.1);
-    if !(end > start) {
+    if end.is_nan() || start.is_nan() || end <= start {
         return Err(FitError::TooFewSamples(0, 10));
     }
     let n = ((end - start) / dt).floor() as usize + 1;
@@ -237,6 +249,7 @@ fn midpoints(u: &[f64]) -> Vec<f64> {
 
 /// Solves the normal equations `A x = b` (small, symmetric) by Gaussian elimination with
 /// partial pivoting; None if singular.
+#[allow(clippy::needless_range_loop)]
 fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
     let n = b.len();
     let scale = (0..n).map(|i| a[i][i].abs()).fold(0.0f64, f64::max);
@@ -270,7 +283,13 @@ struct Filtered {
 }
 
 /// Least squares of `target` on the regressors at `rows`; returns (coefficients, R^2).
-fn regress(cols: &[&[f64]], target: &[f64], rows: std::ops::Range<usize>, shift: usize) -> Option<(Vec<f64>, f64)> {
+#[allow(clippy::needless_range_loop)]
+fn regress(
+    cols: &[&[f64]],
+    target: &[f64],
+    rows: std::ops::Range<usize>,
+    shift: usize,
+) -> Option<(Vec<f64>, f64)> {
     let p = cols.len();
     let mut ata = vec![vec![0.0; p]; p];
     let mut atb = vec![0.0; p];
@@ -303,13 +322,23 @@ fn regress(cols: &[&[f64]], target: &[f64], rows: std::ops::Range<usize>, shift:
         }
     }
     let ss_tot = syy - sy * sy / n;
-    let r2 = if ss_tot > 0.0 { 1.0 - ss_res.max(0.0) / ss_tot } else { f64::NAN };
+    let r2 = if ss_tot > 0.0 {
+        1.0 - ss_res.max(0.0) / ss_tot
+    } else {
+        f64::NAN
+    };
     Some((x, r2))
 }
 
 /// Instrumental-variable least squares: solves `Z' X x = Z' y` with instruments `inst` (one per
 /// column of `cols`); R^2 of `y - X x`.
-fn regress_iv(cols: &[&[f64]], inst: &[&[f64]], target: &[f64], rows: std::ops::Range<usize>) -> Option<(Vec<f64>, f64)> {
+#[allow(clippy::needless_range_loop)]
+fn regress_iv(
+    cols: &[&[f64]],
+    inst: &[&[f64]],
+    target: &[f64],
+    rows: std::ops::Range<usize>,
+) -> Option<(Vec<f64>, f64)> {
     let p = cols.len();
     let mut zx = vec![vec![0.0; p]; p];
     let mut zy = vec![0.0; p];
@@ -333,7 +362,11 @@ fn regress_iv(cols: &[&[f64]], inst: &[&[f64]], target: &[f64], rows: std::ops::
         n += 1.0;
     }
     let ss_tot = syy - sy * sy / n;
-    let r2 = if ss_tot > 0.0 { 1.0 - ss_res / ss_tot } else { f64::NAN };
+    let r2 = if ss_tot > 0.0 {
+        1.0 - ss_res / ss_tot
+    } else {
+        f64::NAN
+    };
     Some((x, r2))
 }
 
@@ -380,7 +413,11 @@ pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
         .map(|(i, &v)| {
             // Edge samples, which the valid window never reaches after filtering, get the nearest
             // valid speed so the second convolution stays finite.
-            let v = if v.is_finite() { v } else { v_est[i.clamp(half_v, n - half_v - 1)] };
+            let v = if v.is_finite() {
+                v
+            } else {
+                v_est[i.clamp(half_v, n - half_v - 1)]
+            };
             -v.abs() * v
         })
         .collect();
@@ -427,17 +464,29 @@ pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
     };
     let filtered_input = |tau: f64| convolve(&midpoints(&lag(&data.u, tau, dt)), &g);
     let mut best: Option<(f64, f64, Vec<f64>, f64)> = None;
-    let consider = |tau: f64, delay: f64, u_f: &[f64], best: &mut Option<(f64, f64, Vec<f64>, f64)>| {
-        if let Some((x, r2)) = eval(tau, delay, u_f) {
-            if best.as_ref().is_none_or(|b| r2 > b.3) {
-                *best = Some((tau, delay, x, r2));
+    let consider =
+        |tau: f64, delay: f64, u_f: &[f64], best: &mut Option<(f64, f64, Vec<f64>, f64)>| {
+            if let Some((x, r2)) = eval(tau, delay, u_f) {
+                if best.as_ref().is_none_or(|b| r2 > b.3) {
+                    *best = Some((tau, delay, x, r2));
+                }
             }
-        }
-    };
+        };
+    let mut per_tau = Vec::new();
     for &tau in &taus {
         let u_f = filtered_input(tau);
+        let mut best_here = None;
         for shift in 0..=max_shift {
-            consider(tau, shift as f64 * dt, &u_f, &mut best);
+            consider(tau, shift as f64 * dt, &u_f, &mut best_here);
+        }
+        if let Some(b) = best_here {
+            if best
+                .as_ref()
+                .is_none_or(|a: &(f64, f64, Vec<f64>, f64)| b.3 > a.3)
+            {
+                best = Some(b.clone());
+            }
+            per_tau.push(b);
         }
     }
     let (tau0, delay0, x, r2) = best.ok_or(FitError::Singular)?;
@@ -550,6 +599,35 @@ pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
     // Choose (lag, dead time) near the grid optimum by the output error of the refined model
     // (the simulated depth against the measured one): equation error alone is pulled by noise.
     let score = |fit: &HeaveFit| agreement(&data.depth, &simulate(fit, data)).1;
+    // The lag: per grid lag, the best dead time refined once by instrumental variables; the lag
+    // whose IV fit explains the data best wins (plain least squares is pulled by noise toward
+    // lags that trade against the mass).
+    let (tau0, delay0, start_fit) = if per_tau.len() > 1 {
+        let mut pick: Option<(f64, HeaveFit)> = None;
+        for (tau, delay, x, r2) in &per_tau {
+            let init = HeaveFit {
+                m_z: x[0],
+                f: x[1],
+                f_q: if opts.quadratic { x[2] } else { 0.0 },
+                offset: if opts.offset { x[cols.len() - 1] } else { 0.0 },
+                delay: *delay,
+                tau: *tau,
+                r2: *r2,
+                ..start_fit.clone()
+            };
+            if let Some(fit) = refine(&init, 1) {
+                if pick.as_ref().is_none_or(|p| fit.r2 > p.0) {
+                    pick = Some((fit.r2, init));
+                }
+            }
+        }
+        match pick {
+            Some((_, init)) => (init.tau, init.delay, init),
+            None => (tau0, delay0, start_fit),
+        }
+    } else {
+        (tau0, delay0, start_fit)
+    };
     let tau_step = if taus.len() > 1 { opts.tau_step } else { 0.0 };
     let mut chosen: Option<(f64, HeaveFit)> = None;
     for j in -2i32..=2 {
@@ -568,7 +646,11 @@ pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
                 ..start_fit.clone()
             };
             if let Some(fit) = refine(&init, 2) {
-                let e = if opts.select_by_output_error { score(&fit) } else { -fit.r2 };
+                let e = if opts.select_by_output_error {
+                    score(&fit)
+                } else {
+                    -fit.r2
+                };
                 if e.is_finite() && chosen.as_ref().is_none_or(|c| e < c.0) {
                     chosen = Some((e, fit));
                 }
@@ -649,7 +731,11 @@ pub fn agreement(measured: &[f64], model: &[f64]) -> (f64, f64) {
     let mean = pairs.iter().map(|p| p.0).sum::<f64>() / n;
     let ss_res: f64 = pairs.iter().map(|p| (p.0 - p.1).powi(2)).sum();
     let ss_tot: f64 = pairs.iter().map(|p| (p.0 - mean).powi(2)).sum();
-    let r2 = if ss_tot > 0.0 { 1.0 - ss_res / ss_tot } else { f64::NAN };
+    let r2 = if ss_tot > 0.0 {
+        1.0 - ss_res / ss_tot
+    } else {
+        f64::NAN
+    };
     (r2, (ss_res / n).sqrt())
 }
 
@@ -680,7 +766,9 @@ mod tests {
         for _ in 0..n {
             if hold == 0 {
                 level = -level;
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 hold = 100 + (state >> 33) as usize % 300;
             }
             hold -= 1;
@@ -695,7 +783,11 @@ mod tests {
         let depth = simulate(&truth, &data0);
         let data = Dataset { depth, ..data0 };
         let got = fit(&data, &FitOptions::default()).unwrap();
-        for (name, a, b) in [("m", got.m_z, truth.m_z), ("f", got.f, truth.f), ("fq", got.f_q, truth.f_q)] {
+        for (name, a, b) in [
+            ("m", got.m_z, truth.m_z),
+            ("f", got.f, truth.f),
+            ("fq", got.f_q, truth.f_q),
+        ] {
             assert!((a - b).abs() / b < 0.02, "{name}: {a} vs {b} ({got:?})");
         }
         assert!((got.offset - truth.offset).abs() < 0.3, "{got:?}");
@@ -719,6 +811,9 @@ mod tests {
             u: vec![0.0; 5],
             dt: 0.01,
         };
-        assert!(matches!(fit(&short, &FitOptions::default()), Err(FitError::TooFewSamples(..))));
+        assert!(matches!(
+            fit(&short, &FitOptions::default()),
+            Err(FitError::TooFewSamples(..))
+        ));
     }
 }

@@ -234,7 +234,6 @@ pub fn time_boot_ms(message: &MavMessage) -> Option<u32> {
     })
 }
 
-
 /// Wall time to vehicle time, from (wall, vehicle) pairs of received messages.
 #[derive(Debug, Clone)]
 pub struct TimeMap {
@@ -274,7 +273,7 @@ impl Tlog {
         })
     }
 
-    fn from_vehicle(&self, r: &TlogRecord, sysid: Option<u8>) -> bool {
+    fn is_from_vehicle(&self, r: &TlogRecord, sysid: Option<u8>) -> bool {
         sysid.is_none_or(|s| r.header.system_id as u8 == s)
     }
 
@@ -286,7 +285,7 @@ impl Tlog {
         let pairs = self
             .records
             .iter()
-            .filter(|r| self.from_vehicle(r, sysid))
+            .filter(|r| self.is_from_vehicle(r, sysid))
             .filter_map(|r| {
                 let ms = |t: u32| f64::from(t) / 1000.0;
                 match (source, &r.message) {
@@ -300,9 +299,9 @@ impl Tlog {
                         let pascal = (f64::from(m.press_abs) - pressure.surface_hpa) * 100.0;
                         Some((ms(m.time_boot_ms), pascal / (pressure.density * GRAVITY)))
                     }
-                    (DepthSource::VfrHud, MavMessage::VFR_HUD(m)) => map
-                        .vehicle_time(r.wall)
-                        .map(|t| (t, -f64::from(m.alt))),
+                    (DepthSource::VfrHud, MavMessage::VFR_HUD(m)) => {
+                        map.vehicle_time(r.wall).map(|t| (t, -f64::from(m.alt)))
+                    }
                     _ => None,
                 }
             })
@@ -316,8 +315,10 @@ impl Tlog {
         let mut pairs: Vec<(f64, f64)> = self
             .records
             .iter()
-            .filter(|r| self.from_vehicle(r, sysid))
-            .filter_map(|r| time_boot_ms(&r.message).map(|ms| (r.wall, f64::from(ms) / 1000.0 - r.wall)))
+            .filter(|r| self.is_from_vehicle(r, sysid))
+            .filter_map(|r| {
+                time_boot_ms(&r.message).map(|ms| (r.wall, f64::from(ms) / 1000.0 - r.wall))
+            })
             .collect();
         pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
         TimeMap {
@@ -372,7 +373,9 @@ impl Tlog {
             .records
             .iter()
             .filter_map(|r| match &r.message {
-                MavMessage::NAMED_VALUE_FLOAT(m) if m.name.to_str().map(|s| s.trim_end_matches('\0')) == Ok(name) => {
+                MavMessage::NAMED_VALUE_FLOAT(m)
+                    if m.name.to_str().map(|s| s.trim_end_matches('\0')) == Ok(name) =>
+                {
                     Some((f64::from(m.time_boot_ms) / 1000.0, f64::from(m.value)))
                 }
                 _ => None,
@@ -397,7 +400,11 @@ impl Tlog {
         let mut out = Vec::new();
         let mut start: Option<f64> = None;
         let mut last = None;
-        for r in self.records.iter().filter(|r| self.from_vehicle(r, sysid)) {
+        for r in self
+            .records
+            .iter()
+            .filter(|r| self.is_from_vehicle(r, sysid))
+        {
             let MavMessage::HEARTBEAT(hb) = &r.message else {
                 continue;
             };
@@ -407,7 +414,9 @@ impl Tlog {
             let Some(t) = map.vehicle_time(r.wall) else {
                 continue;
             };
-            let armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+            let armed = hb
+                .base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
             match (armed, start) {
                 (true, None) => start = Some(t),
                 (false, Some(s)) => {

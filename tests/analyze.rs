@@ -10,7 +10,14 @@ use depthpilot::vehicle::DepthSource;
 const FIXTURES: &str = "/work/shared/fixtures/ardusub-sitl";
 
 fn fixture(name: &str) -> PathBuf {
-    Path::new(FIXTURES).join(name)
+    let local = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/ardusub-sitl")
+        .join(name);
+    if local.exists() {
+        local
+    } else {
+        Path::new(FIXTURES).join(name)
+    }
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -80,13 +87,20 @@ fn step_csv_gives_settling_time_per_step_and_error_stats() {
     // Text output too.
     let (code, out, _) = depthpilot(&["analyze", csv.to_str().unwrap()]);
     assert_eq!(code, 0);
-    assert!(out.contains("MAE") && out.contains("average settling time 30.0"), "{out}");
+    assert!(
+        out.contains("MAE") && out.contains("average settling time 30.0"),
+        "{out}"
+    );
 }
 
 #[test]
 fn althold_sine_fixture_tracks_within_the_readme_numbers() {
     let run = run_from_tlog(&fixture("althold-sine.tlog"), None).unwrap();
-    assert!(run.description.contains("LOCAL_POSITION_NED"), "{}", run.description);
+    assert!(
+        run.description.contains("LOCAL_POSITION_NED"),
+        "{}",
+        run.description
+    );
     // The sine window (README: 54875 .. 255075 ms).
     let a = analyze(&run, 54.875, 255.075, 0.05, 0.05).unwrap();
     // README, against the analytic reference: MAE 4.9 mm, std 5.7 mm, max 13.8 mm.
@@ -96,7 +110,11 @@ fn althold_sine_fixture_tracks_within_the_readme_numbers() {
     assert!(a.samples > 3900, "{a:?}");
     assert!(a.steps.is_empty(), "a 6 Hz sine is not a step: {a:?}");
     // GLOBAL_POSITION_INT sits 4 cm below the target frame: the MAE shows the datum offset.
-    let gpi = run_from_tlog(&fixture("althold-sine.tlog"), Some(DepthSource::GlobalPositionInt)).unwrap();
+    let gpi = run_from_tlog(
+        &fixture("althold-sine.tlog"),
+        Some(DepthSource::GlobalPositionInt),
+    )
+    .unwrap();
     let b = analyze(&gpi, 54.875, 255.075, 0.05, 0.05).unwrap();
     assert!((b.mae - 0.04).abs() < 0.01, "{b:?}");
     // The whole log: the descent from the surface to 1.5 m is a step that settles.

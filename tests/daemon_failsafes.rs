@@ -464,7 +464,8 @@ fn frozen_depth_leaves_the_depth_mode_with_neutral_thrust_and_clears() {
 
 #[test]
 fn depth_spikes_are_ridden_out_within_a_bound() {
-    // 2 spikes/s of +-0.5 m (random sign), one sample each, with either estimator.
+    // 2 spikes/s of +-0.5 m (random sign), one sample each, with either estimator. The controller
+    // refuses jumps the vehicle cannot make (measured 0.041 / 0.033 m; 0.13 m without the gate).
     for est in [0.0, 1.0] {
         let mut f = Flight::new(&[("EST_MODE", est)], &[("SIM_SPIKE_M", 0.5)]);
         f.settle_at(HOLD);
@@ -473,7 +474,8 @@ fn depth_spikes_are_ridden_out_within_a_bound() {
         f.fly(30.0);
         let excursion = f.excursion(HOLD, t0, f.t());
         eprintln!("spikes, EST_MODE {est}: excursion {excursion:.3} m over 30 s");
-        assert!(excursion < 0.2, "spike excursion {excursion:.3}");
+        assert!(excursion < 0.08, "spike excursion {excursion:.3}");
+        assert!(f.rig.daemon.rejected_samples() > 20, "spikes are refused");
         assert!(f
             .samples_between(t0, f.t())
             .all(|s| s.mode == Mode::Guided && !s.failsafe));
@@ -757,4 +759,43 @@ fn max_depth_envelope_holds_and_a_breach_surfaces() {
     assert!(at_clear < max - 0.15, "clears 0.2 m above the limit");
     assert!(!f.rig.daemon.failsafe_active());
     assert!(f.rig.sim.truth().z < 0.2, "surfaced");
+}
+
+#[test]
+fn a_still_disarmed_vehicle_is_not_a_frozen_sensor() {
+    // A noise-free depth sensor on a vehicle floating disarmed at the surface repeats the same
+    // millimetre for ever: that must not latch the frozen-depth failsafe (it would refuse
+    // QGC's GUIDED-before-arming). Armed and diving, a frozen reading does trip it.
+    // (Known limit: armed and held perfectly still, a noise-free sensor reads as frozen too;
+    // real sensors and the default SIM_DEPTH_NOISE of 3 mm do not.)
+    let mut f = Flight::new(&[], &[("SIM_DEPTH_NOISE", 0.0)]);
+    f.fly(20.0);
+    assert!(
+        !f.rig.daemon.failsafe_active(),
+        "{}",
+        f.rig.daemon.status_line()
+    );
+    assert!(f.text_after(0.0, "Failsafe").is_none(), "{:?}", f.texts);
+    f.set_mode(Mode::Guided);
+    // Target first, as QGC's Start Mission does: the vehicle moves as soon as it is armed.
+    f.send(&depth_target(HOLD as f32));
+    assert!(f.arm());
+    f.fly(4.0);
+    assert!(f.text_after(0.0, "Failsafe").is_none(), "{:?}", f.texts);
+    let t0 = f.t();
+    let z0 = f.rig.sim.truth().z;
+    f.rig
+        .sim
+        .inject(Fault::FreezeDepth { duration_s: 3.0 })
+        .unwrap();
+    f.fly(2.0);
+    let trip = f.expect_text(t0, "Failsafe: depth frozen");
+    assert!(trip - t0 < 1.3);
+    assert_eq!(f.rig.daemon.mode(), Mode::Manual);
+    let deepest = f.max_depth(t0, f.t());
+    eprintln!(
+        "frozen while diving at {z0:.2} m: tripped after {:.2} s, went on to {deepest:.2} m",
+        trip - t0
+    );
+    assert!(deepest < z0 + 0.3, "stopped diving blind: {deepest:.3}");
 }

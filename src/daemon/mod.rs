@@ -848,6 +848,9 @@ impl Daemon {
                 if let Some(c) = &mut self.controller {
                     c.reset(0.0);
                 }
+                // The frozen-depth watch starts at arming (see `depth_frozen`).
+                self.depth_watch.frozen_value = f64::NAN;
+                self.depth_watch.frozen_count = 0;
                 if self.mode == Mode::Auto {
                     // AUTO chosen while disarmed: the mission's clock starts when it can fly.
                     let (t, depth) = (self.vehicle_time(), self.current_depth().unwrap_or(0.0));
@@ -920,10 +923,14 @@ impl Daemon {
         }
     }
 
+    /// An unchanged reading counts only while armed: a disarmed vehicle on deck or floating at
+    /// the surface may well read the same millimetre for seconds (a noise-free simulator always
+    /// does), and latching then would refuse the depth modes before arming.
     fn depth_frozen(&self) -> bool {
         let w = &self.depth_watch;
         let last_t = w.last_t.unwrap_or(w.frozen_since);
-        w.frozen_count >= FROZEN_MIN_SAMPLES
+        self.view.armed
+            && w.frozen_count >= FROZEN_MIN_SAMPLES
             && last_t - w.frozen_since >= self.snapshot.fs_depth_timeout
     }
 

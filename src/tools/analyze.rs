@@ -12,7 +12,8 @@
 //!
 //! A step is a jump of the desired depth larger than `--step-min` between two samples (and the
 //! start, if the depth is further than that from the first desired depth); it is judged until
-//! the next step or the end of the log.
+//! the next step, the end of the log, or until the desired depth moves away from the step's
+//! value by more than the settling band (a step into a sinusoid).
 
 use std::path::{Path, PathBuf};
 
@@ -158,10 +159,18 @@ pub fn run_from_tlog(path: &Path, source: Option<DepthSource>) -> Result<Run, Ex
         let dp_u = tlog.named_value("DP_U");
         let t = dp_z.t.clone();
         return Ok(Run {
-            desired: t.iter().map(|&t| dp_zd.interpolate(t).unwrap_or(f64::NAN)).collect(),
-            u: t
+            desired: t
                 .iter()
-                .map(|&t| if dp_u.is_empty() { f64::NAN } else { dp_u.interpolate(t).unwrap_or(f64::NAN) })
+                .map(|&t| dp_zd.interpolate(t).unwrap_or(f64::NAN))
+                .collect(),
+            u: t.iter()
+                .map(|&t| {
+                    if dp_u.is_empty() {
+                        f64::NAN
+                    } else {
+                        dp_u.interpolate(t).unwrap_or(f64::NAN)
+                    }
+                })
                 .collect(),
             depth: dp_z.v,
             t,
@@ -176,7 +185,10 @@ pub fn run_from_tlog(path: &Path, source: Option<DepthSource>) -> Result<Run, Ex
     }
     let source = match source {
         Some(s) => s,
-        None if !tlog.depth(DepthSource::LocalPositionNed, Pressure::default()).is_empty() => {
+        None if !tlog
+            .depth(DepthSource::LocalPositionNed, Pressure::default())
+            .is_empty() =>
+        {
             DepthSource::LocalPositionNed
         }
         None => DepthSource::GlobalPositionInt,
@@ -234,7 +246,16 @@ pub fn analyze(run: &Run, from: f64, to: f64, step_min: f64, band: f64) -> Optio
         .enumerate()
         .map(|(k, &(i, a, b))| {
             let t_step = run.t[i];
-            let t_end = step_at.get(k + 1).map(|s| run.t[s.0] - 1e-9).unwrap_or(end);
+            let next = step_at.get(k + 1).map(|s| run.t[s.0] - 1e-9).unwrap_or(end);
+            // Judged while the desired depth holds the new value (within the settling band):
+            // a step into a moving profile ends where the profile moves away.
+            let tolerance = band * (b - a).abs();
+            let t_end = idx
+                .iter()
+                .map(|&j| (run.t[j], run.desired[j]))
+                .find(|&(t, zd)| t > t_step && t <= next && (zd - b).abs() > tolerance)
+                .map(|(t, _)| t - 1e-9)
+                .unwrap_or(next);
             let r = step_response(&run.t, &run.depth, t_step, t_end, a, b, band);
             StepMetrics {
                 t: t_step,
@@ -263,7 +284,11 @@ pub fn run(args: AnalyzeArgs) -> Result<(), Exit> {
     if !(args.band.is_finite() && args.band > 0.0 && args.band < 1.0) {
         return Err(bad(format!("--band {}: must be in (0, 1)", args.band)));
     }
-    let source = args.depth_source.as_deref().map(parse_depth_source).transpose()?;
+    let source = args
+        .depth_source
+        .as_deref()
+        .map(parse_depth_source)
+        .transpose()?;
     let is_csv = args
         .log
         .extension()
@@ -281,7 +306,11 @@ pub fn run(args: AnalyzeArgs) -> Result<(), Exit> {
             args.log.display()
         ))
     })?;
-    let settled: Vec<f64> = analysis.steps.iter().filter_map(|s| s.settling_time).collect();
+    let settled: Vec<f64> = analysis
+        .steps
+        .iter()
+        .filter_map(|s| s.settling_time)
+        .collect();
     let average_settling = (!settled.is_empty() && settled.len() == analysis.steps.len())
         .then(|| settled.iter().sum::<f64>() / settled.len() as f64);
     if args.json {
@@ -333,10 +362,18 @@ pub fn run(args: AnalyzeArgs) -> Result<(), Exit> {
             .filter(|&i| run.t[i] >= from && run.t[i] <= to)
             .collect();
         let pick = |v: &[f64]| keep.iter().map(|&i| v[i]).collect::<Vec<f64>>();
-        let (t, depth, desired, u) = (pick(&run.t), pick(&run.depth), pick(&run.desired), pick(&run.u));
+        let (t, depth, desired, u) = (
+            pick(&run.t),
+            pick(&run.depth),
+            pick(&run.desired),
+            pick(&run.u),
+        );
         tracking_svg(
             path,
-            &format!("analyze: MAE {:.4} m, std {:.4} m", analysis.mae, analysis.std),
+            &format!(
+                "analyze: MAE {:.4} m, std {:.4} m",
+                analysis.mae, analysis.std
+            ),
             &[TrackingRun {
                 label: "depth",
                 t: &t,

@@ -90,8 +90,8 @@ pub struct IdentifyArgs {
     /// Largest input dead time searched [s].
     #[arg(long, value_name = "S", default_value_t = 0.4)]
     pub max_delay: f64,
-    /// Largest first-order thruster lag searched [s].
-    #[arg(long, value_name = "S", default_value_t = 0.5)]
+    /// Largest first-order thruster lag searched [s] (T200-class thrusters: 0.1..0.2 s).
+    #[arg(long, value_name = "S", default_value_t = 0.3)]
     pub max_lag: f64,
     /// Write the validation plot (measured vs simulated depth, and u) to this SVG.
     #[arg(long, value_name = "FILE")]
@@ -155,8 +155,14 @@ fn parse_pair(name: &str, s: &str) -> Result<(f64, f64), Exit> {
     let (a, b) = s
         .split_once(':')
         .ok_or_else(|| bad(format!("--{name} {s}: expected A:B")))?;
-    let a: f64 = a.trim().parse().map_err(|_| bad(format!("--{name} {s}: not a number")))?;
-    let b: f64 = b.trim().parse().map_err(|_| bad(format!("--{name} {s}: not a number")))?;
+    let a: f64 = a
+        .trim()
+        .parse()
+        .map_err(|_| bad(format!("--{name} {s}: not a number")))?;
+    let b: f64 = b
+        .trim()
+        .parse()
+        .map_err(|_| bad(format!("--{name} {s}: not a number")))?;
     if !(a.is_finite() && b.is_finite() && a < b) {
         return Err(bad(format!("--{name} {s}: need A < B")));
     }
@@ -229,7 +235,10 @@ pub fn record_from_csv(path: &Path) -> Result<Record, Exit> {
         }
     }
     if depth.len() < 10 {
-        return Err(bad(format!("{}: fewer than 10 usable rows", path.display())));
+        return Err(bad(format!(
+            "{}: fewer than 10 usable rows",
+            path.display()
+        )));
     }
     let window = (depth.t[0], depth.t[depth.len() - 1]);
     Ok(Record {
@@ -274,7 +283,10 @@ pub fn record_from_tlog(
     }
     let source = match source {
         Some(s) => s,
-        None if !tlog.depth(DepthSource::LocalPositionNed, pressure).is_empty() => {
+        None if !tlog
+            .depth(DepthSource::LocalPositionNed, pressure)
+            .is_empty() =>
+        {
             DepthSource::LocalPositionNed
         }
         None => DepthSource::GlobalPositionInt,
@@ -297,7 +309,10 @@ pub fn record_from_tlog(
     };
     let u = Series {
         t: z.t.clone(),
-        v: z.v.iter().map(|&z| map.force_for_z(z.round() as i16)).collect(),
+        v: z.v
+            .iter()
+            .map(|&z| map.force_for_z(z.round() as i16))
+            .collect(),
     };
     // Default window: the longest armed stretch, from the first non-neutral stick on, and from
     // where the vehicle is clear of the surface.
@@ -307,13 +322,12 @@ pub fn record_from_tlog(
         .copied()
         .max_by(|a, b| (a.1 - a.0).total_cmp(&(b.1 - b.0)))
         .unwrap_or((depth.t[0], depth.t[depth.len() - 1]));
-    let active: Vec<f64> = z
-        .t
-        .iter()
-        .zip(&z.v)
-        .filter(|(t, v)| **t >= a0 && **t <= a1 && (**v - 500.0).abs() > 0.5)
-        .map(|(t, _)| *t)
-        .collect();
+    let active: Vec<f64> =
+        z.t.iter()
+            .zip(&z.v)
+            .filter(|(t, v)| **t >= a0 && **t <= a1 && (**v - 500.0).abs() > 0.5)
+            .map(|(t, _)| *t)
+            .collect();
     let (mut w0, w1) = match (active.first(), active.last()) {
         (Some(&s), Some(&e)) => (s, (e + 1.0).min(a1)),
         _ => (a0, a1),
@@ -356,7 +370,11 @@ pub struct Identified {
 }
 
 /// Fits a record in `window` and validates it by simulation.
-pub fn identify_record(record: &Record, window: (f64, f64), opts: &FitOptions) -> Result<Identified, Exit> {
+pub fn identify_record(
+    record: &Record,
+    window: (f64, f64),
+    opts: &FitOptions,
+) -> Result<Identified, Exit> {
     let data = resample(
         &record.depth.t,
         &record.depth.v,
@@ -413,7 +431,10 @@ fn stick_force(args: &IdentifyArgs) -> Result<StickForce, Exit> {
         }
     }
     if !(0.0..1.0).contains(&args.deadband) {
-        return Err(bad(format!("--deadband {}: must be in [0, 1)", args.deadband)));
+        return Err(bad(format!(
+            "--deadband {}: must be in [0, 1)",
+            args.deadband
+        )));
     }
     Ok(StickForce {
         fmax: args.fmax,
@@ -423,7 +444,11 @@ fn stick_force(args: &IdentifyArgs) -> Result<StickForce, Exit> {
 }
 
 fn load_record(path: &Path, args: &IdentifyArgs) -> Result<Record, Exit> {
-    let source = args.depth_source.as_deref().map(parse_depth_source).transpose()?;
+    let source = args
+        .depth_source
+        .as_deref()
+        .map(parse_depth_source)
+        .transpose()?;
     let is_csv = path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("csv"));
@@ -448,7 +473,11 @@ pub fn run(args: IdentifyArgs) -> Result<(), Exit> {
     let opts = fit_options(&args)?;
     let record = match (&args.log, args.excite) {
         (Some(_), true) => return Err(bad("identify: give a LOG or --excite, not both")),
-        (None, false) => return Err(bad("identify: give a LOG (CSV or tlog) or --excite --vehicle ADDR")),
+        (None, false) => {
+            return Err(bad(
+                "identify: give a LOG (CSV or tlog) or --excite --vehicle ADDR",
+            ))
+        }
         (Some(path), false) => load_record(path, &args)?,
         (None, true) => {
             let vehicle = args
@@ -516,7 +545,12 @@ pub fn run(args: IdentifyArgs) -> Result<(), Exit> {
     Ok(())
 }
 
-fn report(args: &IdentifyArgs, record: &Record, window: (f64, f64), r: &Identified) -> Result<(), Exit> {
+fn report(
+    args: &IdentifyArgs,
+    record: &Record,
+    window: (f64, f64),
+    r: &Identified,
+) -> Result<(), Exit> {
     let f = &r.fit;
     let units = if record.force_is_newtons {
         "N"
@@ -552,8 +586,14 @@ fn report(args: &IdentifyArgs, record: &Record, window: (f64, f64), r: &Identifi
         1.0 / f.dt
     );
     println!("  model  m_z a + (f - f_q|v|) v = u + b   (force in {units})");
-    println!("  m_z = {:.3}   f = {:.3}   f_q = {:.3}   b = {:.3} (+ down)", f.m_z, f.f, f.f_q, f.offset);
-    println!("  input dead time {:.3} s, thruster lag {:.3} s", f.delay, f.tau);
+    println!(
+        "  m_z = {:.3}   f = {:.3}   f_q = {:.3}   b = {:.3} (+ down)",
+        f.m_z, f.f, f.f_q, f.offset
+    );
+    println!(
+        "  input dead time {:.3} s, thruster lag {:.3} s",
+        f.delay, f.tau
+    );
     println!(
         "  R^2 = {:.4} (force equation); validation: simulated depth R^2 = {:.4}, RMSE = {:.4} m",
         f.r2, r.depth_r2, r.depth_rmse
@@ -564,12 +604,24 @@ fn report(args: &IdentifyArgs, record: &Record, window: (f64, f64), r: &Identifi
 /// The validation figure: measured and simulated depth, and u.
 pub fn validation_svg(path: &Path, r: &Identified) -> Result<(), crate::figures::FigureError> {
     let t = &r.data.t;
-    let depth = Panel::new("Measured depth vs the fitted model driven by the same u", "depth [m]")
-        .with(FigSeries::new("measured", t, &r.data.depth))
-        .with(FigSeries::new("fitted model", t, &r.simulated).dashed())
-        .inverted();
-    let error: Vec<f64> = r.simulated.iter().zip(&r.data.depth).map(|(s, m)| s - m).collect();
-    let err = Panel::new("Model minus measurement", "error [m]").with(FigSeries::new("model - measured", t, &error));
+    let depth = Panel::new(
+        "Measured depth vs the fitted model driven by the same u",
+        "depth [m]",
+    )
+    .with(FigSeries::new("measured", t, &r.data.depth))
+    .with(FigSeries::new("fitted model", t, &r.simulated).dashed())
+    .inverted();
+    let error: Vec<f64> = r
+        .simulated
+        .iter()
+        .zip(&r.data.depth)
+        .map(|(s, m)| s - m)
+        .collect();
+    let err = Panel::new("Model minus measurement", "error [m]").with(FigSeries::new(
+        "model - measured",
+        t,
+        &error,
+    ));
     let u = Panel::new("Input", "u [+ down]").with(FigSeries::new("u", t, &r.data.u));
     time_series_svg(
         path,
@@ -657,13 +709,21 @@ fn excite_config(args: &IdentifyArgs) -> Result<ExciteConfig, Exit> {
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Phase {
     /// Waiting for the vehicle's heartbeat and first depth; arming.
-    Start { since: f64 },
+    Start {
+        since: f64,
+    },
     /// Moving into the band.
-    Approach { since: f64 },
+    Approach {
+        since: f64,
+    },
     /// Exciting.
-    Excite { start: f64 },
+    Excite {
+        start: f64,
+    },
     /// Neutral before finishing.
-    Finish { since: f64 },
+    Finish {
+        since: f64,
+    },
     Done,
 }
 
@@ -740,15 +800,23 @@ impl Exciter {
             message: message.clone(),
         });
         match message {
-            MavMessage::HEARTBEAT(hb) if hb.mavtype != MavType::MAV_TYPE_GCS && header.component_id == 1 => {
+            MavMessage::HEARTBEAT(hb)
+                if hb.mavtype != MavType::MAV_TYPE_GCS && header.component_id == 1 =>
+            {
                 self.sysid.get_or_insert(header.system_id as u8);
                 if Some(header.system_id as u8) == self.sysid {
-                    self.armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                    self.armed = hb
+                        .base_mode
+                        .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
                     self.mode = Some(hb.custom_mode);
                 }
             }
             MavMessage::GLOBAL_POSITION_INT(m) if Some(header.system_id as u8) == self.sysid => {
-                self.depth = Some((wall, f64::from(m.time_boot_ms) / 1000.0, -f64::from(m.relative_alt) / 1000.0));
+                self.depth = Some((
+                    wall,
+                    f64::from(m.time_boot_ms) / 1000.0,
+                    -f64::from(m.relative_alt) / 1000.0,
+                ));
             }
             _ => {}
         }
@@ -1049,9 +1117,14 @@ pub fn write_tlog(path: &Path, tlog: &Tlog) -> std::io::Result<()> {
 
 /// Writes parameters to a running depthpilot over MAVLink (PARAM_SET) and checks every
 /// PARAM_VALUE echo; returns the echoed values.
-pub fn apply_params(address: &LinkAddress, params: &[(&str, f64)]) -> Result<Vec<(String, f32)>, Exit> {
+pub fn apply_params(
+    address: &LinkAddress,
+    params: &[(&str, f64)],
+) -> Result<Vec<(String, f32)>, Exit> {
     if *address == LinkAddress::Sim {
-        return Err(bad("--apply sim: is not a depthpilot ground-station address"));
+        return Err(bad(
+            "--apply sim: is not a depthpilot ground-station address",
+        ));
     }
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -1067,9 +1140,12 @@ pub fn apply_params(address: &LinkAddress, params: &[(&str, f64)]) -> Result<Vec
         let target = loop {
             let remaining = deadline.saturating_duration_since(Instant::now());
             if remaining.is_zero() {
-                return Err(failure(format!("--apply: no depthpilot heartbeat on {address} in 10 s")));
+                return Err(failure(format!(
+                    "--apply: no depthpilot heartbeat on {address} in 10 s"
+                )));
             }
-            match tokio::time::timeout(remaining.min(Duration::from_millis(500)), link.recv()).await {
+            match tokio::time::timeout(remaining.min(Duration::from_millis(500)), link.recv()).await
+            {
                 Ok(Ok(frame)) => {
                     if let MavMessage::HEARTBEAT(hb) = &frame.message {
                         if hb.mavtype != MavType::MAV_TYPE_GCS {

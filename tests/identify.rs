@@ -1,0 +1,345 @@
+//! `depthpilot identify`: the fit on the simulator (excitation through real MAVLink frames), on
+//! the ArduSub SITL fixture, on a CSV, `--apply` to a running daemon, and bad input.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use depthpilot::identify::{simulate, Dataset, HeaveFit};
+
+const FIXTURES: &str = "/work/shared/fixtures/ardusub-sitl";
+
+fn fixture(name: &str) -> PathBuf {
+    let local = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/ardusub-sitl")
+        .join(name);
+    if local.exists() {
+        local
+    } else {
+        Path::new(FIXTURES).join(name)
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("depthpilot-identify-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn depthpilot(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_depthpilot"))
+        .args(args)
+        .output()
+        .expect("run depthpilot");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn json_of(args: &[&str]) -> serde_json::Value {
+    let (code, out, err) = depthpilot(args);
+    assert_eq!(code, 0, "{args:?}: {err}");
+    serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"))
+}
+
+fn rel(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs()
+}
+
+const PLANT: (f64, f64, f64) = (135.0727, 214.9528, 41.8985);
+
+/// PRBS excitation of the embedded simulator through MANUAL_CONTROL frames (thruster lag, sensor
+/// delay, noise and quantisation at their defaults), in quiet water and at full pilot gain so
+/// the small quadratic term is excited: all three coefficients within 5 %.
+#[test]
+fn excitation_on_the_simulator_recovers_the_plant_within_5_percent() {
+    let svg = tmp("sim.svg");
+    let record = tmp("sim.tlog");
+    let j = json_of(&[
+        "identify",
+        "--excite",
+        "--vehicle",
+        "sim:",
+        "--duration",
+        "300",
+        "--sim-param",
+        "JS_GAIN=1",
+        "--sim-param",
+        "SIM_DIST_SIGMA=0",
+        "--seed",
+        "1",
+        "--json",
+        "--svg",
+        svg.to_str().unwrap(),
+        "--record",
+        record.to_str().unwrap(),
+    ]);
+    let (m, f, fq) = (
+        j["m_z"].as_f64().unwrap(),
+        j["f"].as_f64().unwrap(),
+        j["f_q"].as_f64().unwrap(),
+    );
+    assert!(rel(m, PLANT.0) < 0.05, "m_z {m}: {j}");
+    assert!(rel(f, PLANT.1) < 0.05, "f {f}: {j}");
+    assert!(rel(fq, PLANT.2) < 0.05, "f_q {fq}: {j}");
+    // SIM_BUOY -2 N (buoyant) is the constant force; the lag is SIM_THR_TAU 0.2 s; the dead time
+    // the sensor's 0.1 s plus sampling.
+    assert!(
+        (j["offset_force"].as_f64().unwrap() + 2.0).abs() < 0.3,
+        "{j}"
+    );
+    assert!((j["lag_s"].as_f64().unwrap() - 0.2).abs() < 0.03, "{j}");
+    assert!((j["delay_s"].as_f64().unwrap() - 0.105).abs() < 0.03, "{j}");
+    assert!(j["r2"].as_f64().unwrap() > 0.99, "{j}");
+    assert!(j["depth_r2"].as_f64().unwrap() > 0.95, "{j}");
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
+    // The recording is a tlog the same fit reads back.
+    let again = json_of(&[
+        "identify",
+        record.to_str().unwrap(),
+        "--json",
+        "--depth-source",
+        "gpi",
+    ]);
+    assert!(
+        rel(again["m_z"].as_f64().unwrap(), PLANT.0) < 0.05,
+        "{again}"
+    );
+}
+
+/// With the default slow disturbance (0.5 N, 10 s) and pilot gain 0.5, m_z and f still come out
+/// within 5 %; f_q, whose effect is ~3 % of the damping force at these speeds, is only rough.
+#[test]
+fn excitation_with_default_disturbance_gets_mass_and_damping() {
+    let j = json_of(&[
+        "identify",
+        "--excite",
+        "--vehicle",
+        "sim:",
+        "--duration",
+        "120",
+        "--json",
+    ]);
+    let (m, f) = (j["m_z"].as_f64().unwrap(), j["f"].as_f64().unwrap());
+    assert!(rel(m, PLANT.0) < 0.05, "{j}");
+    assert!(rel(f, PLANT.1) < 0.05, "{j}");
+    assert!(j["f_q"].as_f64().unwrap().abs() < 150.0, "{j}");
+}
+
+#[test]
+fn excitation_refuses_a_disarmed_vehicle_with_no_arm() {
+    let (code, _, err) = depthpilot(&["identify", "--excite", "--vehicle", "sim:", "--no-arm"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("refusing to start") && err.contains("not armed"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}
+
+/// ArduSub SITL, MANUAL, 120 s of a 300/650 PRBS (fixture README). The absolute force scale is
+/// unknown, so the fit is in units of the assumed THR_FMAX (80 N); it must be physical.
+#[test]
+fn fixture_manual_prbs_gives_a_plausible_fit() {
+    let path = fixture("manual-prbs.tlog");
+    let path = path.to_str().unwrap();
+    // SITL thrusters have no lag (README: no input delay fits best).
+    let j = json_of(&[
+        "identify",
+        path,
+        "--max-lag",
+        "0",
+        "--max-delay",
+        "0.2",
+        "--json",
+    ]);
+    let (m, f, fq) = (
+        j["m_z"].as_f64().unwrap(),
+        j["f"].as_f64().unwrap(),
+        j["f_q"].as_f64().unwrap(),
+    );
+    assert!(
+        j["source"].as_str().unwrap().contains("LOCAL_POSITION_NED"),
+        "{j}"
+    );
+    assert!(m > 5.0 && m < 100.0, "{j}");
+    // Damping positive over the speeds flown (0.05 .. 0.25 m/s).
+    for v in [0.05, 0.1, 0.25] {
+        assert!(f - fq * v > 0.0, "damping at {v}: {j}");
+    }
+    assert!(j["r2"].as_f64().unwrap() > 0.95, "{j}");
+    assert!(j["depth_r2"].as_f64().unwrap() > 0.9, "{j}");
+    // Vehicle buoyant: the constant force points up.
+    assert!(j["offset_force"].as_f64().unwrap() < 0.0, "{j}");
+    // The default search (lag and dead time) finds the same physics: SITL's drag is quadratic
+    // (f_q < 0 in the paper's form), no real thruster lag.
+    let d = json_of(&[
+        "identify",
+        path,
+        "--json",
+        "--svg",
+        tmp("prbs.svg").to_str().unwrap(),
+    ]);
+    let (m, f, fq) = (
+        d["m_z"].as_f64().unwrap(),
+        d["f"].as_f64().unwrap(),
+        d["f_q"].as_f64().unwrap(),
+    );
+    assert!(m > 5.0 && m < 100.0, "{d}");
+    for v in [0.05, 0.1, 0.25] {
+        assert!(f - fq * v > 0.0, "damping at {v}: {d}");
+    }
+    assert!(d["lag_s"].as_f64().unwrap() < 0.15, "{d}");
+    assert!(d["r2"].as_f64().unwrap() > 0.95, "{d}");
+}
+
+/// A CSV of (t, depth, u) from a known model, with the daemon's column layout.
+#[test]
+fn csv_input_is_fitted() {
+    let truth = HeaveFit {
+        m_z: 120.0,
+        f: 180.0,
+        f_q: 30.0,
+        offset: 1.5,
+        delay: 0.0,
+        tau: 0.0,
+        r2: 1.0,
+        samples: 0,
+        dt: 0.02,
+        drift: Vec::new(),
+    };
+    let n = 6000;
+    let u: Vec<f64> = (0..n)
+        .map(|i| {
+            let t = i as f64 * 0.02;
+            let level = 8.0 + 20.0 * ((t * 0.37).sin() * 0.5 + 0.5);
+            if ((t * 0.61).sin() + (t * 0.23).cos()) > 0.0 {
+                level
+            } else {
+                -level
+            }
+        })
+        .collect();
+    let data = Dataset {
+        t: (0..n).map(|i| i as f64 * 0.02).collect(),
+        depth: vec![2.0; n],
+        u: u.clone(),
+        dt: 0.02,
+    };
+    let depth = simulate(&truth, &data);
+    let mut text = String::from(depthpilot::log::STEP_CSV_HEADER);
+    text.push('\n');
+    for i in 0..n {
+        text.push_str(&format!(
+            "{:.4},{:.6},0,2,2,{:.4},0,0,0,MANUAL\n",
+            data.t[i], depth[i], u[i]
+        ));
+    }
+    let csv = tmp("fit.csv");
+    std::fs::write(&csv, text).unwrap();
+    let j = json_of(&["identify", csv.to_str().unwrap(), "--json", "--drift", "0"]);
+    assert!(j["force_in_newtons"].as_bool().unwrap());
+    assert!(rel(j["m_z"].as_f64().unwrap(), 120.0) < 0.03, "{j}");
+    assert!(rel(j["f"].as_f64().unwrap(), 180.0) < 0.03, "{j}");
+    assert!(rel(j["f_q"].as_f64().unwrap(), 30.0) < 0.1, "{j}");
+    assert!(
+        (j["offset_force"].as_f64().unwrap() - 1.5).abs() < 0.2,
+        "{j}"
+    );
+}
+
+#[test]
+fn bad_input_exits_2_with_one_line() {
+    let no_u = tmp("no_u.csv");
+    std::fs::write(&no_u, "t,depth\n0,1\n").unwrap();
+    let junk = tmp("junk.tlog");
+    std::fs::write(&junk, b"\x00\x01garbage").unwrap();
+    let missing = tmp("missing.tlog");
+    for (args, what) in [
+        (
+            vec!["identify", no_u.to_str().unwrap()],
+            "needs columns t, depth and u",
+        ),
+        (
+            vec!["identify", junk.to_str().unwrap()],
+            "no MAVLink tlog records",
+        ),
+        (vec!["identify", missing.to_str().unwrap()], "cannot read"),
+        (vec!["identify"], "give a LOG"),
+        (vec!["identify", "--excite"], "needs --vehicle"),
+        (
+            vec!["identify", "--excite", "--vehicle", "sim:", "--band", "3:1"],
+            "--band",
+        ),
+    ] {
+        let (code, out, err) = depthpilot(&args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert!(out.is_empty(), "{out}");
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+        assert!(err.contains(what), "{args:?}: {err}");
+    }
+}
+
+/// `--apply` writes MDL_MZ, MDL_F and MDL_FQ to a running depthpilot and checks the echoes.
+#[test]
+fn apply_writes_the_model_parameters_to_a_running_daemon() {
+    let dir = tmp("apply-state");
+    let dir_s = dir.to_str().unwrap().to_string();
+    let daemon = common::DaemonProcess::start("udpin:127.0.0.1:0", &["--state-dir", &dir_s]);
+    let (_, rest) = daemon.gcs.split_once(':').unwrap();
+    let target = format!("udpout:{rest}");
+    let csv = tmp("apply.csv");
+    // A small CSV fit to apply (from the same known model as above, shorter).
+    let truth = HeaveFit {
+        m_z: 150.0,
+        f: 200.0,
+        f_q: 20.0,
+        offset: 0.0,
+        delay: 0.0,
+        tau: 0.0,
+        r2: 1.0,
+        samples: 0,
+        dt: 0.02,
+        drift: Vec::new(),
+    };
+    let n = 4000;
+    let u: Vec<f64> = (0..n)
+        .map(|i| {
+            let t = i as f64 * 0.02;
+            let level = 10.0 + 15.0 * ((t * 0.41).sin() * 0.5 + 0.5);
+            if ((t * 0.53).sin() + (t * 0.19).cos()) > 0.0 {
+                level
+            } else {
+                -level
+            }
+        })
+        .collect();
+    let data = Dataset {
+        t: (0..n).map(|i| i as f64 * 0.02).collect(),
+        depth: vec![2.0; n],
+        u: u.clone(),
+        dt: 0.02,
+    };
+    let depth = simulate(&truth, &data);
+    let mut text = String::from("t,depth,u\n");
+    for i in 0..n {
+        text.push_str(&format!("{:.4},{:.6},{:.4}\n", data.t[i], depth[i], u[i]));
+    }
+    std::fs::write(&csv, text).unwrap();
+    let (code, out, err) = depthpilot(&[
+        "identify",
+        csv.to_str().unwrap(),
+        "--drift",
+        "0",
+        "--apply",
+        &target,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    for name in ["MDL_MZ", "MDL_F", "MDL_FQ"] {
+        assert!(out.contains(&format!("applied {name}")), "{out}");
+    }
+    drop(daemon);
+}
