@@ -204,7 +204,7 @@ impl DepthController {
             .into());
         }
         self.gate_spike(t, depth)?;
-        Ok(match self.estimator {
+        match self.estimator {
             Estimator::Kalman(_) => self.feed(t, depth)?,
             Estimator::Differencing(_) if self.estimate.is_none() => self.feed(t, depth)?,
             Estimator::Differencing(_) => {
@@ -219,14 +219,17 @@ impl DepthController {
                 }
                 self.pending_sample = Some((t, depth));
             }
-        })
+        }
+        Ok(())
     }
 
     /// Refuses a sample that jumps further from the last accepted one than the vehicle can move
     /// (a sensor spike). A jump that persists is real (a new depth source, a moved sensor): after
     /// [`SPIKE_MAX_REJECTS`] refusals in a row the sample is taken.
     fn gate_spike(&mut self, t: f64, depth: f64) -> Result<(), SampleError> {
-        let last = self.pending_sample.or(self.estimate.map(|e| (e.t, e.depth)));
+        let last = self
+            .pending_sample
+            .or(self.estimate.map(|e| (e.t, e.depth)));
         let Some((last_t, last_depth)) = last else {
             return Ok(());
         };
@@ -384,7 +387,10 @@ mod tests {
         c.observe(0.0, 1.0).unwrap();
         c.observe(0.02, 1.001).unwrap();
         // A 0.5 m jump in 20 ms is a spike; the next sample back at 1 m is fine.
-        assert!(matches!(c.observe(0.04, 1.5), Err(SampleError::Spike { .. })));
+        assert!(matches!(
+            c.observe(0.04, 1.5),
+            Err(SampleError::Spike { .. })
+        ));
         c.observe(0.06, 1.002).unwrap();
         assert!((c.estimate().unwrap().depth - 1.0).abs() < 0.01);
         // A jump that stays is real: taken after SPIKE_MAX_REJECTS refusals.

@@ -17,7 +17,13 @@ pub struct ErrorStats {
 
 /// Statistics of `actual - desired` for the samples with `from <= t <= to`; None if there are
 /// none or a value is not finite.
-pub fn error_stats(t: &[f64], actual: &[f64], desired: &[f64], from: f64, to: f64) -> Option<ErrorStats> {
+pub fn error_stats(
+    t: &[f64],
+    actual: &[f64],
+    desired: &[f64],
+    from: f64,
+    to: f64,
+) -> Option<ErrorStats> {
     let errors: Vec<f64> = t
         .iter()
         .zip(actual.iter().zip(desired))
@@ -83,7 +89,11 @@ pub fn step_response(
         .iter()
         .map(|&(_, a)| (a - to_depth) * size.signum())
         .fold(0.0f64, f64::max);
-    let overshoot_percent = if size == 0.0 { 0.0 } else { 100.0 * beyond / size.abs() };
+    let overshoot_percent = if size == 0.0 {
+        0.0
+    } else {
+        100.0 * beyond / size.abs()
+    };
     StepResponse {
         settling_time,
         overshoot_percent,
@@ -168,7 +178,10 @@ mod tests {
         y[1500] = 2.2;
         let r = reach_time(&t, &y, 0.0, 199.9, 1.0, 2.0, 0.05).unwrap();
         assert!((r - 30.0).abs() < 0.11, "{r}");
-        assert_eq!(reach_time(&t, &vec![1.0; 2000], 0.0, 199.9, 1.0, 2.0, 0.05), None);
+        assert_eq!(
+            reach_time(&t, &vec![1.0; 2000], 0.0, 199.9, 1.0, 2.0, 0.05),
+            None
+        );
     }
 
     #[test]
