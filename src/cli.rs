@@ -62,6 +62,10 @@ pub struct RunArgs {
     /// Do not print the live status line.
     #[arg(long)]
     pub quiet: bool,
+    /// MAVLink 2 signing on the GCS links: a 32-byte key as 64 hex digits, or a file holding
+    /// them (or 32 raw bytes). Commands, PARAM_SET, MISSION_* and setpoints must then be signed.
+    #[arg(long, value_name = "HEX64|FILE")]
+    pub signing_key: Option<String>,
 }
 
 impl Default for RunArgs {
@@ -79,6 +83,7 @@ impl Default for RunArgs {
             sim_params: Vec::new(),
             seed: 1,
             quiet: false,
+            signing_key: None,
         }
     }
 }
@@ -99,8 +104,20 @@ pub struct Exit {
     pub message: String,
 }
 
-fn bad(message: String) -> Exit {
-    Exit { code: 2, message }
+/// Bad arguments or configuration: exit code 2.
+pub fn bad(message: impl Into<String>) -> Exit {
+    Exit {
+        code: 2,
+        message: message.into(),
+    }
+}
+
+/// A runtime failure: exit code 1.
+pub fn failed(message: impl Into<String>) -> Exit {
+    Exit {
+        code: 1,
+        message: message.into(),
+    }
 }
 
 /// Simulator settings from `--seed` and `--sim-param`.
@@ -181,6 +198,13 @@ pub fn run_command(mut args: RunArgs) -> Result<(), Exit> {
         _ => None,
     };
     let sim = sim_config(args.seed, &args.sim_params)?;
+    let signing_key = match &args.signing_key {
+        Some(arg) => Some(depthpilot_sim::signing::SigningKey::from_arg(arg).map_err(bad)?),
+        None => None,
+    };
+    if signing_key.is_some() {
+        println!("signing: GCS links require MAVLink 2 signed commands");
+    }
     if let Some(dir) = &state_dir {
         println!("state: {}", dir.display());
     }
@@ -193,6 +217,7 @@ pub fn run_command(mut args: RunArgs) -> Result<(), Exit> {
         log_dir: args.log_dir.clone(),
         state_dir,
         status_line: !args.quiet,
+        signing_key,
     };
     // One thread: the loop is a single task moving small frames; a multi-thread runtime only added
     // cross-thread wake-ups (measured: loopback median 80 us vs 200 us, CPU at 6 Hz 0.4 % vs 0.9 %).

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use depthpilot_sim::link::{FrameEncoder, FramedLink, LinkAddress, LinkEvent, Parsed, RawFrame};
+use depthpilot_sim::signing::{self, RejectCounter, Signer, SigningKey, Verifier};
 use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity};
 use mavlink::MavHeader;
@@ -39,6 +40,8 @@ pub struct RunOptions {
     pub state_dir: Option<PathBuf>,
     /// Print the live one-line state.
     pub status_line: bool,
+    /// MAVLink 2 signing key for the GCS links (`depthpilot_sim::signing`).
+    pub signing_key: Option<SigningKey>,
 }
 
 enum Incoming {
@@ -66,6 +69,8 @@ struct LinkHandle {
     encoder: FrameEncoder,
     /// The address as bound (port 0 resolved), for the start-up message.
     bound: LinkAddress,
+    /// Frames refused by signing (GCS links with a key), and the total last reported.
+    rejects: Option<(RejectCounter, u64)>,
 }
 
 fn unix_us() -> u64 {
@@ -86,8 +91,18 @@ async fn spawn_link(
     sysid: u8,
     compid: u8,
     incoming: mpsc::Sender<Incoming>,
+    signing_key: Option<&SigningKey>,
 ) -> std::io::Result<LinkHandle> {
     let mut link = FramedLink::open(&address, sysid, compid).await?;
+    let mut encoder = FrameEncoder::new(sysid, compid);
+    let mut rejects = None;
+    if let Some(key) = signing_key {
+        // Link id = the link's index (GCS links 1..), one signing stream per link.
+        let verifier = Verifier::new(key.clone(), signing::wall_clock());
+        rejects = Some((verifier.rejects(), 0));
+        link.parser.set_verifier(verifier);
+        encoder.set_signer(Signer::new(key.clone(), index as u8, signing::wall_clock()));
+    }
     let bound = match (&address, link.link.local_addr()) {
         (LinkAddress::UdpIn(_), Some(a)) => LinkAddress::UdpIn(a),
         (LinkAddress::TcpIn(_), Some(a)) => LinkAddress::TcpIn(a),
@@ -137,8 +152,9 @@ async fn spawn_link(
     });
     Ok(LinkHandle {
         to_link,
-        encoder: FrameEncoder::new(sysid, compid),
+        encoder,
         bound,
+        rejects,
     })
 }
 
@@ -278,6 +294,7 @@ pub async fn run(
             snapshot.sysid_thismav,
             AUTOPILOT_COMPID,
             incoming_tx.clone(),
+            options.signing_key.as_ref(),
         )
         .await
         .map_err(|e| format!("cannot open GCS link {address}: {e}"))?;
@@ -308,6 +325,7 @@ pub async fn run(
             snapshot.sysid_mygcs,
             PILOT_COMPID,
             incoming_tx.clone(),
+            None,
         )
         .await
         .map_err(|e| format!("cannot open vehicle link {}: {e}", options.vehicle))?;
@@ -400,6 +418,7 @@ pub async fn run(
                 persist.save_if_changed(core.daemon());
             }
             _ = status_every.tick() => {
+                report_signing_rejects(&mut gcs_links, &mut out);
                 if options.status_line {
                     let line = core.daemon().status_line();
                     if tty {
@@ -462,6 +481,38 @@ fn undecodable_from_gcs(
         if let Some(item) = RawMissionItem::decode(&raw.payload) {
             daemon.raw_mission_item(wall, sender, &item, out);
         }
+    }
+}
+
+/// Tells the GCS when signing refused frames: NAMED_VALUE_FLOAT `DP_SIGREJ` (the link's total)
+/// and a STATUSTEXT naming the reasons, once per second while the count grows.
+fn report_signing_rejects(gcs_links: &mut [LinkHandle], out: &mut Vec<Outgoing>) {
+    use depthpilot_sim::signing::Reject;
+    for (i, link) in gcs_links.iter_mut().enumerate() {
+        let Some((counter, reported)) = link.rejects.as_mut() else {
+            continue;
+        };
+        let total = counter.total();
+        if total == *reported {
+            continue;
+        }
+        *reported = total;
+        // "GCS1 sig refused 4: unsig 2 bad 1 replay 1" fits STATUSTEXT's 50 characters.
+        let text = format!(
+            "GCS{} sig refused {total}: unsig {} bad {} replay {}",
+            i + 1,
+            counter.get(Reject::Unsigned),
+            counter.get(Reject::BadSignature),
+            counter.get(Reject::Replay)
+        );
+        out.push(Outgoing {
+            link: Link::Gcs,
+            message: gcs::status_text(MavSeverity::MAV_SEVERITY_WARNING, &text),
+        });
+        out.push(Outgoing {
+            link: Link::Gcs,
+            message: gcs::named_value(0, "DP_SIGREJ", total as f64),
+        });
     }
 }
 

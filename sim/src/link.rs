@@ -645,8 +645,8 @@ pub struct Frame {
     pub header: MavHeader,
     pub message: MavMessage,
     pub version: MavlinkVersion,
-    /// The frame carried a MAVLink 2 signature. It is NOT verified yet (signing is a later
-    /// issue: verification belongs in the parser's `check`, which has the raw bytes).
+    /// The frame carried a MAVLink 2 signature. It was verified only if the parser has a
+    /// verifier ([`FrameParser::set_verifier`]).
     pub signed: bool,
 }
 
@@ -666,6 +666,8 @@ pub struct ParserStats {
     pub false_starts: u64,
     /// Bytes skipped while looking for a start of frame.
     pub skipped_bytes: u64,
+    /// CRC-valid frames refused by the signing check (unsigned, bad signature, replay).
+    pub signing_rejects: u64,
 }
 
 impl ParserStats {
@@ -697,6 +699,8 @@ pub struct FrameParser {
     /// incomplete candidate before it is a false start (no need to search again).
     resync: Option<usize>,
     stats: ParserStats,
+    /// MAVLink 2 signing check (`crate::signing`), applied to every CRC-valid frame.
+    verifier: Option<Box<crate::signing::Verifier>>,
 }
 
 /// The verdict on the bytes at a start byte, before decoding.
@@ -876,6 +880,11 @@ impl FrameParser {
         self.stats
     }
 
+    /// Verifies MAVLink 2 signatures from now on (see [`crate::signing`]).
+    pub fn set_verifier(&mut self, verifier: crate::signing::Verifier) {
+        self.verifier = Some(Box::new(verifier));
+    }
+
     /// Drops any partial frame (e.g. after the link was reopened).
     pub fn clear(&mut self) {
         self.buf.clear();
@@ -917,6 +926,14 @@ impl FrameParser {
                 Check::UnknownId => self.stats.unknown_messages += 1,
                 Check::BadCrc => self.stats.crc_errors += 1,
                 Check::Valid(layout) => {
+                    // --- signing (crate::signing): refused frames are dropped and counted.
+                    if let Some(verifier) = self.verifier.as_mut() {
+                        if verifier.check(&data[..layout.total], layout.msgid).is_err() {
+                            self.stats.signing_rejects += 1;
+                            self.start += layout.total;
+                            continue;
+                        }
+                    }
                     let parsed = decode(data, layout);
                     match parsed {
                         Parsed::Frame(_) => self.stats.frames += 1,
@@ -963,7 +980,8 @@ pub struct FrameEncoder {
     system_id: u8,
     component_id: u8,
     sequence: u8,
-    // Signing (a later issue) goes here: an optional key and timestamp, applied in `encode`.
+    /// MAVLink 2 signing of every frame written (`crate::signing`).
+    signer: Option<Box<crate::signing::Signer>>,
 }
 
 impl FrameEncoder {
@@ -972,7 +990,13 @@ impl FrameEncoder {
             system_id,
             component_id,
             sequence: 0,
+            signer: None,
         }
+    }
+
+    /// Signs every later frame (see [`crate::signing`]).
+    pub fn set_signer(&mut self, signer: crate::signing::Signer) {
+        self.signer = Some(Box::new(signer));
     }
 
     pub fn system_id(&self) -> u8 {
@@ -1038,6 +1062,9 @@ impl FrameEncoder {
         let crc = mavlink::calculate_crc(&out[start + 1..], MavMessage::extra_crc(COMMAND_ACK_ID));
         out.extend_from_slice(&crc.to_le_bytes());
         self.sequence = self.sequence.wrapping_add(1);
+        if let Some(signer) = self.signer.as_mut() {
+            signer.sign(out, start);
+        }
         out.len() - start
     }
 
@@ -1059,8 +1086,12 @@ impl FrameEncoder {
         let mut raw = MAVLinkV2MessageRaw::new();
         raw.serialize_message(header, message);
         let bytes = raw.raw_bytes();
+        let start = out.len();
         out.extend_from_slice(bytes);
-        bytes.len()
+        if let Some(signer) = self.signer.as_mut() {
+            signer.sign(out, start);
+        }
+        out.len() - start
     }
 }
 

@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use serde_json::json;
 
-use crate::cli::Exit;
+use crate::cli::{bad, Exit};
 use crate::figures::{tracking_svg, TrackingRun};
 use crate::metrics::{error_stats, step_response};
 use crate::tlog::{read_tlog, Pressure, Series};
@@ -54,13 +54,6 @@ pub struct AnalyzeArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
-}
-
-fn bad(message: impl Into<String>) -> Exit {
-    Exit {
-        code: 2,
-        message: message.into(),
-    }
 }
 
 /// A run to analyse: samples of depth and desired depth on one time base.

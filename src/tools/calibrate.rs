@@ -41,7 +41,7 @@ use mavlink::dialects::ardupilotmega::{
 use mavlink::MavHeader;
 use serde::Serialize;
 
-use crate::cli::{sim_config, Exit, ADDRESS_HELP};
+use crate::cli::{bad, failed, sim_config, Exit, ADDRESS_HELP};
 use crate::control::reference::{estimate_lag, LagOptions, PeakLag, Sinusoid};
 use crate::daemon::{Daemon, Link, Outgoing, PILOT_COMPID};
 use crate::lockstep::Lockstep;
@@ -149,20 +149,6 @@ pub struct CalibrateArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
-}
-
-fn bad(message: impl Into<String>) -> Exit {
-    Exit {
-        code: 2,
-        message: message.into(),
-    }
-}
-
-fn failed(message: impl Into<String>) -> Exit {
-    Exit {
-        code: 1,
-        message: message.into(),
-    }
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -27,7 +27,7 @@ use mavlink::dialects::ardupilotmega::{
 use mavlink::MavHeader;
 use serde_json::json;
 
-use crate::cli::Exit;
+use crate::cli::{bad, Exit};
 use crate::figures::{time_series_svg, Panel, Series as FigSeries};
 use crate::identify::{agreement, fit, resample, simulate, Dataset, FitOptions, HeaveFit};
 use crate::thrust::ThrustMap;
@@ -135,13 +135,6 @@ pub struct IdentifyArgs {
     /// --excite: also write the recorded run as a tlog.
     #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
-}
-
-fn bad(message: impl Into<String>) -> Exit {
-    Exit {
-        code: 2,
-        message: message.into(),
-    }
 }
 
 fn failure(message: impl Into<String>) -> Exit {

@@ -26,7 +26,7 @@ use depthpilot_sim::link::LinkAddress;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
-use crate::cli::Exit;
+use crate::cli::{bad, failed, Exit};
 use crate::params::file::{load_config, parse_param_arg, write_atomic};
 use crate::params::{ParamId, ParamStore};
 use crate::scenario::{self, Profile, Scenario};
@@ -135,20 +135,6 @@ pub struct TuneArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
-}
-
-fn bad(message: impl Into<String>) -> Exit {
-    Exit {
-        code: 2,
-        message: message.into(),
-    }
-}
-
-fn failed(message: impl Into<String>) -> Exit {
-    Exit {
-        code: 1,
-        message: message.into(),
-    }
 }
 
 /// A weight setting.
