@@ -148,3 +148,92 @@ fn depth_modes_are_refused_without_depth_and_unknown_modes_unsupported() {
         vec![MavResult::MAV_RESULT_UNSUPPORTED]
     );
 }
+
+fn sticks(x: i16, y: i16, z: i16, r: i16, buttons: u16) -> MavMessage {
+    MavMessage::MANUAL_CONTROL(mavlink::dialects::ardupilotmega::MANUAL_CONTROL_DATA {
+        x,
+        y,
+        z,
+        r,
+        buttons,
+        target: 1,
+        ..Default::default()
+    })
+}
+
+/// The MANUAL_CONTROL frames the daemon sent the vehicle since capture was last drained.
+fn sent_to_vehicle(
+    rig: &mut Lockstep,
+) -> Vec<mavlink::dialects::ardupilotmega::MANUAL_CONTROL_DATA> {
+    let mut parser = depthpilot_sim::link::FrameParser::new();
+    for (_, bytes) in rig.capture.as_mut().unwrap().drain(..) {
+        parser.push(&bytes);
+    }
+    std::iter::from_fn(|| parser.next_frame())
+        .filter(|f| f.header.system_id == 255)
+        .filter_map(|f| match f.message {
+            MavMessage::MANUAL_CONTROL(m) => Some(m),
+            _ => None,
+        })
+        .collect()
+}
+
+/// The pilot's joystick: x, y, r and buttons pass through in every mode; in MANUAL z too, at once;
+/// in ALT_HOLD a z stick outside the deadband moves the target at up to PILOT_SPEED.
+#[test]
+fn pilot_sticks_pass_through_and_move_the_depth_target() {
+    let mut rig = rig();
+    rig.capture = Some(Vec::new());
+    fly(&mut rig, 3.0);
+    rig.gcs_send(&command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
+    fly(&mut rig, 1.0);
+    sent_to_vehicle(&mut rig);
+    // MANUAL: full control at once.
+    rig.gcs_send(&sticks(120, -340, 300, 55, 0b101));
+    let first = sent_to_vehicle(&mut rig).pop().expect("forwarded at once");
+    assert_eq!(
+        (first.x, first.y, first.z, first.r, first.buttons),
+        (120, -340, 300, 55, 0b101)
+    );
+    let start = rig.sim.truth().z;
+    for _ in 0..50 {
+        rig.gcs_send(&sticks(120, -340, 300, 55, 0b101));
+        fly(&mut rig, 0.1);
+    }
+    assert!(
+        rig.sim.truth().z > start + 0.05,
+        "z = 300 descends in MANUAL"
+    );
+    // A GCS other than SYSID_MYGCS is ignored, as ArduSub does.
+    sent_to_vehicle(&mut rig);
+    rig.gcs_send_as(245, 190, &sticks(0, 0, 1000, 0, 0));
+    fly(&mut rig, 0.3);
+    assert!(sent_to_vehicle(&mut rig).iter().all(|m| m.z != 1000));
+    // ALT_HOLD: the target moves with the stick, x/y/r/buttons still pass through.
+    rig.gcs_send(&command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 2.0));
+    fly(&mut rig, 2.0);
+    let target_before = rig.daemon.last_step().unwrap().z_d;
+    for _ in 0..50 {
+        // Full down stick (z = 0) for 5 s: 0.2 m/s deeper at PILOT_SPEED's default.
+        rig.gcs_send(&sticks(7, 8, 0, 9, 1));
+        fly(&mut rig, 0.1);
+    }
+    let target_after = rig.daemon.last_step().unwrap().z_d;
+    let moved = target_after - target_before;
+    assert!(
+        (0.8..=1.05).contains(&moved),
+        "target moved down {moved} m in 5 s"
+    );
+    let last = sent_to_vehicle(&mut rig).pop().unwrap();
+    assert_eq!((last.x, last.y, last.r, last.buttons), (7, 8, 9, 1));
+    assert_ne!(
+        last.z, 0,
+        "in ALT_HOLD z is the MPC's thrust, not the stick"
+    );
+    // Inside the deadband the target stays.
+    for _ in 0..30 {
+        rig.gcs_send(&sticks(0, 0, 560, 0, 0));
+        fly(&mut rig, 0.1);
+    }
+    assert_eq!(rig.daemon.last_step().unwrap().z_d, target_after);
+}

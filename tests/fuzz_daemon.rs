@@ -247,11 +247,22 @@ fn fuzz_while_flying_a_mission_changes_nothing() {
         fuzzed.heartbeat_gap
     );
     assert_eq!(fuzzed.fuzz_items, 300_000);
-    assert!(fuzzed.fuzz_frames > 50_000, "decoded {}", fuzzed.fuzz_frames);
+    assert!(
+        fuzzed.fuzz_frames > 50_000,
+        "decoded {}",
+        fuzzed.fuzz_frames
+    );
     assert!(!clean.state_changed);
-    assert!(!fuzzed.state_changed, "a stray frame changed a parameter or the mission");
+    assert!(
+        !fuzzed.state_changed,
+        "a stray frame changed a parameter or the mission"
+    );
     assert_eq!(fuzzed.mode, clean.mode, "a stray frame changed the mode");
-    assert!(fuzzed.heartbeat_gap <= 1.5, "heartbeat gap {}", fuzzed.heartbeat_gap);
+    assert!(
+        fuzzed.heartbeat_gap <= 1.5,
+        "heartbeat gap {}",
+        fuzzed.heartbeat_gap
+    );
     assert!(got <= 1.5 * base + 0.005, "MAE {got} vs clean {base}");
     // The target is the mission's alone: the same desired depth at every control step.
     assert_eq!(fuzzed.t.len(), clean.t.len());

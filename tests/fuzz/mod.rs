@@ -165,7 +165,11 @@ pub fn message(rng: &mut Rng) -> MavMessage {
             })
         }
         5 => MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
-            param_index: if rng.chance(0.5) { -1 } else { rng.u16() as i16 },
+            param_index: if rng.chance(0.5) {
+                -1
+            } else {
+                rng.u16() as i16
+            },
             target_system: if rng.chance(0.5) { OURS } else { other },
             target_component: 1,
             param_id: param_id(rng).into(),
@@ -291,7 +295,12 @@ pub fn message(rng: &mut Rng) -> MavMessage {
 /// Appends one fuzz item to `out`: a corpus frame as encoded (sometimes sent from our GCS's
 /// sysid 255, sometimes from others), mutated (byte flips, truncation, splices), or plain
 /// garbage. `scratch` is reused.
-pub fn fuzz_bytes(rng: &mut Rng, encoder: &mut FrameEncoder, scratch: &mut Vec<u8>, out: &mut Vec<u8>) {
+pub fn fuzz_bytes(
+    rng: &mut Rng,
+    encoder: &mut FrameEncoder,
+    scratch: &mut Vec<u8>,
+    out: &mut Vec<u8>,
+) {
     scratch.clear();
     let sysid = if rng.chance(0.5) { 255 } else { rng.u8() };
     let compid = rng.u8();
@@ -408,7 +417,11 @@ pub fn mission_of(waypoints: usize) -> depthpilot::mission::Mission {
         MissionItem::change_speed(2, SPEED_TYPE_DESCENT, 0.1),
     ];
     for k in 0..waypoints {
-        items.push(MissionItem::waypoint(3 + k as u16, DEPTHS[k % DEPTHS.len()], 12.0));
+        items.push(MissionItem::waypoint(
+            3 + k as u16,
+            DEPTHS[k % DEPTHS.len()],
+            12.0,
+        ));
     }
     Mission::new(items, &MissionLimits::default()).expect("a valid mission")
 }
