@@ -26,7 +26,7 @@ use depthpilot::mission::file::{mission_to_string, MissionFormat};
 use depthpilot::params::ParamStore;
 use depthpilot_sim::link::{FrameEncoder, FrameParser};
 use depthpilot_sim::SimConfig;
-use fuzz::{command, fuzz_bytes, gcs_heartbeat, Rng, OURS};
+use fuzz::{changes_state_for_us, command, fuzz_bytes, gcs_heartbeat, Rng, OURS};
 use mavlink::dialects::ardupilotmega::*;
 
 /// Waypoints of the mission: ~17 s each, so it outlasts the flood at 10x.
@@ -208,6 +208,10 @@ fn a_million_fuzzed_frames_at_the_gcs_port_change_nothing() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(1_000_000);
+    let flood_seconds: f64 = std::env::var("DEPTHPILOT_FUZZ_SECONDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(25.0);
     let dir = std::env::temp_dir().join(format!("depthpilot-fuzz-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let plan = dir.join("fuzz.plan");
@@ -266,35 +270,73 @@ fn a_million_fuzzed_frames_at_the_gcs_port_change_nothing() {
     let count_before = client.mission_count(Instant::now());
     assert_eq!(usize::from(count_before), mission.items().len());
 
-    // The flood, with the operator's heartbeat every 100 ms on the same connection.
+    // The flood, with the operator's heartbeat every 100 ms on the same connection. First a
+    // burst as fast as the connection takes it, closed by a read-back that is answered only
+    // once everything before it was handled: that gives the rate. Then the rest, paced over
+    // DEPTHPILOT_FUZZ_SECONDS (default 25 s, 250 s of the mission at 10x).
     let mut rng = Rng::new(0x0062_6c61_636b_626f);
     let mut encoder = FrameEncoder::new(255, 190);
     let (mut scratch, mut batch) = (Vec::new(), Vec::with_capacity(1 << 17));
-    let flood_start = Instant::now();
     let heartbeats_before = seen.lock().unwrap().heartbeats.len();
+    let flood_start = Instant::now();
     let mut next_heartbeat = flood_start;
     let mut sent_bytes = 0u64;
     let mut sent = 0u64;
+    let burst = (frames / 5).max(1);
+    let mut rate = None;
+    let mut paced_start = flood_start;
+    // The client's own parser over what it sends: how many frames are CRC-valid, and that
+    // none is a valid state-changing command for us (the oracle of tests/fuzz/mod.rs).
+    let mut oracle = FrameParser::new();
+    let (mut valid_frames, mut valid_commands) = (0u64, 0u64);
     while sent < frames {
+        if sent >= burst && rate.is_none() {
+            let bytes = sent_bytes;
+            client.read_params(Instant::now());
+            let handled = flood_start.elapsed().as_secs_f64();
+            rate = Some((sent as f64 / handled, bytes as f64 / handled));
+            paced_start = Instant::now();
+        }
         batch.clear();
-        while batch.len() < 32 * 1024 && sent < frames {
+        while batch.len() < 16 * 1024 && sent < frames {
             fuzz_bytes(&mut rng, &mut encoder, &mut scratch, &mut batch);
             sent += 1;
         }
         if Instant::now() >= next_heartbeat {
             encoder.encode(&gcs_heartbeat(), &mut batch);
-            next_heartbeat += Duration::from_millis(100);
+            next_heartbeat = Instant::now() + Duration::from_millis(100);
+        }
+        oracle.push(&batch);
+        while let Some(frame) = oracle.next_frame() {
+            valid_frames += 1;
+            if changes_state_for_us(&frame.message) {
+                eprintln!("valid command for us in the flood: {:?} {:?}", frame.header, frame.message);
+                valid_commands += 1;
+            }
         }
         client
             .stream
             .write_all(&batch)
             .expect("the daemon kept its GCS port open");
         sent_bytes += batch.len() as u64;
+        if rate.is_some() {
+            // Pace the rest: be where the schedule says, keeping the heartbeats going.
+            let due = paced_start
+                + Duration::from_secs_f64(
+                    flood_seconds * (sent - burst) as f64 / (frames - burst).max(1) as f64,
+                );
+            while Instant::now() < due {
+                std::thread::sleep((due - Instant::now()).min(Duration::from_millis(50)));
+                if Instant::now() >= next_heartbeat {
+                    client.send(&gcs_heartbeat());
+                    next_heartbeat = Instant::now() + Duration::from_millis(100);
+                }
+            }
+        }
     }
     let flood_sent = flood_start.elapsed().as_secs_f64();
-    // A read-back after the flood is answered only once everything before it was handled.
     let params_after = client.read_params(Instant::now());
-    let handled = flood_start.elapsed().as_secs_f64();
+    let (frames_per_s, bytes_per_s) = rate.unwrap_or((f64::NAN, f64::NAN));
     let count_after = client.mission_count(Instant::now());
     let s = seen.lock().unwrap();
     let end_ms = *s.depth.keys().last().unwrap();
@@ -309,18 +351,26 @@ fn a_million_fuzzed_frames_at_the_gcs_port_change_nothing() {
     drop(s);
     let base = clean_mae(from.max(0.0), to);
     eprintln!(
-        "black-box fuzz: {sent} frames ({:.1} MB) written in {flood_sent:.1} s, handled in \
-         {handled:.1} s: {:.0} frames/s, {:.2} MB/s; {} daemon heartbeats during the flood, \
-         max gap {gap:.2} s; tracking MAE {:.2} mm over {samples} samples ({from:.0}..{to:.0} s \
-         of the mission) vs clean {:.2} mm",
+        "black-box fuzz: {sent} frames ({:.1} MB, {valid_frames} of them CRC-valid, \
+         {valid_commands} valid commands for us) in {flood_sent:.1} s; unpaced burst of {burst} \
+         handled at {frames_per_s:.0} frames/s ({:.2} MB/s); {} daemon heartbeats during the \
+         flood, max gap {gap:.2} s; tracking MAE {:.2} mm over {samples} samples \
+         ({from:.0}..{to:.0} s of the mission) vs clean {:.2} mm",
         sent_bytes as f64 / 1e6,
-        sent as f64 / handled,
-        sent_bytes as f64 / 1e6 / handled,
+        bytes_per_s / 1e6,
         flood_heartbeats.len(),
         mae * 1e3,
         base * 1e3,
     );
     assert_eq!(daemon.child.try_wait().unwrap(), None, "the daemon died");
+    assert_eq!(
+        valid_commands, 0,
+        "the seeded flood must hold no valid command for us"
+    );
+    assert!(
+        valid_frames > frames / 10,
+        "CRC-valid frames {valid_frames}"
+    );
     assert_eq!(params_after, params_before, "parameters changed");
     let defaults = ParamStore::new();
     for (name, value) in &params_after {
@@ -338,8 +388,8 @@ fn a_million_fuzzed_frames_at_the_gcs_port_change_nothing() {
         s.heartbeats.last().unwrap().1
     );
     assert!(
-        flood_heartbeats.len() as f64 >= handled * 0.5,
-        "{} heartbeats in {handled} s",
+        flood_heartbeats.len() as f64 >= flood_sent * 0.5,
+        "{} heartbeats in {flood_sent} s",
         flood_heartbeats.len()
     );
     assert!(gap < 5.0, "heartbeat gap {gap} s");

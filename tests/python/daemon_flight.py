@@ -18,8 +18,9 @@ CONTRACT_PARAMS = [
 ]
 
 # The triangle tracked by the MPC in the simulator: the bound the mission's mean absolute error
-# must stay within (measured ~0.02-0.03 m with the default lags and noise; the paper's vehicle 0.04 m).
-TRIANGLE_MAE_BOUND = 0.06
+# must stay within (measured 0.0067-0.0069 m with the defaults: full preview + Kalman; the paper's
+# vehicle: 0.04 m).
+TRIANGLE_MAE_BOUND = 0.02
 
 
 def sim_seconds(args, seconds):
