@@ -6,8 +6,10 @@
 //! Required and checked: the process survives and answers; its heartbeats keep coming; the
 //! mission stays in AUTO and is tracked (DP_Z vs DP_ZD from the GCS link) within 1.5x + 5 mm of
 //! the MAE of the same mission flown clean in the lockstep rig over the same window; parameters
-//! read back with PARAM_REQUEST_READ and the mission count are unchanged. Frames per second
-//! handled (sent until the post-flood read-back is answered, over that time) are printed.
+//! read back with PARAM_REQUEST_READ and the mission count are unchanged. The first fifth of the
+//! frames goes unpaced and is timed until a PARAM_REQUEST_READ behind it is answered (TCP keeps
+//! order, so all were handled): that rate is printed. The rest is paced over
+//! DEPTHPILOT_FUZZ_SECONDS (default 25 s) so the flood spans ~250 s of the mission.
 
 mod common;
 mod fuzz;
@@ -288,7 +290,7 @@ fn a_million_fuzzed_frames_at_the_gcs_port_change_nothing() {
     // The client's own parser over what it sends: how many frames are CRC-valid, and that
     // none is a valid state-changing command for us (the oracle of tests/fuzz/mod.rs).
     let mut oracle = FrameParser::new();
-    let (mut valid_frames, mut valid_commands) = (0u64, 0u64);
+    let (mut valid_frames, mut withheld_batches) = (0u64, 0u64);
     while sent < frames {
         if sent >= burst && rate.is_none() {
             let bytes = sent_bytes;
@@ -297,22 +299,34 @@ fn a_million_fuzzed_frames_at_the_gcs_port_change_nothing() {
             rate = Some((sent as f64 / handled, bytes as f64 / handled));
             paced_start = Instant::now();
         }
-        batch.clear();
-        while batch.len() < 16 * 1024 && sent < frames {
-            fuzz_bytes(&mut rng, &mut encoder, &mut scratch, &mut batch);
-            sent += 1;
-        }
-        if Instant::now() >= next_heartbeat {
-            encoder.encode(&gcs_heartbeat(), &mut batch);
-            next_heartbeat = Instant::now() + Duration::from_millis(100);
-        }
-        oracle.push(&batch);
-        while let Some(frame) = oracle.next_frame() {
-            valid_frames += 1;
-            if changes_state_for_us(&frame.message) {
-                eprintln!("valid command for us in the flood: {:?} {:?}", frame.header, frame.message);
-                valid_commands += 1;
+        // A batch that would carry a valid state-changing command for us (a mutation passing
+        // the CRC by chance, about 1 in 65536) is withheld and drawn again.
+        loop {
+            batch.clear();
+            let mut items = 0u64;
+            while batch.len() < 16 * 1024 && sent + items < frames {
+                fuzz_bytes(&mut rng, &mut encoder, &mut scratch, &mut batch);
+                items += 1;
             }
+            if Instant::now() >= next_heartbeat {
+                encoder.encode(&gcs_heartbeat(), &mut batch);
+                next_heartbeat = Instant::now() + Duration::from_millis(100);
+            }
+            let mut trial = oracle.clone();
+            trial.push(&batch);
+            let (mut valid, mut command) = (0u64, false);
+            while let Some(frame) = trial.next_frame() {
+                valid += 1;
+                command |= changes_state_for_us(&frame.message);
+            }
+            if command {
+                withheld_batches += 1;
+                continue;
+            }
+            oracle = trial;
+            sent += items;
+            valid_frames += valid;
+            break;
         }
         client
             .stream
@@ -352,7 +366,7 @@ fn a_million_fuzzed_frames_at_the_gcs_port_change_nothing() {
     let base = clean_mae(from.max(0.0), to);
     eprintln!(
         "black-box fuzz: {sent} frames ({:.1} MB, {valid_frames} of them CRC-valid, \
-         {valid_commands} valid commands for us) in {flood_sent:.1} s; unpaced burst of {burst} \
+         {withheld_batches} batches withheld by the oracle) in {flood_sent:.1} s; unpaced burst of {burst} \
          handled at {frames_per_s:.0} frames/s ({:.2} MB/s); {} daemon heartbeats during the \
          flood, max gap {gap:.2} s; tracking MAE {:.2} mm over {samples} samples \
          ({from:.0}..{to:.0} s of the mission) vs clean {:.2} mm",
@@ -363,10 +377,6 @@ fn a_million_fuzzed_frames_at_the_gcs_port_change_nothing() {
         base * 1e3,
     );
     assert_eq!(daemon.child.try_wait().unwrap(), None, "the daemon died");
-    assert_eq!(
-        valid_commands, 0,
-        "the seeded flood must hold no valid command for us"
-    );
     assert!(
         valid_frames > frames / 10,
         "CRC-valid frames {valid_frames}"

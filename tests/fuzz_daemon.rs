@@ -4,9 +4,13 @@
 //!   frame it returns has a valid CRC (re-encoding it gives the same message); the corpus of
 //!   tests/fuzz/mod.rs (every GCS message the daemon handles, with NaN/inf fields, addressed to
 //!   another system or refused by value), mutated, never changes a parameter, the mission or the
-//!   target of a daemon.
+//!   target of a daemon; the corpus re-addressed to us (so the services act on or refuse it)
+//!   never panics a flying daemon nor leaves a non-finite parameter, mission value or target.
+//!   DEPTHPILOT_FUZZ_SCALE multiplies the case counts, DEPTHPILOT_FUZZ_SEED picks another
+//!   deterministic seed (for long hunts).
 //! - A seeded flight: the daemon flies a mission on the simulator (`Lockstep`) twice, once clean
-//!   and once with 50 fuzz items per 10 ms (300,000 in all) going through the parser into `gcs_receive`. The
+//!   and once with 50 fuzz items per 10 ms (300,000 in all) going through the parser into
+//!   `gcs_receive` (undecodable frames as the shell routes them). The
 //!   fuzzed run must keep its heartbeats, track within 1.5x + 5 mm of the clean MAE, keep every
 //!   desired depth of the clean run sample for sample, and leave the parameter table and the
 //!   mission untouched.
@@ -17,6 +21,7 @@ use depthpilot::autopilot::Mode;
 use depthpilot::daemon::Daemon;
 use depthpilot::lockstep::Lockstep;
 use depthpilot::metrics::error_stats;
+use depthpilot::mission::transfer::RawMissionItem;
 use depthpilot::params::ParamStore;
 use depthpilot_sim::link::{FrameEncoder, FrameParser, Parsed};
 use depthpilot_sim::SimConfig;
@@ -25,14 +30,26 @@ use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 
+/// A deterministic runner of `cases` cases, times DEPTHPILOT_FUZZ_SCALE (default 1) for a long
+/// hunt; DEPTHPILOT_FUZZ_SEED (default 0, the fixed ChaCha seed) gives other deterministic runs.
 fn runner(cases: u32) -> TestRunner {
+    let env = |name: &str| std::env::var(name).ok().and_then(|v| v.parse::<u32>().ok());
+    let scale = env("DEPTHPILOT_FUZZ_SCALE").unwrap_or(1).max(1);
+    let rng = match env("DEPTHPILOT_FUZZ_SEED").unwrap_or(0) {
+        0 => TestRng::deterministic_rng(RngAlgorithm::ChaCha),
+        seed => {
+            let mut bytes = [0u8; 32];
+            bytes[..4].copy_from_slice(&seed.to_le_bytes());
+            TestRng::from_seed(RngAlgorithm::ChaCha, &bytes)
+        }
+    };
     TestRunner::new_with_rng(
         Config {
-            cases,
+            cases: cases * scale,
             failure_persistence: None,
             ..Config::default()
         },
-        TestRng::deterministic_rng(RngAlgorithm::ChaCha),
+        rng,
     )
 }
 
@@ -99,6 +116,12 @@ fn corpus_frames_mutated_never_change_daemon_state() {
                         Parsed::Frame(f) if !changes_state_for_us(&f.message) => {
                             daemon.on_gcs(i as f64 * 0.01, &f.header, &f.message, &mut out);
                         }
+                        Parsed::Undecodable(raw) if raw.message_id == RawMissionItem::MSG_ID => {
+                            if let Some(item) = RawMissionItem::decode(&raw.payload) {
+                                let sender = (raw.header.system_id as u8, raw.header.component_id);
+                                daemon.raw_mission_item(i as f64 * 0.01, sender, &item, &mut out);
+                            }
+                        }
                         _ => {}
                     }
                 }
@@ -122,6 +145,72 @@ fn corpus_frames_mutated_never_change_daemon_state() {
         .unwrap();
 }
 
+#[test]
+fn addressed_frames_drive_every_service_without_panic_or_bad_state() {
+    // Frames the services must act on or refuse: the corpus re-addressed to us, from our GCS,
+    // interleaved with flight. Whatever they do, nothing panics, the parameter table, mission
+    // and target stay finite and valid, and the daemon keeps its heartbeat.
+    let strategy = (any::<u64>(), 20usize..400);
+    runner(150)
+        .run(&strategy, |(seed, items)| {
+            let mut rng = Rng::new(seed);
+            let mut rig = Lockstep::new(ParamStore::new(), SimConfig::new(seed));
+            rig.gcs_send(&gcs_heartbeat());
+            rig.advance(1.0);
+            rig.daemon.load_mission(fuzz::mission());
+            rig.gcs_send(&command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
+            rig.advance(0.5);
+            rig.gcs_send(&command(MavCmd::MAV_CMD_MISSION_START, 0.0, 0.0));
+            let mut heartbeats = 0;
+            for i in 0..items {
+                let target = if rng.chance(0.8) { fuzz::OURS } else { 0 };
+                let m = fuzz::addressed_to(fuzz::message(&mut rng), target);
+                if i % 20 == 0 {
+                    rig.gcs_send(&gcs_heartbeat());
+                }
+                rig.gcs_send(&m);
+                rig.advance(0.05);
+                heartbeats += rig
+                    .take_gcs_messages()
+                    .iter()
+                    .filter(|m| matches!(m, MavMessage::HEARTBEAT(_)))
+                    .count();
+                let snapshot = format!("{:?}", rig.daemon.params().snapshot());
+                prop_assert!(
+                    !snapshot.contains("NaN") && !snapshot.contains("inf"),
+                    "{}",
+                    snapshot
+                );
+                // An accepted mission's values that are used (depth, hold, speed) are finite;
+                // unused ones may be NaN (QGC sends NaN for "unchanged", as yaw).
+                for item in rig.daemon.missions().mission().items().iter().skip(1) {
+                    let depth = item.target_depth().unwrap_or(0.0);
+                    let speed = if item.command == 178 {
+                        item.param2
+                    } else {
+                        0.0
+                    };
+                    let used = [depth, item.hold_s(), speed];
+                    prop_assert!(used.iter().all(|v| v.is_finite()), "{:?}", item);
+                }
+                for s in rig.daemon.take_steps() {
+                    prop_assert!(s.z_d.is_finite() && s.z_ref.is_finite() && s.u.is_finite());
+                    let max = rig.daemon.params().snapshot().dp_max_depth;
+                    prop_assert!((-0.5..=max + 1e-9).contains(&s.z_d), "z_d {}", s.z_d);
+                }
+                prop_assert!(rig.sim.truth().z.is_finite());
+            }
+            let seconds = items as f64 * 0.05;
+            prop_assert!(
+                heartbeats as f64 >= seconds - 1.5,
+                "{} heartbeats",
+                heartbeats
+            );
+            Ok(())
+        })
+        .unwrap();
+}
+
 /// What one flight of the mission gave.
 struct Flight {
     t: Vec<f64>,
@@ -131,6 +220,7 @@ struct Flight {
     heartbeat_gap: f64,
     fuzz_items: u64,
     fuzz_frames: u64,
+    undecodable: u64,
     fuzz_bytes: u64,
     withheld: u64,
     state_changed: bool,
@@ -161,7 +251,7 @@ fn fly(fuzz_seed: Option<u64>) -> Flight {
     let mut rng = fuzz_seed.map(Rng::new);
     let mut encoder = FrameEncoder::new(255, 190);
     let mut parser = FrameParser::new();
-    let (mut scratch, mut bytes) = (Vec::new(), Vec::new());
+    let (mut scratch, mut bytes, mut out) = (Vec::new(), Vec::new(), Vec::new());
     let mut f = Flight {
         t: Vec::new(),
         depth: Vec::new(),
@@ -169,6 +259,7 @@ fn fly(fuzz_seed: Option<u64>) -> Flight {
         heartbeat_gap: 0.0,
         fuzz_items: 0,
         fuzz_frames: 0,
+        undecodable: 0,
         fuzz_bytes: 0,
         withheld: 0,
         state_changed: false,
@@ -201,7 +292,19 @@ fn fly(fuzz_seed: Option<u64>) -> Flight {
                         let wall = rig.time();
                         rig.gcs_receive(wall, &frame.header, &frame.message);
                     }
-                    Parsed::Undecodable(_) => {}
+                    Parsed::Undecodable(raw) => {
+                        // As the shell does (run.rs): unknown commands get UNSUPPORTED, mission
+                        // items with unknown commands their refusal.
+                        f.undecodable += 1;
+                        if raw.message_id == RawMissionItem::MSG_ID {
+                            if let Some(item) = RawMissionItem::decode(&raw.payload) {
+                                let sender = (raw.header.system_id as u8, raw.header.component_id);
+                                let wall = rig.time();
+                                rig.daemon.raw_mission_item(wall, sender, &item, &mut out);
+                                out.clear();
+                            }
+                        }
+                    }
                 }
             }
         }
@@ -236,10 +339,11 @@ fn fuzz_while_flying_a_mission_changes_nothing() {
     };
     let (base, got) = (mae(&clean), mae(&fuzzed));
     eprintln!(
-        "fuzz flight: {} fuzz items, {} frames decoded out of {} bytes ({} CRC-valid survivors withheld), \
+        "fuzz flight: {} fuzz items, {} frames ({} undecodable) out of {} bytes ({} CRC-valid survivors withheld), \
          MAE clean {:.2} mm, fuzzed {:.2} mm, heartbeat gap {:.2} s",
         fuzzed.fuzz_items,
         fuzzed.fuzz_frames,
+        fuzzed.undecodable,
         fuzzed.fuzz_bytes,
         fuzzed.withheld,
         base * 1e3,

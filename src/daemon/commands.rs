@@ -355,6 +355,10 @@ impl Daemon {
                 )
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) => {
+                if m.target_system != self.snapshot.sysid_thismav {
+                    // For another system: not ours to judge, not even its frame.
+                    return;
+                }
                 let depth = match m.coordinate_frame {
                     MavFrame::MAV_FRAME_LOCAL_NED => f64::from(m.z),
                     MavFrame::MAV_FRAME_LOCAL_OFFSET_NED => self.target.target() + f64::from(m.z),

@@ -12,6 +12,7 @@
 
 use depthpilot_sim::link::FrameEncoder;
 use mavlink::dialects::ardupilotmega::*;
+use mavlink::Message;
 
 /// Our vehicle's system id (SYSID_THISMAV default).
 pub const OURS: u8 = 1;
@@ -179,7 +180,11 @@ pub fn message(rng: &mut Rng) -> MavMessage {
             target_component: 1,
         }),
         7 => MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-            count: rng.u16(),
+            count: if rng.chance(0.7) {
+                rng.below(8) as u16
+            } else {
+                rng.u16()
+            },
             target_system: other,
             target_component: 1,
             ..Default::default()
@@ -193,7 +198,13 @@ pub fn message(rng: &mut Rng) -> MavMessage {
             y: rng.i32(),
             z: rng.f32(),
             seq: rng.u16() % 8,
-            command: MavCmd::MAV_CMD_NAV_WAYPOINT,
+            command: [
+                MavCmd::MAV_CMD_NAV_WAYPOINT,
+                MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+                MavCmd::MAV_CMD_NAV_LOITER_TIME,
+                MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                MavCmd::MAV_CMD_DO_JUMP,
+            ][rng.below(5)],
             target_system: other,
             target_component: 1,
             frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
@@ -292,8 +303,56 @@ pub fn message(rng: &mut Rng) -> MavMessage {
     }
 }
 
-/// Appends one fuzz item to `out`: a corpus frame as encoded (sometimes sent from our GCS's
-/// sysid 255, sometimes from others), mutated (byte flips, truncation, splices), or plain
+/// Appends a CRC-valid MAVLink 2 frame the dialect cannot decode: a COMMAND_LONG, COMMAND_INT or
+/// MISSION_ITEM_INT whose command id is not in MAV_CMD (the daemon answers UNSUPPORTED or
+/// refuses the item), addressed to us, to broadcast or to another system.
+pub fn undecodable_frame(rng: &mut Rng, sysid: u8, compid: u8, sequence: u8, out: &mut Vec<u8>) {
+    // Ids in 62000..65535 are not in the ardupilotmega MAV_CMD enum.
+    let command = (62_000 + rng.below(3_535) as u16).to_le_bytes();
+    let target = [OURS, 0, rng.other_target()][rng.below(3)];
+    let (msgid, mut payload): (u32, Vec<u8>) = match rng.below(3) {
+        0 => (76, vec![0; 33]),
+        1 => (75, vec![0; 35]),
+        _ => (73, vec![0; 38]),
+    };
+    for b in payload.iter_mut().take(28) {
+        *b = rng.u8();
+    }
+    match msgid {
+        73 => {
+            payload[28] = rng.below(8) as u8;
+            payload[30..32].copy_from_slice(&command);
+            payload[32] = target;
+            payload[33] = 1;
+            payload[34] = 3;
+        }
+        _ => {
+            payload[28..30].copy_from_slice(&command);
+            payload[30] = target;
+            payload[31] = [0, 1][rng.below(2)];
+        }
+    }
+    let len = payload.iter().rposition(|&b| b != 0).map_or(1, |i| i + 1);
+    let start = out.len();
+    out.extend_from_slice(&[
+        mavlink::MAV_STX_V2,
+        len as u8,
+        0,
+        0,
+        sequence,
+        sysid,
+        compid,
+        msgid as u8,
+        0,
+        0,
+    ]);
+    out.extend_from_slice(&payload[..len]);
+    let crc = mavlink::calculate_crc(&out[start + 1..], MavMessage::extra_crc(msgid));
+    out.extend_from_slice(&crc.to_le_bytes());
+}
+
+/// Appends one fuzz item to `out`: a corpus frame as encoded (MAVLink 2, 1 in 8 MAVLink 1, 1
+/// in 8 undecodable; sometimes from our GCS's sysid 255, sometimes from others), mutated (byte flips, truncation, splices), or plain
 /// garbage. `scratch` is reused.
 pub fn fuzz_bytes(
     rng: &mut Rng,
@@ -304,7 +363,20 @@ pub fn fuzz_bytes(
     scratch.clear();
     let sysid = if rng.chance(0.5) { 255 } else { rng.u8() };
     let compid = rng.u8();
-    encoder.encode_as(sysid, compid, &message(rng), scratch);
+    match rng.below(8) {
+        0 => undecodable_frame(rng, sysid, compid, encoder.next_sequence(), scratch),
+        1 => {
+            let header = mavlink::MavHeader {
+                system_id: u32::from(sysid),
+                component_id: compid,
+                sequence: encoder.next_sequence(),
+            };
+            mavlink::write_v1_msg(scratch, header, &message(rng)).expect("a MAVLink 1 frame");
+        }
+        _ => {
+            encoder.encode_as(sysid, compid, &message(rng), scratch);
+        }
+    }
     match rng.below(8) {
         // Intact: a well-formed frame of the corpus.
         0 | 1 => out.extend_from_slice(scratch),
@@ -351,6 +423,32 @@ pub fn fuzz_bytes(
             }
         }
     }
+}
+
+/// `message` re-addressed to `target` (our system id or broadcast 0): for fuzzing the services'
+/// state machines with frames they must act on or refuse.
+pub fn addressed_to(mut message: MavMessage, target: u8) -> MavMessage {
+    match &mut message {
+        MavMessage::COMMAND_LONG(c) => c.target_system = target,
+        MavMessage::COMMAND_INT(c) => c.target_system = target,
+        MavMessage::SET_MODE(m) => m.target_system = target,
+        MavMessage::PARAM_SET(p) => p.target_system = target,
+        MavMessage::PARAM_REQUEST_READ(p) => p.target_system = target,
+        MavMessage::PARAM_REQUEST_LIST(p) => p.target_system = target,
+        MavMessage::MISSION_COUNT(m) => m.target_system = target,
+        MavMessage::MISSION_ITEM_INT(m) => m.target_system = target,
+        MavMessage::MISSION_REQUEST_LIST(m) => m.target_system = target,
+        MavMessage::MISSION_REQUEST_INT(m) => m.target_system = target,
+        MavMessage::MISSION_CLEAR_ALL(m) => m.target_system = target,
+        MavMessage::MISSION_SET_CURRENT(m) => m.target_system = target,
+        MavMessage::MISSION_ACK(m) => m.target_system = target,
+        MavMessage::SET_POSITION_TARGET_GLOBAL_INT(m) => m.target_system = target,
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) => m.target_system = target,
+        MavMessage::MANUAL_CONTROL(m) => m.target = target,
+        MavMessage::FILE_TRANSFER_PROTOCOL(m) => m.target_system = target,
+        _ => {}
+    }
+    message
 }
 
 /// The oracle: whether a decoded frame would be a valid state-changing command for our vehicle
