@@ -780,6 +780,12 @@ impl Daemon {
         if self.mode.is_depth_mode() {
             let _ = self.enter_mode(wall, Mode::Manual, out);
         }
+        self.request_depth_stream(wall, out);
+    }
+
+    /// Asks the vehicle for the depth message at DEPTH_RATE (after a (re)connect or a reboot,
+    /// which falls back to the vehicle's default rates).
+    fn request_depth_stream(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
         let target = self.view.sysid.unwrap_or(1);
         let interval_us = (1e6 / self.snapshot.depth_rate) as f32;
         out.push(Outgoing {
@@ -816,16 +822,8 @@ impl Daemon {
         let target = self.view.sysid.unwrap_or(1);
         let reconnected = previous.is_none_or(|p| wall - p > self.snapshot.fs_veh_timeout);
         if reconnected || self.vehicle_streams_requested_at.is_none() {
-            // (Re)connected: ask for the depth stream at the control rate and the pilot gain.
-            let interval_us = (1e6 / self.snapshot.depth_rate) as f32;
-            out.push(Outgoing {
-                link: Link::Vehicle,
-                message: vehicle::set_message_interval(
-                    target,
-                    self.depth_source().message_id(),
-                    interval_us,
-                ),
-            });
+            // (Re)connected: ask for the depth stream at the control rate.
+            self.request_depth_stream(wall, out);
             out.push(Outgoing {
                 link: Link::Vehicle,
                 message: vehicle::gcs_heartbeat(),
