@@ -18,6 +18,7 @@
 //! - [`params`]: the one parameter table, its MAVLink encoding, config file and persistence.
 //! - [`cli`]: the `depthpilot run` command line: arguments, config, start-up, signals.
 //! - [`autopilot`]: modes and latched failsafes (pure state).
+//! - [`ground_station`]: the messages a ground station sends (shared by tools and tests).
 //! - [`gcs`]: what a ground station sees of depthpilot: identity, modes, ACKs, status text.
 //! - [`log`]: tlog and per-step CSV, written by a thread off the control path.
 //! - [`thrust`]: net vertical force <-> MANUAL_CONTROL.z (pilot gain, deadband).
@@ -33,6 +34,7 @@ pub mod controller;
 pub mod daemon;
 pub mod figures;
 pub mod gcs;
+pub mod ground_station;
 pub mod identify;
 pub mod lockstep;
 pub mod log;

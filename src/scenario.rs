@@ -30,11 +30,7 @@
 
 use depthpilot_sim::link::FrameEncoder;
 use depthpilot_sim::{modes, SimConfig, Simulator};
-use mavlink::dialects::ardupilotmega::{
-    MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavState, MavType,
-    PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, MANUAL_CONTROL_DATA,
-    SET_POSITION_TARGET_GLOBAL_INT_DATA,
-};
+use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MANUAL_CONTROL_DATA};
 
 use crate::autopilot::Mode;
 use crate::control::mpc::SolveStatus;
@@ -371,37 +367,15 @@ impl ScenarioRun {
 }
 
 fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
+    crate::ground_station::heartbeat()
 }
 
 fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: p1,
-        param2: p2,
-        command,
-        target_system: 1,
-        target_component: 1,
-        ..Default::default()
-    })
+    crate::ground_station::command(1, command, p1, p2)
 }
 
 fn depth_target(depth: f64) -> MavMessage {
-    MavMessage::SET_POSITION_TARGET_GLOBAL_INT(SET_POSITION_TARGET_GLOBAL_INT_DATA {
-        alt: -(depth as f32),
-        target_system: 1,
-        target_component: 1,
-        coordinate_frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
-        // Position only (ignore velocity, acceleration, yaw, yaw rate).
-        type_mask: PositionTargetTypemask::from_bits_truncate(0b1101_1111_1000),
-        ..Default::default()
-    })
+    crate::ground_station::depth_target(1, depth)
 }
 
 /// Offset of the depth source `DEPTH_SOURCE` selects, as the simulator applies it.

@@ -5,44 +5,18 @@ use depthpilot::autopilot::Mode;
 use depthpilot::lockstep::Lockstep;
 use depthpilot::params::ParamStore;
 use depthpilot_sim::SimConfig;
-use mavlink::dialects::ardupilotmega::{
-    MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, MavState, MavType, COMMAND_LONG_DATA,
-    HEARTBEAT_DATA, SET_POSITION_TARGET_GLOBAL_INT_DATA,
-};
+use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult};
 
 fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: mavlink::dialects::ardupilotmega::MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
+    depthpilot::ground_station::heartbeat()
 }
 
 fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: p1,
-        param2: p2,
-        command,
-        target_system: 1,
-        target_component: 1,
-        ..Default::default()
-    })
+    depthpilot::ground_station::command(1, command, p1, p2)
 }
 
 fn depth_target(depth: f32) -> MavMessage {
-    MavMessage::SET_POSITION_TARGET_GLOBAL_INT(SET_POSITION_TARGET_GLOBAL_INT_DATA {
-        alt: -depth,
-        target_system: 1,
-        target_component: 1,
-        coordinate_frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
-        type_mask: mavlink::dialects::ardupilotmega::PositionTargetTypemask::from_bits_truncate(
-            0b1101_1111_1000,
-        ),
-        ..Default::default()
-    })
+    depthpilot::ground_station::depth_target(1, f64::from(depth))
 }
 
 /// The ACK results for `cmd` among the messages the GCS received.

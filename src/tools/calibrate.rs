@@ -33,11 +33,7 @@ use std::time::{Duration, Instant};
 use clap::Args;
 use depthpilot_sim::link::{FramedLink, LinkAddress, Parsed};
 use indicatif::{ProgressBar, ProgressStyle};
-use mavlink::dialects::ardupilotmega::{
-    MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, MavState, MavType,
-    PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, PARAM_SET_DATA,
-    SET_POSITION_TARGET_GLOBAL_INT_DATA,
-};
+use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult, MavType, PARAM_SET_DATA};
 use mavlink::MavHeader;
 use serde::Serialize;
 
@@ -605,36 +601,15 @@ impl Rig for RemoteRig {
 
 /// A ground station's HEARTBEAT.
 pub fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
+    crate::ground_station::heartbeat()
 }
 
 fn command(sysid: u8, command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: p1,
-        param2: p2,
-        command,
-        target_system: sysid,
-        target_component: 1,
-        ..Default::default()
-    })
+    crate::ground_station::command(sysid, command, p1, p2)
 }
 
 fn depth_target(sysid: u8, depth: f64) -> MavMessage {
-    MavMessage::SET_POSITION_TARGET_GLOBAL_INT(SET_POSITION_TARGET_GLOBAL_INT_DATA {
-        alt: -(depth as f32),
-        target_system: sysid,
-        target_component: 1,
-        coordinate_frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
-        type_mask: PositionTargetTypemask::from_bits_truncate(0b1101_1111_1000),
-        ..Default::default()
-    })
+    crate::ground_station::depth_target(sysid, depth)
 }
 
 /// A PARAM_SET of `id = value` to `sysid`'s autopilot.

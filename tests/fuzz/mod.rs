@@ -476,26 +476,12 @@ pub fn changes_state_for_us(message: &MavMessage) -> bool {
 
 /// The GCS heartbeat of the operator's ground station.
 pub fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
+    depthpilot::ground_station::heartbeat()
 }
 
 /// A COMMAND_LONG to our autopilot.
 pub fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: p1,
-        param2: p2,
-        command,
-        target_system: OURS,
-        target_component: 1,
-        ..Default::default()
-    })
+    depthpilot::ground_station::command(OURS, command, p1, p2)
 }
 
 /// The mission of tests/fuzz_daemon.rs: 1.0 m, 1.6 m, 1.2 m, held 12 s each, 0.1 m/s between.
