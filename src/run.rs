@@ -49,6 +49,8 @@ enum Incoming {
         link: usize,
         frame: Box<(MavHeader, MavMessage)>,
         raw: Vec<u8>,
+        /// The frame carried a signature (verified, on a link with a key).
+        signed: bool,
     },
     /// A frame with a valid CRC that the dialect cannot decode (an unknown command id).
     Undecodable {
@@ -124,7 +126,12 @@ async fn spawn_link(
                 parsed = link.recv_parsed() => match parsed {
                     Ok(Parsed::Frame(frame)) => {
                         let raw = encode_for_log(&frame.header, &frame.message);
-                        let item = Incoming::Frame { link: index, frame: Box::new((frame.header, frame.message)), raw };
+                        let item = Incoming::Frame {
+                            link: index,
+                            frame: Box::new((frame.header, frame.message)),
+                            raw,
+                            signed: frame.signed,
+                        };
                         if incoming.send(item).await.is_err() {
                             return;
                         }
@@ -379,14 +386,14 @@ pub async fn run(
                 let Some(item) = item else { break };
                 let now = wall(Instant::now());
                 match item {
-                    Incoming::Frame { link, frame, raw } => {
+                    Incoming::Frame { link, frame, raw, signed } => {
                         let (header, message) = *frame;
                         if let Some(log) = &log {
                             log.frame(unix_us(), &raw);
                         }
                         if link == VEHICLE {
                             core.daemon().on_vehicle(now, &header, &message, &mut out);
-                        } else {
+                        } else if signed || !signing::presence_requires_signature(options.signing_key.is_some(), &message) {
                             core.on_gcs(now, &header, &message, &mut out);
                         }
                     }

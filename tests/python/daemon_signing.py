@@ -1,6 +1,7 @@
 """MAVLink 2 signing against a real `depthpilot run --signing-key`, with pymavlink's own signing as
 the client: signed PARAM_SET accepted; unsigned, wrong-key and replayed PARAM_SET / COMMAND_LONG
-dropped and counted (NAMED_VALUE_FLOAT DP_SIGREJ, STATUSTEXT); the daemon's frames verify here."""
+dropped and counted (NAMED_VALUE_FLOAT DP_SIGREJ, STATUSTEXT); only signed heartbeats count as the
+GCS being present; the daemon's frames verify here."""
 
 import argparse
 import os
@@ -152,6 +153,20 @@ def main():
     check(ack is not None, "a signed COMMAND_LONG is answered")
     s.send_param_set(name, before)
     s.echo(name, 3.0)
+
+    # 6. Only signed heartbeats prove the operator is there: with unsigned ones alone the GCS-loss
+    # failsafe fires (warn-only here), and it clears when signed ones return.
+    for pname, value in (("FS_GCS_ENABLE", 1), ("FS_GCS_TIMEOUT", 2)):
+        s.send_param_set(pname, value)
+        m = s.echo(pname, 3.0)
+        check(m is not None and abs(m.param_value - value) < 1e-6, f"signed PARAM_SET {pname} = {value}")
+    s.texts.clear()
+    sig.sign_outgoing = False
+    s.pump(5.0, lambda m: m.get_type() == "STATUSTEXT" and "GCS heartbeat lost" in m.text)
+    sig.sign_outgoing = True
+    check(any("GCS heartbeat lost" in t for t in s.texts), "unsigned heartbeats alone do not hold off the GCS-loss failsafe")
+    s.pump(4.0, lambda m: m.get_type() == "STATUSTEXT" and "GCS heartbeat back" in m.text)
+    check(any("GCS heartbeat back" in t for t in s.texts), "signed heartbeats clear it")
     check(sig.badsig_count == 0, f"every daemon frame verified (good {sig.goodsig_count})")
     print(f"signed frames received: {s.signed_seen}, unsigned: {s.unsigned_seen}, refused: {s.unverified}")
     check(s.unsigned_seen == 0 and s.unverified == 0, "no unsigned or unverifiable frame from the daemon at all")
