@@ -105,41 +105,15 @@ pub struct Analysis {
 
 /// Reads the daemon's step CSV.
 pub fn run_from_csv(path: &Path) -> Result<Run, Exit> {
-    let mut reader = csv::Reader::from_path(path)
-        .map_err(|e| bad(format!("cannot read {}: {e}", path.display())))?;
-    let headers = reader
-        .headers()
-        .map_err(|e| bad(format!("{}: {e}", path.display())))?
-        .clone();
-    let col = |name: &str| headers.iter().position(|h| h.trim() == name);
-    let (Some(it), Some(id), Some(izd)) = (col("t"), col("depth"), col("z_d")) else {
-        return Err(bad(format!(
-            "{}: needs columns t, depth and z_d (has {})",
-            path.display(),
-            headers.iter().collect::<Vec<_>>().join(",")
-        )));
-    };
-    let iu = col("u");
-    let mut run = Run {
+    let mut columns = super::read_csv_columns(path, &["t", "depth", "z_d"], &["u"])?.into_iter();
+    let mut next = || columns.next().unwrap_or_default();
+    Ok(Run {
         description: format!("{} (CSV t, depth, z_d)", path.display()),
-        ..Run::default()
-    };
-    for (line, row) in reader.records().enumerate() {
-        let row = row.map_err(|e| bad(format!("{}: {e}", path.display())))?;
-        let get = |i: usize| row.get(i).and_then(|s| s.trim().parse::<f64>().ok());
-        let (Some(t), Some(z), Some(zd)) = (get(it), get(id), get(izd)) else {
-            return Err(bad(format!(
-                "{}: row {}: t, depth or z_d is not a number",
-                path.display(),
-                line + 2
-            )));
-        };
-        run.t.push(t);
-        run.depth.push(z);
-        run.desired.push(zd);
-        run.u.push(iu.and_then(get).unwrap_or(f64::NAN));
-    }
-    Ok(run)
+        t: next(),
+        depth: next(),
+        desired: next(),
+        u: next(),
+    })
 }
 
 /// Reads a tlog: DP_Z / DP_ZD, else depth telemetry and SET_POSITION_TARGET_GLOBAL_INT.

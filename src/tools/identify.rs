@@ -194,32 +194,12 @@ pub struct Record {
 
 /// Reads a CSV with columns t, depth, u.
 pub fn record_from_csv(path: &Path) -> Result<Record, Exit> {
-    let mut reader = csv::Reader::from_path(path)
-        .map_err(|e| bad(format!("cannot read {}: {e}", path.display())))?;
-    let headers = reader
-        .headers()
-        .map_err(|e| bad(format!("{}: {e}", path.display())))?
-        .clone();
-    let col = |name: &str| headers.iter().position(|h| h.trim() == name);
-    let (Some(it), Some(id), Some(iu)) = (col("t"), col("depth"), col("u")) else {
-        return Err(bad(format!(
-            "{}: needs columns t, depth and u (has {})",
-            path.display(),
-            headers.iter().collect::<Vec<_>>().join(",")
-        )));
-    };
+    let mut columns = super::read_csv_columns(path, &["t", "depth", "u"], &[])?.into_iter();
+    let mut next = || columns.next().unwrap_or_default();
+    let (t, z, force) = (next(), next(), next());
     let mut depth = Series::default();
     let mut u = Series::default();
-    for (line, row) in reader.records().enumerate() {
-        let row = row.map_err(|e| bad(format!("{}: {e}", path.display())))?;
-        let get = |i: usize| row.get(i).and_then(|s| s.trim().parse::<f64>().ok());
-        let (Some(t), Some(z), Some(uu)) = (get(it), get(id), get(iu)) else {
-            return Err(bad(format!(
-                "{}: row {}: t, depth or u is not a number",
-                path.display(),
-                line + 2
-            )));
-        };
+    for ((&t, &z), &uu) in t.iter().zip(&z).zip(&force) {
         if t.is_finite() && z.is_finite() && uu.is_finite() {
             depth.t.push(t);
             depth.v.push(z);

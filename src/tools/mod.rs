@@ -7,3 +7,60 @@ pub mod experiment;
 pub mod identify;
 pub mod stability;
 pub mod tune;
+
+use std::path::Path;
+
+use crate::cli::{bad, Exit};
+
+/// Numeric columns of a CSV log, read by header name: one `Vec` per `required` name (in order),
+/// then one per `optional` name (NaN where the column is missing or a cell is not a number).
+/// A missing required column or a required cell that is not a number is a bad-input error that
+/// names the file and the row.
+pub fn read_csv_columns(
+    path: &Path,
+    required: &[&str],
+    optional: &[&str],
+) -> Result<Vec<Vec<f64>>, Exit> {
+    let name = path.display();
+    let mut reader =
+        csv::Reader::from_path(path).map_err(|e| bad(format!("cannot read {name}: {e}")))?;
+    let headers = reader
+        .headers()
+        .map_err(|e| bad(format!("{name}: {e}")))?
+        .clone();
+    let position = |column: &str| headers.iter().position(|h| h.trim() == column);
+    let wanted = match required.split_last() {
+        Some((last, rest)) if !rest.is_empty() => format!("{} and {last}", rest.join(", ")),
+        _ => required.join(""),
+    };
+    let Some(required_at) = required
+        .iter()
+        .map(|c| position(c))
+        .collect::<Option<Vec<_>>>()
+    else {
+        return Err(bad(format!(
+            "{name}: needs columns {wanted} (has {})",
+            headers.iter().collect::<Vec<_>>().join(",")
+        )));
+    };
+    let optional_at: Vec<_> = optional.iter().map(|c| position(c)).collect();
+    let mut columns = vec![Vec::new(); required.len() + optional.len()];
+    for (line, row) in reader.records().enumerate() {
+        let row = row.map_err(|e| bad(format!("{name}: {e}")))?;
+        let number = |i: usize| row.get(i).and_then(|s| s.trim().parse::<f64>().ok());
+        for (column, &i) in columns.iter_mut().zip(&required_at) {
+            let value = number(i).ok_or_else(|| {
+                bad(format!(
+                    "{name}: row {}: {} is not a number",
+                    line + 2,
+                    headers.get(i).unwrap_or("").trim()
+                ))
+            })?;
+            column.push(value);
+        }
+        for (column, at) in columns[required.len()..].iter_mut().zip(&optional_at) {
+            column.push(at.and_then(number).unwrap_or(f64::NAN));
+        }
+    }
+    Ok(columns)
+}
