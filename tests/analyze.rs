@@ -1,42 +1,13 @@
 //! `depthpilot analyze`: metrics of the daemon's CSV and of tlogs (the ArduSub SITL fixture),
 //! bad input.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
 
+use std::path::{Path, PathBuf};
+
+use common::{depthpilot_text, fixture, scratch_file};
 use depthpilot::tools::analyze::{analyze, run_from_tlog};
 use depthpilot::vehicle::DepthSource;
-
-const FIXTURES: &str = "/work/shared/fixtures/ardusub-sitl";
-
-fn fixture(name: &str) -> PathBuf {
-    let local = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/ardusub-sitl")
-        .join(name);
-    if local.exists() {
-        local
-    } else {
-        Path::new(FIXTURES).join(name)
-    }
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("depthpilot-analyze-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
-}
-
-fn depthpilot(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_depthpilot"))
-        .args(args)
-        .output()
-        .expect("run depthpilot");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
 
 /// A daemon-shaped step CSV: 1 -> 2 -> 1 m steps at 0 and 100 s, first-order response (10 s),
 /// so each step settles to 5 % after 10 ln 20 = 29.96 s.
@@ -59,10 +30,10 @@ fn step_csv(path: &Path) {
 
 #[test]
 fn step_csv_gives_settling_time_per_step_and_error_stats() {
-    let csv = tmp("steps.csv");
+    let csv = scratch_file("steps.csv");
     step_csv(&csv);
-    let svg = tmp("steps.svg");
-    let (code, out, err) = depthpilot(&[
+    let svg = scratch_file("steps.svg");
+    let (code, out, err) = depthpilot_text(&[
         "analyze",
         csv.to_str().unwrap(),
         "--json",
@@ -85,7 +56,7 @@ fn step_csv_gives_settling_time_per_step_and_error_stats() {
     assert!((j["max_error"].as_f64().unwrap() - 1.0).abs() < 1e-3);
     assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
     // Text output too.
-    let (code, out, _) = depthpilot(&["analyze", csv.to_str().unwrap()]);
+    let (code, out, _) = depthpilot_text(&["analyze", csv.to_str().unwrap()]);
     assert_eq!(code, 0);
     assert!(
         out.contains("MAE") && out.contains("average settling time 30.0"),
@@ -126,10 +97,10 @@ fn althold_sine_fixture_tracks_within_the_readme_numbers() {
 #[test]
 fn bad_logs_exit_2_with_one_line() {
     let cases: Vec<(PathBuf, &str)> = {
-        let missing = tmp("missing.csv");
-        let no_zd = tmp("no_zd.csv");
+        let missing = scratch_file("missing.csv");
+        let no_zd = scratch_file("no_zd.csv");
         std::fs::write(&no_zd, "t,depth,u\n0,1,0\n0.1,1,0\n").unwrap();
-        let junk = tmp("junk.tlog");
+        let junk = scratch_file("junk.tlog");
         std::fs::write(&junk, b"this is not a telemetry log at all").unwrap();
         vec![
             (missing, "cannot read"),
@@ -139,7 +110,7 @@ fn bad_logs_exit_2_with_one_line() {
         ]
     };
     for (path, what) in cases {
-        let (code, out, err) = depthpilot(&["analyze", path.to_str().unwrap()]);
+        let (code, out, err) = depthpilot_text(&["analyze", path.to_str().unwrap()]);
         assert_eq!(code, 2, "{}: {err}", path.display());
         assert!(out.is_empty());
         assert_eq!(err.trim().lines().count(), 1, "{err}");

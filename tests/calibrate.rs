@@ -9,9 +9,9 @@
 mod common;
 
 use std::path::Path;
-use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
+use common::{depthpilot, json_report, tempdir};
 use depthpilot::control::reference::{estimate_lag, LagOptions};
 use depthpilot::params::{file::load_state, ParamId, ParamStore};
 use depthpilot::scenario::{self, Profile, Scenario};
@@ -22,25 +22,6 @@ use depthpilot_sim::{SimConfig, Simulator};
 
 const N_RANGE: std::ops::RangeInclusive<u64> = 45..=63;
 
-fn depthpilot(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_depthpilot"))
-        .args(args)
-        .output()
-        .expect("run depthpilot")
-}
-
-fn json(out: &Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "exit {:?}: {}",
-        out.status.code(),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8_lossy(&out.stdout);
-    let line = text.lines().last().unwrap_or_default();
-    serde_json::from_str(line).unwrap_or_else(|e| panic!("not JSON ({e}): {text}"))
-}
-
 fn state_n(dir: &Path) -> Option<f64> {
     let path = dir.join("params.state");
     if !path.exists() {
@@ -50,13 +31,6 @@ fn state_n(dir: &Path) -> Option<f64> {
     let warnings = load_state(&mut store, &path);
     assert!(warnings.is_empty(), "{warnings:?}");
     Some(store.value(ParamId::REF_LOOKAHEAD_N))
-}
-
-fn tempdir(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("dp-calibrate-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
 }
 
 #[test]
@@ -74,7 +48,7 @@ fn sim_calibration_measures_the_lag_deterministically_and_applies_n() {
         "--state-dir",
         dir_s,
     ];
-    let first = json(&depthpilot(&args));
+    let first = json_report(&depthpilot(&args));
     eprintln!("{first}");
     let n = first["n"].as_u64().unwrap();
     let dt = first["dt"].as_f64().unwrap();
@@ -110,7 +84,7 @@ fn sim_calibration_measures_the_lag_deterministically_and_applies_n() {
         .unwrap()
         .contains("REF_LOOKAHEAD_N"));
     // Same seed, same figures.
-    let again = json(&depthpilot(&[
+    let again = json_report(&depthpilot(&[
         "calibrate",
         "--seed",
         "1",
@@ -249,12 +223,12 @@ fn a_remote_vehicle_must_be_armed_and_is_calibrated_over_its_link() {
         "--hold",
         "5",
     ];
-    let remote = json(&depthpilot(&args));
+    let remote = json_report(&depthpilot(&args));
     eprintln!(
         "remote: {remote} in {:.1} s",
         started.elapsed().as_secs_f64()
     );
-    let sim = json(&depthpilot(&[
+    let sim = json_report(&depthpilot(&[
         "calibrate",
         "--vehicle",
         "sim:",
@@ -291,7 +265,7 @@ fn apply_writes_n_to_a_running_daemon() {
         "--gcs",
         &gcs,
     ]);
-    let report = json(&out);
+    let report = json_report(&out);
     let n = report["n"].as_f64().unwrap();
     assert!(report["applied"]
         .as_str()

@@ -3,44 +3,11 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
-
+use common::{depthpilot_text, fixture, scratch_file};
 use depthpilot::identify::{simulate, Dataset, HeaveFit};
 
-const FIXTURES: &str = "/work/shared/fixtures/ardusub-sitl";
-
-fn fixture(name: &str) -> PathBuf {
-    let local = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/ardusub-sitl")
-        .join(name);
-    if local.exists() {
-        local
-    } else {
-        Path::new(FIXTURES).join(name)
-    }
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("depthpilot-identify-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
-}
-
-fn depthpilot(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_depthpilot"))
-        .args(args)
-        .output()
-        .expect("run depthpilot");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
 fn json_of(args: &[&str]) -> serde_json::Value {
-    let (code, out, err) = depthpilot(args);
+    let (code, out, err) = depthpilot_text(args);
     assert_eq!(code, 0, "{args:?}: {err}");
     serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"))
 }
@@ -56,8 +23,8 @@ const PLANT: (f64, f64, f64) = (135.0727, 214.9528, 41.8985);
 /// the small quadratic term is excited: all three coefficients within 5 %.
 #[test]
 fn excitation_on_the_simulator_recovers_the_plant_within_5_percent() {
-    let svg = tmp("sim.svg");
-    let record = tmp("sim.tlog");
+    let svg = scratch_file("sim.svg");
+    let record = scratch_file("sim.tlog");
     let j = json_of(&[
         "identify",
         "--excite",
@@ -131,7 +98,8 @@ fn excitation_with_default_disturbance_gets_mass_and_damping() {
 
 #[test]
 fn excitation_refuses_a_disarmed_vehicle_with_no_arm() {
-    let (code, _, err) = depthpilot(&["identify", "--excite", "--vehicle", "sim:", "--no-arm"]);
+    let (code, _, err) =
+        depthpilot_text(&["identify", "--excite", "--vehicle", "sim:", "--no-arm"]);
     assert_eq!(code, 1, "{err}");
     assert!(
         err.contains("refusing to start") && err.contains("not armed"),
@@ -181,7 +149,7 @@ fn fixture_manual_prbs_gives_a_plausible_fit() {
         path,
         "--json",
         "--svg",
-        tmp("prbs.svg").to_str().unwrap(),
+        scratch_file("prbs.svg").to_str().unwrap(),
     ]);
     let (m, f, fq) = (
         d["m_z"].as_f64().unwrap(),
@@ -238,7 +206,7 @@ fn csv_input_is_fitted() {
             data.t[i], depth[i], u[i]
         ));
     }
-    let csv = tmp("fit.csv");
+    let csv = scratch_file("fit.csv");
     std::fs::write(&csv, text).unwrap();
     let j = json_of(&["identify", csv.to_str().unwrap(), "--json", "--drift", "0"]);
     assert!(j["force_in_newtons"].as_bool().unwrap());
@@ -253,11 +221,11 @@ fn csv_input_is_fitted() {
 
 #[test]
 fn bad_input_exits_2_with_one_line() {
-    let no_u = tmp("no_u.csv");
+    let no_u = scratch_file("no_u.csv");
     std::fs::write(&no_u, "t,depth\n0,1\n").unwrap();
-    let junk = tmp("junk.tlog");
+    let junk = scratch_file("junk.tlog");
     std::fs::write(&junk, b"\x00\x01garbage").unwrap();
-    let missing = tmp("missing.tlog");
+    let missing = scratch_file("missing.tlog");
     for (args, what) in [
         (
             vec!["identify", no_u.to_str().unwrap()],
@@ -275,7 +243,7 @@ fn bad_input_exits_2_with_one_line() {
             "--band",
         ),
     ] {
-        let (code, out, err) = depthpilot(&args);
+        let (code, out, err) = depthpilot_text(&args);
         assert_eq!(code, 2, "{args:?}: {err}");
         assert!(out.is_empty(), "{out}");
         assert_eq!(err.trim().lines().count(), 1, "{err}");
@@ -286,12 +254,12 @@ fn bad_input_exits_2_with_one_line() {
 /// `--apply` writes MDL_MZ, MDL_F and MDL_FQ to a running depthpilot and checks the echoes.
 #[test]
 fn apply_writes_the_model_parameters_to_a_running_daemon() {
-    let dir = tmp("apply-state");
+    let dir = scratch_file("apply-state");
     let dir_s = dir.to_str().unwrap().to_string();
     let daemon = common::DaemonProcess::start("udpin:127.0.0.1:0", &["--state-dir", &dir_s]);
     let (_, rest) = daemon.gcs.split_once(':').unwrap();
     let target = format!("udpout:{rest}");
-    let csv = tmp("apply.csv");
+    let csv = scratch_file("apply.csv");
     // A small CSV fit to apply (from the same known model as above, shorter).
     let truth = HeaveFit {
         m_z: 150.0,
@@ -329,7 +297,7 @@ fn apply_writes_the_model_parameters_to_a_running_daemon() {
         text.push_str(&format!("{:.4},{:.6},{:.4}\n", data.t[i], depth[i], u[i]));
     }
     std::fs::write(&csv, text).unwrap();
-    let (code, out, err) = depthpilot(&[
+    let (code, out, err) = depthpilot_text(&[
         "identify",
         csv.to_str().unwrap(),
         "--drift",

@@ -4,37 +4,11 @@
 mod common;
 
 use std::path::Path;
-use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
+use common::{depthpilot, json_report, tempdir};
 use depthpilot::params::file::{load_config, load_state};
 use depthpilot::params::{ParamId, ParamStore, Source};
-
-fn depthpilot(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_depthpilot"))
-        .args(args)
-        .output()
-        .expect("run depthpilot")
-}
-
-fn json(out: &Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "exit {:?}: {}",
-        out.status.code(),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8_lossy(&out.stdout);
-    serde_json::from_str(text.lines().last().unwrap_or_default())
-        .unwrap_or_else(|e| panic!("not JSON ({e}): {text}"))
-}
-
-fn tempdir(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("dp-tune-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 fn chosen(report: &serde_json::Value) -> Vec<(ParamId, f64)> {
     report["chosen"]
@@ -60,7 +34,7 @@ fn quick_sweep_beats_or_matches_the_defaults_and_writes_a_loadable_config() {
         "--write",
         file_s,
     ];
-    let report = json(&depthpilot(&args));
+    let report = json_report(&depthpilot(&args));
     let tracking = report["tracking"].as_array().unwrap();
     let steps = report["steps"].as_array().unwrap();
     // 2 weights (the defaults and e1 0.1) x 3 N (0 = the default, 25, 50).
@@ -126,7 +100,7 @@ fn quick_sweep_beats_or_matches_the_defaults_and_writes_a_loadable_config() {
     assert!(daemon.child.try_wait().unwrap().is_none(), "daemon exited");
     daemon.terminate();
     // Deterministic.
-    let again = json(&depthpilot(&[
+    let again = json_report(&depthpilot(&[
         "tune",
         "--quick",
         "--json",
@@ -157,7 +131,7 @@ fn apply_writes_the_best_setting_to_a_running_daemon() {
     let daemon = common::DaemonProcess::start("udpin:127.0.0.1:0", &["--state-dir", &dir_s]);
     let port = daemon.gcs.rsplit(':').next().unwrap().to_string();
     let addr = format!("udpout:127.0.0.1:{port}");
-    let report = json(&depthpilot(&[
+    let report = json_report(&depthpilot(&[
         "tune",
         "--quick",
         "--json",

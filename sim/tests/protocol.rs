@@ -1,6 +1,9 @@
 //! The real `depthpilot-sim` binary, black-box: pymavlink protocol checks
 //! (tests/python/sim_protocol.py), every listen mode, client reconnects, exit codes.
 
+#[path = "../../tests/common/python.rs"]
+mod venv;
+
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -20,35 +23,9 @@ fn workspace() -> PathBuf {
         .to_path_buf()
 }
 
-/// The venv python: $DEPTHPILOT_PYTHON, else .venv/bin/python, else create it with
-/// tests/python/setup_venv.sh. `None` (skip) only if that cannot be done.
-fn python() -> Option<PathBuf> {
-    if let Some(p) = std::env::var_os("DEPTHPILOT_PYTHON") {
-        return Some(PathBuf::from(p));
-    }
-    let venv = workspace().join(".venv/bin/python");
-    if venv.exists() {
-        return Some(venv);
-    }
-    let setup = workspace().join("tests/python/setup_venv.sh");
-    match Command::new("bash").arg(&setup).output() {
-        Ok(out) if out.status.success() => {
-            let path = String::from_utf8_lossy(&out.stdout).trim().to_string();
-            Some(PathBuf::from(path))
-        }
-        Ok(out) => {
-            eprintln!(
-                "SKIPPED: no python venv and {} failed: {}",
-                setup.display(),
-                String::from_utf8_lossy(&out.stderr)
-            );
-            None
-        }
-        Err(e) => {
-            eprintln!("SKIPPED: no python venv and cannot run setup_venv.sh: {e}");
-            None
-        }
-    }
+/// The workspace's venv python, looked up as the root crate's tests do (panics rather than skip).
+fn python() -> PathBuf {
+    venv::venv_python(&workspace())
 }
 
 /// A running simulator; killed on drop.
@@ -155,7 +132,7 @@ fn gcs_heartbeat() -> MavMessage {
 
 #[test]
 fn pymavlink_protocol_checks_against_the_binary() {
-    let Some(python) = python() else { return };
+    let python = python();
     let sim = Sim::start("tcpin:127.0.0.1:0", &["--speedup", "5"]);
     let url = format!("tcp:127.0.0.1:{}", sim.port());
     let out = Command::new(&python)

@@ -1,35 +1,71 @@
 //! Helpers for the black-box tests of the root crate: the venv python and a running daemon.
 #![allow(dead_code)]
 
+pub mod python;
+
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 
 /// The workspace root.
 pub fn workspace() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).to_path_buf()
 }
 
-/// The venv python: $DEPTHPILOT_PYTHON, else .venv/bin/python, else created by
-/// tests/python/setup_venv.sh. Panics if none can be had: these tests must run.
+/// The venv python (see [`python::venv_python`]).
 pub fn python() -> PathBuf {
-    if let Some(p) = std::env::var_os("DEPTHPILOT_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let venv = workspace().join(".venv/bin/python");
-    if venv.exists() {
-        return venv;
-    }
-    let out = Command::new("bash")
-        .arg(workspace().join("tests/python/setup_venv.sh"))
+    python::venv_python(&workspace())
+}
+
+/// Runs `depthpilot ARGS` to completion.
+pub fn depthpilot(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_depthpilot"))
+        .args(args)
         .output()
-        .expect("run tests/python/setup_venv.sh");
+        .expect("run depthpilot")
+}
+
+/// Runs `depthpilot ARGS`: (exit code, stdout, stderr).
+pub fn depthpilot_text(args: &[&str]) -> (i32, String, String) {
+    let out = depthpilot(args);
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// The JSON report a tool prints as its last stdout line; panics unless it exited 0.
+pub fn json_report(out: &Output) -> serde_json::Value {
     assert!(
         out.status.success(),
-        "setup_venv.sh failed: {}",
+        "exit {:?}: {}",
+        out.status.code(),
         String::from_utf8_lossy(&out.stderr)
     );
-    PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
+    let text = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(text.lines().last().unwrap_or_default())
+        .unwrap_or_else(|e| panic!("not JSON ({e}): {text}"))
+}
+
+/// A fresh, empty directory for one test: `<tmp>/dp-<name>-<pid>`.
+pub fn tempdir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("dp-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("create the test directory");
+    dir
+}
+
+/// A path for a scratch file of this test process: `<tmp>/dp-scratch-<pid>/<name>`.
+pub fn scratch_file(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("dp-scratch-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("create the scratch directory");
+    dir.join(name)
+}
+
+/// A file of the ArduSub SITL fixtures (tests/fixtures/ardusub-sitl).
+pub fn fixture(name: &str) -> PathBuf {
+    workspace().join("tests/fixtures/ardusub-sitl").join(name)
 }
 
 /// A `depthpilot run` process; SIGTERMed on drop.
