@@ -67,6 +67,8 @@ pub struct Estimate {
     pub depth: f64,
     /// Heave speed [m/s, + down].
     pub speed: f64,
+    /// Disturbance force [N, + down], from estimators that have one (Kalman).
+    pub disturbance: Option<f64>,
 }
 
 /// What one control step produced.
@@ -249,6 +251,7 @@ impl DepthController {
             t,
             depth: e.depth,
             speed: e.speed,
+            disturbance: e.disturbance,
         });
         Ok(())
     }

@@ -661,6 +661,23 @@ fn failed_thruster_and_buoyancy_step_still_hold_depth() {
     assert!(thruster < 0.05);
     assert!(peak < 0.2);
     assert!(after < 0.05);
+    // The failed thruster carries no load at hold: nothing to see. The buoyancy step moves the
+    // estimated disturbance force: a warning that clears once the trim has followed it.
+    assert!(f
+        .text_after(50.0, "Failsafe")
+        .is_none_or(|(t, _)| t >= 80.0));
+    let warned = f.expect_text(80.0, "Failsafe: vertical force +");
+    let cleared = f.expect_text(warned, "Failsafe cleared: vertical force steady, trim +");
+    eprintln!(
+        "buoyancy step: force warning +{:.1} s, cleared +{:.1} s",
+        warned - 80.0,
+        cleared - 80.0
+    );
+    assert!(warned - 80.0 < 5.0);
+    assert!(cleared - warned < 60.0);
+    assert!(f
+        .samples_between(80.0, cleared)
+        .any(|s| s.failsafe && s.mode == Mode::Guided));
     // A 1 m step with the failed thruster and the extra weight.
     let t1 = f.t();
     f.send(&depth_target(3.0));
@@ -675,8 +692,34 @@ fn failed_thruster_and_buoyancy_step_still_hold_depth() {
     assert!(settled < 0.05);
     assert!(f
         .samples_between(50.0, f.t())
-        .all(|s| s.mode == Mode::Guided && !s.failsafe));
-    assert!(f.text_after(50.0, "Failsafe").is_none(), "{:?}", f.texts);
+        .all(|s| s.mode == Mode::Guided));
+    assert!(
+        f.text_after(cleared + 0.01, "Failsafe").is_none(),
+        "{:?}",
+        f.texts
+    );
+}
+
+#[test]
+fn steps_and_a_sinusoid_raise_no_force_warning() {
+    // Fast manoeuvres move the disturbance estimate too (unmodelled quadratic damping): they
+    // must stay under FS_FORCE_DEV, or every dive would warn.
+    let mut f = Flight::new(&[("REF_VSPEED", 0.0)], &[]);
+    f.settle_at(1.0);
+    let t0 = f.t();
+    for depth in [4.0, 1.0, 3.0, 0.5, 2.0] {
+        f.send(&depth_target(depth));
+        f.fly(40.0);
+    }
+    // A 1 m, 40 s sinusoid as a stream of targets (a GCS following a profile).
+    let start = f.t();
+    while f.t() - start < 120.0 {
+        let phase = 2.0 * std::f64::consts::PI * (f.t() - start) / 40.0;
+        f.send(&depth_target((2.0 + phase.sin()) as f32));
+        f.fly(0.5);
+    }
+    assert!(f.text_after(t0, "Failsafe").is_none(), "{:?}", f.texts);
+    assert!(f.samples_between(t0, f.t()).all(|s| !s.failsafe));
 }
 
 #[test]

@@ -15,7 +15,7 @@ mod telemetry;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity, MavType};
 use mavlink::MavHeader;
 
-use crate::autopilot::{Latch, LatchEvent, Mode, TargetRamp};
+use crate::autopilot::{force_anomaly, ForceMonitor, Latch, LatchEvent, Mode, TargetRamp};
 use crate::control::reference::DepthProfile;
 use crate::controller::{ControllerError, DepthController, StepOutcome};
 use crate::gcs;
@@ -62,6 +62,9 @@ const MAX_DEPTH_CLEAR_MARGIN: f64 = 0.2;
 /// SURFACE would hover just below the surface with thrust. The (positively buoyant) vehicle floats
 /// the last centimetres on neutral thrust.
 const SURFACED_DEPTH: f64 = 0.15;
+/// Above this depth the vehicle is in the surface layer (waves, partly out of the water), where
+/// the vertical force changes by nature: no force watch there [m].
+const FORCE_WATCH_MIN_DEPTH: f64 = 0.3;
 /// Failsafe reminder interval [s].
 const FAILSAFE_REMINDER: f64 = 10.0;
 /// A depth sample this far behind the last accepted one means the vehicle rebooted [s] (more
@@ -94,6 +97,8 @@ struct Failsafes {
     depth: Latch,
     vehicle: Latch,
     max_depth: Latch,
+    /// The vertical force left its trim (warning; the MPC keeps holding).
+    force: Latch,
 }
 
 /// A command forwarded to the vehicle whose ACK we relay back.
@@ -143,6 +148,8 @@ pub struct Daemon {
     depth_watch: DepthWatch,
     last_z: i16,
     last_step: Option<StepOutcome>,
+    /// Trim of the estimated disturbance force while holding depth.
+    force_monitor: ForceMonitor,
     last_solve_us: f64,
     pressure_zero: Option<f64>,
     wall_per_vehicle_second: f64,
@@ -186,6 +193,7 @@ impl Daemon {
                 depth: Latch::new(FAILSAFE_REMINDER),
                 vehicle: Latch::new(FAILSAFE_REMINDER),
                 max_depth: Latch::new(FAILSAFE_REMINDER),
+                force: Latch::new(FAILSAFE_REMINDER),
             },
             gcs_heartbeat_wall: None,
             next_heartbeat: f64::NEG_INFINITY,
@@ -205,6 +213,7 @@ impl Daemon {
             },
             last_z: NEUTRAL_Z,
             last_step: None,
+            force_monitor: ForceMonitor::default(),
             last_solve_us: 0.0,
             pressure_zero: None,
             wall_per_vehicle_second: 1.0 / speedup,
@@ -260,7 +269,11 @@ impl Daemon {
     /// Whether any failsafe is latched.
     pub fn failsafe_active(&self) -> bool {
         let f = &self.failsafes;
-        f.gcs.is_active() || f.depth.is_active() || f.vehicle.is_active() || f.max_depth.is_active()
+        f.gcs.is_active()
+            || f.depth.is_active()
+            || f.vehicle.is_active()
+            || f.max_depth.is_active()
+            || f.force.is_active()
     }
 
     /// The control steps since the last call, for the CSV log.
@@ -967,8 +980,50 @@ impl Daemon {
         if !self.streaming_suppressed() {
             self.send_manual_control(wall, z, out);
         }
+        let holding = outcome.is_some();
         self.publish_step(t, outcome, out);
         self.check_max_depth(wall, out);
+        self.check_force(wall, t, holding, out);
+    }
+
+    /// Vertical-force watch (FS_FORCE_DEV): while the MPC holds depth below the surface layer, a
+    /// disturbance estimate that leaves its trim is reported; the MPC keeps holding, and the
+    /// warning clears once the force is steady again. Only the Kalman estimator has the estimate.
+    fn check_force(&mut self, wall: f64, t: f64, holding: bool, out: &mut Vec<Outgoing>) {
+        let disturbance = self
+            .controller
+            .as_ref()
+            .and_then(|c| c.estimate())
+            .filter(|e| holding && e.depth > FORCE_WATCH_MIN_DEPTH)
+            .and_then(|e| e.disturbance);
+        let deviation = match disturbance {
+            Some(d) => self.force_monitor.update(t, d),
+            None => {
+                self.force_monitor.reset();
+                None
+            }
+        };
+        let threshold = self.snapshot.fs_force_dev;
+        let anomaly = force_anomaly(deviation, threshold, self.failsafes.force.is_active());
+        let text = match self.failsafes.force.update(anomaly, wall) {
+            Some(LatchEvent::Tripped) | Some(LatchEvent::Reminder) => format!(
+                "Failsafe: vertical force {:+.1} N off trim (buoyancy, tether or thruster)",
+                deviation.unwrap_or(0.0)
+            ),
+            Some(LatchEvent::Cleared) => match (deviation, self.force_monitor.trim()) {
+                (Some(_), Some(trim)) => {
+                    format!("Failsafe cleared: vertical force steady, trim {trim:+.1} N")
+                }
+                _ => "Failsafe cleared: vertical force watch off (not holding depth)".to_string(),
+            },
+            None => return,
+        };
+        let severity = if anomaly {
+            MavSeverity::MAV_SEVERITY_WARNING
+        } else {
+            MavSeverity::MAV_SEVERITY_INFO
+        };
+        self.say(out, severity, &text);
     }
 
     /// ArduSub Depth Hold style: a z stick outside PILOT_Z_DZ moves the target at up to

@@ -229,6 +229,8 @@ param_table! {
         "Depth telemetry stale or frozen this long: leave the depth mode, neutral thrust." }
     FS_VEH_TIMEOUT => fs_veh_timeout: f64 { Real32, default 3.0, range 0.5, 60.0, units "s", Failsafe, rebuild false,
         "Time without a vehicle HEARTBEAT before the vehicle link counts as lost (neutral, reconnect)." }
+    FS_FORCE_DEV => fs_force_dev: f64 { Real32, default 6.0, range 0.0, 200.0, units "N", Failsafe, rebuild false,
+        "Warn when the estimated vertical disturbance force leaves its trim by this much (buoyancy, tether, thruster); 0 off. Needs EST_MODE 1." }
     FS_PILOT_TIMEOUT => fs_pilot_timeout: f64 { Real32, default 1.0, range 0.1, 10.0, units "s", Failsafe, rebuild false,
         "Pilot MANUAL_CONTROL from the GCS older than this: x, y, r and buttons go neutral." }
     // --- Pilot ---
