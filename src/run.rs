@@ -566,8 +566,10 @@ fn send_all(
             (Link::Gcs, _) => {
                 let stream = is_stream(&item.message);
                 for (i, link) in gcs_links.iter_mut().enumerate() {
-                    if stream && link.to_link.capacity() < LINK_QUEUE / 4 {
-                        // A slow ground station: shed telemetry, never replies.
+                    let shed = stream && link.to_link.capacity() < LINK_QUEUE / 4;
+                    // The tlog holds each message once (as the first GCS link frames it), sent
+                    // or shed, so a slow ground station does not leave holes in the log.
+                    if shed && (i > 0 || log.is_none()) {
                         continue;
                     }
                     bytes.clear();
@@ -576,6 +578,10 @@ fn send_all(
                         if let Some(log) = log {
                             log.frame(unix_us(), &bytes);
                         }
+                    }
+                    if shed {
+                        // A slow ground station: shed telemetry, never replies.
+                        continue;
                     }
                     let _ = link.to_link.try_send(bytes.clone());
                 }
