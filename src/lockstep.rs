@@ -28,6 +28,9 @@ pub struct Lockstep {
     /// Raw frames the vehicle sent and received, with simulated time, for a tlog; off unless set.
     pub capture: Option<Vec<(f64, Vec<u8>)>>,
     gcs_sequence: u8,
+    /// The real wall-clock reading of the last `advance_with_wall`: the next catch-up spreads
+    /// its slices from here to its own reading.
+    last_wall: Option<f64>,
 }
 
 impl Lockstep {
@@ -49,6 +52,7 @@ impl Lockstep {
             scratch: Vec::new(),
             capture: None,
             gcs_sequence: 0,
+            last_wall: None,
         }
     }
 
@@ -95,8 +99,20 @@ impl Lockstep {
 
     /// As [`Lockstep::advance`], but with the daemon's wall clock reading `wall` (a real clock:
     /// `depthpilot run --vehicle sim:`), so link-liveness timeouts stay in real seconds.
+    ///
+    /// The slices of one catch-up get wall readings spread evenly from the previous reading to
+    /// `wall`: the simulated vehicle produced its samples over that interval, so a process that
+    /// was not scheduled for a while (a loaded machine) does not see its own embedded vehicle's
+    /// depth as stale. (A GCS frame handled just before may carry a later reading than the first
+    /// slices; every wall-clock check in the daemon tolerates that, being `now - then > limit`.)
     pub fn advance_with_wall(&mut self, duration: f64, wall: Option<f64>) {
-        let end = self.time() + duration;
+        let start = self.time();
+        let end = start + duration;
+        let wall_from = self.last_wall.or(wall).unwrap_or(0.0);
+        let wall = wall.map(|now| now.max(wall_from));
+        if wall.is_some() {
+            self.last_wall = wall;
+        }
         while self.time() < end - 1e-9 {
             let dt = TICK.min(end - self.time());
             self.sim.advance(dt);
@@ -111,7 +127,13 @@ impl Lockstep {
                 // The link-closed fault: nothing crosses, half-received frames are lost.
                 self.from_vehicle.clear();
             }
-            let now = wall.unwrap_or_else(|| self.sim.time_s());
+            let now = match wall {
+                Some(wall) if duration > 0.0 => {
+                    wall_from + (wall - wall_from) * ((self.time() - start) / duration).min(1.0)
+                }
+                Some(wall) => wall,
+                None => self.sim.time_s(),
+            };
             while let Some(frame) = self.from_vehicle.next_frame() {
                 self.daemon
                     .on_vehicle(now, &frame.header, &frame.message, &mut self.outgoing);

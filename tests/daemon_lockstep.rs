@@ -41,6 +41,14 @@ fn fly(rig: &mut Lockstep, seconds: f64) {
     }
 }
 
+fn gcs_header() -> mavlink::MavHeader {
+    mavlink::MavHeader {
+        system_id: 255,
+        component_id: 190,
+        sequence: 0,
+    }
+}
+
 fn rig() -> Lockstep {
     Lockstep::new(ParamStore::new(), SimConfig::new(7))
 }
@@ -210,4 +218,74 @@ fn pilot_sticks_pass_through_and_move_the_depth_target() {
         fly(&mut rig, 0.1);
     }
     assert_eq!(rig.daemon.last_step().unwrap().z_d, target_after);
+}
+
+/// A lockstep rig driven as `depthpilot run --vehicle sim:` drives it: real wall readings.
+struct WallClocked {
+    rig: Lockstep,
+    wall: f64,
+    last_beat: f64,
+    speedup: f64,
+}
+
+impl WallClocked {
+    /// Flies `sim_seconds`, one catch-up per `wall_step` of wall time, GCS heartbeats at 5 Hz.
+    fn run(&mut self, sim_seconds: f64, wall_step: f64) {
+        let end = self.rig.time() + sim_seconds;
+        while self.rig.time() < end - 1e-9 {
+            self.wall += wall_step;
+            if self.wall - self.last_beat >= 0.2 {
+                self.last_beat = self.wall;
+                self.send(&gcs_heartbeat());
+            }
+            let slice = (wall_step * self.speedup).min(end - self.rig.time());
+            self.rig.advance_with_wall(slice, Some(self.wall));
+        }
+    }
+
+    fn send(&mut self, message: &MavMessage) {
+        self.rig.gcs_receive(self.wall, &gcs_header(), message);
+    }
+}
+
+#[test]
+fn a_stalled_process_does_not_make_its_embedded_vehicle_stale() {
+    // `depthpilot run --vehicle sim: --speedup 10`: the daemon's liveness clock is the real wall
+    // clock, FS_DEPTH_TIMEOUT 1 s of vehicle time is 0.1 s of it. The process is not scheduled
+    // for 0.4 s (a loaded machine), then catches up 2.5 s of simulated time at once.
+    let speedup = 10.0;
+    let mut f = WallClocked {
+        rig: Lockstep::with_speedup(ParamStore::new(), SimConfig::new(7), speedup),
+        wall: 0.0,
+        last_beat: f64::NEG_INFINITY,
+        speedup,
+    };
+    f.run(3.0, 0.005);
+    f.send(&command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
+    f.run(1.0, 0.005);
+    f.send(&command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 2.0));
+    f.run(5.0, 0.005);
+    assert_eq!(f.rig.daemon.mode(), Mode::AltHold);
+    f.rig.take_gcs_messages();
+    // Stalls: each a catch-up of 4 s simulated after 0.4 s of wall, at varied phases of the
+    // 50 Hz depth stream (the old failure needed a first slice without a sample).
+    for k in 0..20 {
+        f.run(4.0, 0.4);
+        f.run(0.013 * f64::from(k), 0.005);
+    }
+    f.run(3.0, 0.005);
+    let texts: Vec<String> = f
+        .rig
+        .take_gcs_messages()
+        .into_iter()
+        .filter_map(|m| match m {
+            MavMessage::STATUSTEXT(t) => Some(String::from_utf8_lossy(&t.text.to_vec()).into()),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        !texts.iter().any(|t| t.contains("Failsafe")),
+        "no failsafe from a stall: {texts:?}"
+    );
+    assert_eq!(f.rig.daemon.mode(), Mode::AltHold);
 }
