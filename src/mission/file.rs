@@ -1,6 +1,6 @@
 //! Mission files: QGroundControl `.plan` (JSON, mission version 2) and `QGC WPL 110` text
 //! (MAVProxy / Mission Planner waypoints). Parsing and printing are pure; `load_mission_file` and
-//! `save_mission_file` are the thin I/O wrappers (the save is atomic: temp file + rename).
+//! `save_mission_file` are the thin I/O wrappers (the save is atomic: temp file, fsync, rename).
 //!
 //! In both formats seq 0 is home: `.plan` keeps it in `plannedHomePosition` ([lat, lon, alt]),
 //! WPL as its first line. x/y are written as degrees (global frames) or metres (local frames) and
@@ -356,17 +356,12 @@ pub fn load_mission_file(path: &Path, limits: &MissionLimits) -> Result<Mission,
     parse_mission(&text, limits)
 }
 
-/// Writes a mission atomically (temp file in the same directory, then rename); the format
+/// Writes a mission atomically ([`crate::persist::write_atomic`]: temp file, fsync, rename); the format
 /// follows the extension (`.plan` = QGC plan, anything else = WPL).
 pub fn save_mission_file(path: &Path, mission: &Mission) -> Result<(), MissionFileError> {
-    let io = |source| MissionFileError::Io {
+    let text = mission_to_string(mission, MissionFormat::from_path(path));
+    crate::persist::write_atomic(path, text.as_bytes()).map_err(|source| MissionFileError::Io {
         path: path.display().to_string(),
         source,
-    };
-    let text = mission_to_string(mission, MissionFormat::from_path(path));
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = std::path::PathBuf::from(tmp);
-    std::fs::write(&tmp, text).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    })
 }
