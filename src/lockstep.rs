@@ -81,6 +81,10 @@ impl Lockstep {
 
     /// A frame from a real ground-station link, at wall time `wall`.
     pub fn gcs_receive(&mut self, wall: f64, header: &MavHeader, message: &MavMessage) {
+        // On the rig's clock: a frame that arrives after a stall, before the catch-up, is
+        // handled at the time the vehicle's last samples came (so its depth is still fresh
+        // for a mode change), and the daemon's wall clock never goes backwards.
+        let wall = self.last_wall.map_or(wall, |last| wall.min(last));
         self.daemon
             .on_gcs(wall, header, message, &mut self.outgoing);
         self.flush();
@@ -103,8 +107,7 @@ impl Lockstep {
     /// The slices of one catch-up get wall readings spread evenly from the previous reading to
     /// `wall`: the simulated vehicle produced its samples over that interval, so a process that
     /// was not scheduled for a while (a loaded machine) does not see its own embedded vehicle's
-    /// depth as stale. (A GCS frame handled just before may carry a later reading than the first
-    /// slices; every wall-clock check in the daemon tolerates that, being `now - then > limit`.)
+    /// depth as stale.
     pub fn advance_with_wall(&mut self, duration: f64, wall: Option<f64>) {
         let start = self.time();
         let end = start + duration;

@@ -525,6 +525,9 @@ fn report_signing_rejects(gcs_links: &mut [LinkHandle], out: &mut Vec<Outgoing>)
 
 /// Frames queued towards one link.
 const LINK_QUEUE: usize = 8192;
+/// Telemetry frames a GCS link may have queued before more telemetry is shed (replies are
+/// always queued): at 1x a few seconds of streams, so a command's ACK is never far behind.
+const STREAM_BACKLOG: usize = 256;
 
 /// Periodic telemetry, which may be shed when a link falls behind (replies never are).
 fn is_stream(message: &MavMessage) -> bool {
@@ -566,24 +569,30 @@ fn send_all(
             (Link::Gcs, _) => {
                 let stream = is_stream(&item.message);
                 for (i, link) in gcs_links.iter_mut().enumerate() {
-                    let shed = stream && link.to_link.capacity() < LINK_QUEUE / 4;
+                    // A slow ground station: shed telemetry, never replies, so that replies
+                    // never wait behind more than STREAM_BACKLOG frames of it.
+                    let shed = stream && LINK_QUEUE - link.to_link.capacity() > STREAM_BACKLOG;
                     // The tlog holds each message once (as the first GCS link frames it), sent
                     // or shed, so a slow ground station does not leave holes in the log.
                     if shed && (i > 0 || log.is_none()) {
                         continue;
                     }
                     bytes.clear();
-                    link.encoder.encode(&item.message, &mut bytes);
+                    if shed {
+                        // Framed by a copy: a shed frame must not use up a sequence number,
+                        // or the ground station counts the gap as lost frames.
+                        link.encoder.clone().encode(&item.message, &mut bytes);
+                    } else {
+                        link.encoder.encode(&item.message, &mut bytes);
+                    }
                     if i == 0 {
                         if let Some(log) = log {
                             log.frame(unix_us(), &bytes);
                         }
                     }
-                    if shed {
-                        // A slow ground station: shed telemetry, never replies.
-                        continue;
+                    if !shed {
+                        let _ = link.to_link.try_send(bytes.clone());
                     }
-                    let _ = link.to_link.try_send(bytes.clone());
                 }
             }
         }

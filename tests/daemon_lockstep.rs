@@ -269,23 +269,46 @@ fn a_stalled_process_does_not_make_its_embedded_vehicle_stale() {
     f.rig.take_gcs_messages();
     // Stalls: each a catch-up of 4 s simulated after 0.4 s of wall, at varied phases of the
     // 50 Hz depth stream (the old failure needed a first slice without a sample).
+    // Every other stall ends with a mode change that arrives before the catch-up: the depth is
+    // still fresh on the rig's clock, so it is accepted.
+    let mut seen = Vec::new();
     for k in 0..20 {
-        f.run(4.0, 0.4);
+        if k % 2 == 1 {
+            f.wall += 0.4;
+            let mode = if k % 4 == 1 { 4.0 } else { 2.0 };
+            f.send(&command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, mode));
+            f.rig.advance_with_wall(4.0, Some(f.wall));
+        } else {
+            f.run(4.0, 0.4);
+        }
         f.run(0.013 * f64::from(k), 0.005);
+        seen.extend(f.rig.take_gcs_messages());
     }
     f.run(3.0, 0.005);
-    let texts: Vec<String> = f
-        .rig
-        .take_gcs_messages()
-        .into_iter()
+    seen.extend(f.rig.take_gcs_messages());
+    let refused: Vec<_> = seen
+        .iter()
+        .filter_map(|m| match m {
+            MavMessage::COMMAND_ACK(a) if a.result != MavResult::MAV_RESULT_ACCEPTED => {
+                Some((a.command, a.result))
+            }
+            _ => None,
+        })
+        .collect();
+    let texts: Vec<String> = seen
+        .iter()
         .filter_map(|m| match m {
             MavMessage::STATUSTEXT(t) => Some(String::from_utf8_lossy(&t.text.to_vec()).into()),
             _ => None,
         })
         .collect();
     assert!(
+        refused.is_empty(),
+        "refused after a stall: {refused:?} {texts:?}"
+    );
+    assert!(
         !texts.iter().any(|t| t.contains("Failsafe")),
         "no failsafe from a stall: {texts:?}"
     );
-    assert_eq!(f.rig.daemon.mode(), Mode::AltHold);
+    assert!(matches!(f.rig.daemon.mode(), Mode::AltHold | Mode::Guided));
 }

@@ -126,14 +126,7 @@ impl Client {
 
     fn read_params(&mut self, after: Instant) -> BTreeMap<String, f32> {
         for name in READ_BACK {
-            let mut id = [0u8; 16];
-            id[..name.len()].copy_from_slice(name.as_bytes());
-            self.send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
-                param_index: -1,
-                target_system: OURS,
-                target_component: 1,
-                param_id: id.into(),
-            }));
+            self.send(&depthpilot::ground_station::param_request_read(OURS, name));
         }
         self.wait_for(30.0, "PARAM_VALUE replies", |s| {
             READ_BACK

@@ -46,7 +46,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
 use common::DaemonProcess;
-use depthpilot::ground_station::heartbeat;
+use depthpilot::ground_station::{self, heartbeat};
 use depthpilot::log::STEP_CSV_HEADER;
 use depthpilot::mission::file::load_mission_file;
 use depthpilot::mission::{Mission, MissionItem, MissionLimits};
@@ -88,12 +88,6 @@ fn param_value(p: usize, n: u32) -> f32 {
 
 /// Distinct values per parameter; more sets than this per run wrap (still valid, less sharp).
 const DISTINCT: u32 = 995;
-
-fn param_id(name: &str) -> [u8; 16] {
-    let mut id = [0u8; 16];
-    id[..name.len()].copy_from_slice(name.as_bytes());
-    id
-}
 
 /// A mission with its own content: `round` and `upload` pick the depths and hold times.
 fn mission(items: usize, round: u32, upload: u32) -> Mission {
@@ -249,12 +243,7 @@ impl Client {
     }
 
     fn read_param(&mut self, name: &str) -> io::Result<f32> {
-        self.send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
-            param_index: -1,
-            target_system: OURS.0,
-            target_component: OURS.1,
-            param_id: param_id(name).into(),
-        }))?;
+        self.send(&ground_station::param_request_read(OURS.0, name))?;
         self.wait(&format!("PARAM_VALUE {name}"), |m| match m {
             MavMessage::PARAM_VALUE(p) if p.param_id.to_str().unwrap_or("") == name => {
                 Some(p.param_value)
@@ -265,13 +254,7 @@ impl Client {
 
     /// Sets `name` to `value`; `Ok(true)` if the echo carries it.
     fn set_param(&mut self, name: &str, value: f32, kind: MavParamType) -> io::Result<bool> {
-        self.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
-            param_value: value,
-            target_system: OURS.0,
-            target_component: OURS.1,
-            param_id: param_id(name).into(),
-            param_type: kind,
-        }))?;
+        self.send(&ground_station::param_set(OURS.0, name, value, kind))?;
         self.wait(&format!("the PARAM_VALUE echo of {name}"), |m| match m {
             MavMessage::PARAM_VALUE(p) if p.param_id.to_str().unwrap_or("") == name => {
                 Some(p.param_value == value)

@@ -33,7 +33,7 @@ use std::time::{Duration, Instant};
 use clap::Args;
 use depthpilot_sim::link::{FramedLink, LinkAddress, Parsed};
 use indicatif::{ProgressBar, ProgressStyle};
-use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult, MavType, PARAM_SET_DATA};
+use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult, MavType};
 use mavlink::MavHeader;
 use serde::Serialize;
 
@@ -614,13 +614,12 @@ fn depth_target(sysid: u8, depth: f64) -> MavMessage {
 
 /// A PARAM_SET of `id = value` to `sysid`'s autopilot.
 pub fn param_set(sysid: u8, id: ParamId, value: f64) -> MavMessage {
-    MavMessage::PARAM_SET(PARAM_SET_DATA {
-        param_value: encode_value(value),
-        target_system: sysid,
-        target_component: 1,
-        param_id: id.name().into(),
-        param_type: mav_param_type(id.def().kind),
-    })
+    crate::ground_station::param_set(
+        sysid,
+        id.name(),
+        encode_value(value),
+        mav_param_type(id.def().kind),
+    )
 }
 
 /// The value a PARAM_VALUE for `id` among `messages` carries, if any.
