@@ -471,7 +471,7 @@ fn undecodable_from_gcs(
     let sender = (raw.header.system_id.min(255) as u8, raw.header.component_id);
     let daemon = core.daemon();
     if let Some((command, target_system, target_component)) = raw.command() {
-        let ours = daemon.params().snapshot().sysid_thismav;
+        let ours = daemon.system_id();
         if (target_system == ours || target_system == 0)
             && (target_component == AUTOPILOT_COMPID || target_component == 0)
         {

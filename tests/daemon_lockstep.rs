@@ -312,3 +312,45 @@ fn a_stalled_process_does_not_make_its_embedded_vehicle_stale() {
     );
     assert!(matches!(f.rig.daemon.mode(), Mode::AltHold | Mode::Guided));
 }
+
+#[test]
+fn a_new_sysid_thismav_applies_at_restart_for_every_service() {
+    // Found by the cargo-fuzz target gcs_bytes: commands used to follow the new id at once while
+    // parameters and missions (and the links' framing) kept the old one.
+    let mut rig = rig();
+    fly(&mut rig, 2.0);
+    rig.gcs_send(&depthpilot::ground_station::param_set(
+        1,
+        "SYSID_THISMAV",
+        5.0,
+        mavlink::dialects::ardupilotmega::MavParamType::MAV_PARAM_TYPE_INT32,
+    ));
+    fly(&mut rig, 1.0);
+    assert_eq!(rig.daemon.params().snapshot().sysid_thismav, 5, "stored");
+    assert_eq!(rig.daemon.system_id(), 1, "in use until a restart");
+    rig.take_gcs_messages();
+    rig.gcs_send(&depthpilot::ground_station::command(
+        5,
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        0.0,
+        0.0,
+    ));
+    fly(&mut rig, 0.5);
+    assert!(
+        acks(&mut rig, MavCmd::MAV_CMD_REQUEST_MESSAGE).is_empty(),
+        "not ours yet"
+    );
+    rig.gcs_send(&command(MavCmd::MAV_CMD_REQUEST_MESSAGE, 0.0, 0.0));
+    fly(&mut rig, 0.5);
+    assert_eq!(
+        acks(&mut rig, MavCmd::MAV_CMD_REQUEST_MESSAGE),
+        vec![MavResult::MAV_RESULT_ACCEPTED]
+    );
+    rig.gcs_send(&command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 2.0));
+    fly(&mut rig, 0.5);
+    assert_eq!(
+        rig.daemon.mode(),
+        Mode::AltHold,
+        "modes still answer to sysid 1"
+    );
+}

@@ -668,13 +668,15 @@ pub struct ParserStats {
     pub skipped_bytes: u64,
     /// CRC-valid frames refused by the signing check (unsigned, bad signature, replay).
     pub signing_rejects: u64,
+    /// Signed frames cut inside their signature, with the next frame right behind (dropped).
+    pub cut_signatures: u64,
 }
 
 impl ParserStats {
     /// Frames lost to corruption as a ground station counts them (SYS_STATUS `errors_comm`):
     /// bad CRCs plus frame-shaped bytes of unknown message ids.
     pub fn comm_errors(&self) -> u64 {
-        self.crc_errors + self.unknown_messages
+        self.crc_errors + self.unknown_messages + self.cut_signatures
     }
 }
 
@@ -773,6 +775,19 @@ fn check(data: &[u8]) -> Check {
         signed,
         total,
     })
+}
+
+/// Where a complete, CRC-valid frame starts inside the signature of the signed frame at the
+/// start of `data`, if one does. (An incomplete one cannot be told from a signature byte that
+/// happens to be a start byte, ~10 % of signatures; waiting for it would hold up good frames.)
+fn cut_signature(data: &[u8], layout: Layout) -> Option<usize> {
+    if !layout.signed {
+        return None;
+    }
+    let signature = layout.total - SIGNATURE_LEN..layout.total;
+    signature
+        .filter(|&i| is_stx(data[i]))
+        .find(|&i| matches!(check(&data[i..]), Check::Valid(_)))
 }
 
 fn is_stx(b: u8) -> bool {
@@ -926,6 +941,15 @@ impl FrameParser {
                 Check::UnknownId => self.stats.unknown_messages += 1,
                 Check::BadCrc => self.stats.crc_errors += 1,
                 Check::Valid(layout) => {
+                    // A signed frame cut inside its signature with the next frame right behind
+                    // still passes the CRC (it covers header and payload only): its "signature"
+                    // is the next frame's start. Drop it and resume at that frame.
+                    if let Some(next) = cut_signature(data, layout) {
+                        self.stats.cut_signatures += 1;
+                        self.stats.skipped_bytes += next as u64;
+                        self.start += next;
+                        continue;
+                    }
                     // --- signing (crate::signing): refused frames are dropped and counted.
                     if let Some(verifier) = self.verifier.as_mut() {
                         if verifier.check(&data[..layout.total], layout.msgid).is_err() {
@@ -1407,6 +1431,49 @@ mod tests {
             assert_eq!(stats.frames, 1);
             assert!(stats.false_starts >= 1, "{stats:?}");
             assert!(stats.skipped_bytes >= garbage.len() as u64, "{stats:?}");
+        }
+    }
+
+    #[test]
+    fn a_signed_frame_cut_inside_its_signature_does_not_eat_the_next_frame() {
+        // Found by the cargo-fuzz target gcs_frames: a signed MISSION_SET_CURRENT cut 11 bytes
+        // into its signature, then a whole MISSION_REQUEST_LIST; the first one's CRC still
+        // matches, and it used to swallow the start of the second.
+        let hex = |s: &str| -> Vec<u8> {
+            (0..s.len())
+                .step_by(2)
+                .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())
+                .collect()
+        };
+        let mut bytes = hex("fd04010004ffbe29000003000193f67d07f13943d3");
+        let next = hex("fd02010005ffbe2b0000010121b707d83d43d3901f527420a16089");
+        bytes.extend_from_slice(&next);
+        for keyed in [false, true] {
+            let mut parser = FrameParser::new();
+            if keyed {
+                // The next frame is signed with another key: refused, but not lost in the cut.
+                let key = crate::signing::SigningKey([7; 32]);
+                let clock: crate::signing::Clock = std::sync::Arc::new(|| 0);
+                parser.set_verifier(crate::signing::Verifier::new(key, clock));
+            }
+            parser.push(&bytes);
+            let got: Vec<_> = std::iter::from_fn(|| parser.next_frame()).collect();
+            let stats = parser.stats();
+            assert_eq!(stats.cut_signatures, 1, "{stats:?}");
+            if keyed {
+                assert_eq!(
+                    stats.signing_rejects, 1,
+                    "the second frame was judged: {stats:?}"
+                );
+                assert!(got.is_empty());
+            } else {
+                assert_eq!(got.len(), 1, "{stats:?}");
+                assert!(matches!(
+                    got[0].message,
+                    MavMessage::MISSION_REQUEST_LIST(_)
+                ));
+            }
+            assert_eq!(parser.pending(), 0);
         }
     }
 

@@ -59,7 +59,7 @@ impl Daemon {
             },
             MavMessage::SET_MODE(m) => {
                 // No acknowledgement exists for SET_MODE; a refusal is told by STATUSTEXT.
-                if m.target_system == self.snapshot.sysid_thismav {
+                if m.target_system == self.system_id {
                     let result =
                         self.set_mode_from(wall, m.base_mode.bits().into(), m.custom_mode, out);
                     if result != MavResult::MAV_RESULT_ACCEPTED {
@@ -70,7 +70,7 @@ impl Daemon {
             }
             _ => return,
         };
-        if !(command.target_system == self.snapshot.sysid_thismav || command.target_system == 0)
+        if !(command.target_system == self.system_id || command.target_system == 0)
             || !(command.target_component == AUTOPILOT_COMPID || command.target_component == 0)
         {
             // Not for our component: the addressed component answers, not us.
@@ -355,7 +355,7 @@ impl Daemon {
                 )
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) => {
-                if m.target_system != self.snapshot.sysid_thismav {
+                if m.target_system != self.system_id {
                     // For another system: not ours to judge, not even its frame.
                     return;
                 }
@@ -375,7 +375,7 @@ impl Daemon {
             }
             _ => return,
         };
-        if target_system != self.snapshot.sysid_thismav {
+        if target_system != self.system_id {
             return;
         }
         if type_mask.contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Z_IGNORE) {

@@ -120,6 +120,8 @@ struct DepthWatch {
 
 /// The daemon core. See the module docs.
 pub struct Daemon {
+    /// SYSID_THISMAV at start: every service answers to it until a restart.
+    system_id: u8,
     params: ParamStore,
     snapshot: Params,
     param_service: ParamService,
@@ -169,6 +171,7 @@ impl Daemon {
             1.0
         };
         let mut daemon = Daemon {
+            system_id: snapshot.sysid_thismav,
             param_service: ParamService::new(snapshot.sysid_thismav, AUTOPILOT_COMPID),
             missions: MissionService::new(TransferConfig {
                 own: (snapshot.sysid_thismav, AUTOPILOT_COMPID),
@@ -224,6 +227,12 @@ impl Daemon {
         };
         daemon.rebuild_controller_if_needed();
         daemon
+    }
+
+    /// Our system id: SYSID_THISMAV as it was at start (a change applies at restart, as the
+    /// links' encoders and the parameter and mission services keep it).
+    pub fn system_id(&self) -> u8 {
+        self.system_id
     }
 
     /// The parameter store (the shell persists it when its revision changes).
@@ -501,7 +510,7 @@ impl Daemon {
             }
             MavMessage::MANUAL_CONTROL(mc) => {
                 // As ArduSub: only the configured GCS, only when addressed to us.
-                if our_gcs && mc.target == self.snapshot.sysid_thismav {
+                if our_gcs && mc.target == self.system_id {
                     self.pilot_input(wall, mc, out);
                 }
             }
@@ -518,7 +527,7 @@ impl Daemon {
                 self.setpoint_message(wall, message, out);
             }
             MavMessage::FILE_TRANSFER_PROTOCOL(ftp) => {
-                if (ftp.target_system == 0 || ftp.target_system == self.snapshot.sysid_thismav)
+                if (ftp.target_system == 0 || ftp.target_system == self.system_id)
                     && (ftp.target_component == 0 || ftp.target_component == AUTOPILOT_COMPID)
                 {
                     out.push(Outgoing {

@@ -792,7 +792,7 @@ fn pump(
         new = steps.len();
         records.extend(steps);
         if new == 0 && wall.elapsed().as_secs_f64() > limits.connect_timeout {
-            let sysid = rig.daemon().params().snapshot().sysid_thismav;
+            let sysid = rig.daemon().system_id();
             return Err(abort(rig, sysid, "depth telemetry lost".to_string()));
         }
     }
@@ -813,7 +813,7 @@ pub fn fly(
     limits: &FlightLimits,
     progress: &ProgressBar,
 ) -> Result<Vec<StepRecord>, Exit> {
-    let sysid = rig.daemon().params().snapshot().sysid_thismav;
+    let sysid = rig.daemon().system_id();
     // 1. Telemetry: the daemon accepts GUIDED only with a fresh depth.
     let mut waited = 0.0;
     loop {
@@ -1085,7 +1085,7 @@ pub fn run(args: CalibrateArgs) -> Result<(), Exit> {
                 applied = Some(format!("{addr}: REF_LOOKAHEAD_N = {}", echo[0].1));
             }
             None => {
-                let sysid = rig.daemon().params().snapshot().sysid_thismav;
+                let sysid = rig.daemon().system_id();
                 let mut persistence = Persistence::new(state_dir.clone(), rig.daemon());
                 rig.take_gcs_messages();
                 rig.send(&param_set(sysid, id, report.n as f64));
