@@ -452,9 +452,20 @@ fn depth_spikes_are_ridden_out_within_a_bound() {
         eprintln!("spikes, EST_MODE {est}: excursion {excursion:.3} m over 30 s");
         assert!(excursion < 0.08, "spike excursion {excursion:.3}");
         assert!(f.rig.daemon.rejected_samples() > 20, "spikes are refused");
-        assert!(f
-            .samples_between(t0, f.t())
-            .all(|s| s.mode == Mode::Guided && !s.failsafe));
+        let warned = f.expect_text(t0, "Failsafe: depth samples refused (NaN or spike)");
+        assert!(warned - t0 < 3.0, "told within the first spikes");
+        // The spikes stop: the warning clears 2 s after the last refusal.
+        f.rig.sim.set_param("SIM_SPIKE_RATE", 0.0).unwrap();
+        let t1 = f.t();
+        f.fly(5.0);
+        let cleared = f.expect_text(t1, "Failsafe cleared: depth samples good");
+        assert!(
+            cleared - t1 < 3.5,
+            "cleared {:.2} s after the spikes",
+            cleared - t1
+        );
+        assert!(f.samples_between(t0, f.t()).all(|s| s.mode == Mode::Guided));
+        assert!(f.samples_between(cleared + 0.1, f.t()).all(|s| !s.failsafe));
     }
 }
 
@@ -479,10 +490,22 @@ fn nan_depth_samples_are_rejected_without_a_mode_change() {
     eprintln!("NaN: {rejected} samples rejected, excursion {excursion:.3} m");
     assert!(rejected >= 6, "every NaN refused: {rejected}");
     assert!(excursion < 0.05);
+    assert!(f.samples_between(t0, f.t()).all(|s| s.mode == Mode::Guided));
+    // Told, and cleared 2 s after the last refusal (bursts closer than that are one warning);
+    // nothing else fires.
+    f.fly(3.0);
+    let trips = f.count_texts(t0, f.t(), "Failsafe: depth samples refused (NaN");
+    let clears = f.count_texts(t0, f.t(), "Failsafe cleared: depth samples good");
+    assert!(
+        trips >= 3 && clears == trips,
+        "{trips} warnings, {clears} cleared"
+    );
+    assert!(!f.rig.daemon.failsafe_active());
     assert!(f
-        .samples_between(t0, f.t())
-        .all(|s| s.mode == Mode::Guided && !s.failsafe));
-    assert!(f.text_after(t0, "Failsafe").is_none(), "{:?}", f.texts);
+        .texts
+        .iter()
+        .filter(|(t, text)| *t >= t0 && text.contains("Failsafe"))
+        .all(|(_, text)| text.contains("depth samples")));
 }
 
 #[test]

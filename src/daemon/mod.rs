@@ -65,6 +65,8 @@ const SURFACED_DEPTH: f64 = 0.15;
 /// Above this depth the vehicle is in the surface layer (waves, partly out of the water), where
 /// the vertical force changes by nature: no force watch there [m].
 const FORCE_WATCH_MIN_DEPTH: f64 = 0.3;
+/// The refused-samples warning clears this long (vehicle time) after the last refusal [s].
+const SAMPLE_REJECT_HOLD: f64 = 2.0;
 /// Failsafe reminder interval [s].
 const FAILSAFE_REMINDER: f64 = 10.0;
 /// A depth sample this far behind the last accepted one means the vehicle rebooted [s] (more
@@ -99,6 +101,8 @@ struct Failsafes {
     max_depth: Latch,
     /// The vertical force left its trim (warning; the MPC keeps holding).
     force: Latch,
+    /// Depth samples are being refused (warning; the controller keeps its estimate).
+    samples: Latch,
 }
 
 /// A command forwarded to the vehicle whose ACK we relay back.
@@ -116,6 +120,8 @@ struct DepthWatch {
     frozen_since: f64,
     frozen_count: u32,
     rejected: u64,
+    /// Vehicle time of the newest refused sample (NaN, spike, time not advancing).
+    last_reject_t: Option<f64>,
 }
 
 /// The daemon core. See the module docs.
@@ -197,6 +203,7 @@ impl Daemon {
                 vehicle: Latch::new(FAILSAFE_REMINDER),
                 max_depth: Latch::new(FAILSAFE_REMINDER),
                 force: Latch::new(FAILSAFE_REMINDER),
+                samples: Latch::new(FAILSAFE_REMINDER),
             },
             gcs_heartbeat_wall: None,
             next_heartbeat: f64::NEG_INFINITY,
@@ -213,6 +220,7 @@ impl Daemon {
                 frozen_since: 0.0,
                 frozen_count: 0,
                 rejected: 0,
+                last_reject_t: None,
             },
             last_z: NEUTRAL_Z,
             last_step: None,
@@ -283,6 +291,7 @@ impl Daemon {
             || f.vehicle.is_active()
             || f.max_depth.is_active()
             || f.force.is_active()
+            || f.samples.is_active()
     }
 
     /// The control steps since the last call, for the CSV log.
@@ -905,9 +914,14 @@ impl Daemon {
         self.pending_vehicle_command = None;
     }
 
+    fn refuse_sample(&mut self, t: f64) {
+        self.depth_watch.rejected += 1;
+        self.depth_watch.last_reject_t = Some(t);
+    }
+
     fn depth_sample(&mut self, wall: f64, sample: DepthSample, out: &mut Vec<Outgoing>) {
         if !sample.depth.is_finite() {
-            self.depth_watch.rejected += 1;
+            self.refuse_sample(sample.t);
             return;
         }
         if let Some(last) = self.depth_watch.last_t {
@@ -922,7 +936,7 @@ impl Daemon {
             return;
         };
         if controller.observe(sample.t, sample.depth).is_err() {
-            self.depth_watch.rejected += 1;
+            self.refuse_sample(sample.t);
             return;
         }
         self.depth_watch.last_wall = Some(wall);
@@ -1223,6 +1237,32 @@ impl Daemon {
                 out,
                 MavSeverity::MAV_SEVERITY_INFO,
                 "Failsafe cleared: depth telemetry back",
+            ),
+            None => {}
+        }
+        // Refused depth samples (NaN, spikes): the controller already holds on its estimate; the
+        // operator is told, until SAMPLE_REJECT_HOLD of vehicle time passes without one.
+        let since_reject = self
+            .depth_watch
+            .last_reject_t
+            .map(|r| self.vehicle_time() - r);
+        let refusing = since_reject.is_some_and(|s| (0.0..SAMPLE_REJECT_HOLD).contains(&s));
+        let refused = self.depth_watch.rejected;
+        match self.failsafes.samples.update(refusing, wall) {
+            Some(LatchEvent::Tripped) => self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "Failsafe: depth samples refused (NaN or spike), holding on the estimate",
+            ),
+            Some(LatchEvent::Reminder) => self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &format!("Failsafe: depth samples refused, {refused} so far"),
+            ),
+            Some(LatchEvent::Cleared) => self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_INFO,
+                &format!("Failsafe cleared: depth samples good ({refused} refused)"),
             ),
             None => {}
         }
