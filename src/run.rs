@@ -17,7 +17,6 @@ use crate::daemon::{Daemon, Link, Outgoing, AUTOPILOT_COMPID, PILOT_COMPID};
 use crate::gcs;
 use crate::lockstep::Lockstep;
 use crate::log::RunLog;
-use crate::mission::transfer::RawMissionItem;
 use crate::mission::Mission;
 use crate::params::ParamStore;
 
@@ -468,26 +467,15 @@ fn undecodable_from_gcs(
     link: &mut LinkHandle,
     out: &mut Vec<Outgoing>,
 ) {
-    let sender = (raw.header.system_id.min(255) as u8, raw.header.component_id);
-    let daemon = core.daemon();
-    if let Some((command, target_system, target_component)) = raw.command() {
-        let ours = daemon.system_id();
-        if (target_system == ours || target_system == 0)
-            && (target_component == AUTOPILOT_COMPID || target_component == 0)
-        {
-            let mut bytes = Vec::new();
-            link.encoder.encode_raw_command_ack(
-                command,
-                mavlink::dialects::ardupilotmega::MavResult::MAV_RESULT_UNSUPPORTED as u8,
-                sender,
-                &mut bytes,
-            );
-            let _ = link.to_link.try_send(bytes);
-        }
-    } else if raw.message_id == MISSION_ITEM_INT_ID {
-        if let Some(item) = RawMissionItem::decode(&raw.payload) {
-            daemon.raw_mission_item(wall, sender, &item, out);
-        }
+    if let Some((command, sender)) = core.daemon().on_gcs_undecodable(wall, raw, out) {
+        let mut bytes = Vec::new();
+        link.encoder.encode_raw_command_ack(
+            command,
+            mavlink::dialects::ardupilotmega::MavResult::MAV_RESULT_UNSUPPORTED as u8,
+            sender,
+            &mut bytes,
+        );
+        let _ = link.to_link.try_send(bytes);
     }
 }
 
@@ -542,9 +530,6 @@ fn is_stream(message: &MavMessage) -> bool {
             | MavMessage::BATTERY_STATUS(_)
     )
 }
-
-/// MAVLink id of MISSION_ITEM_INT.
-const MISSION_ITEM_INT_ID: u32 = 73;
 
 fn send_all(
     out: &mut Vec<Outgoing>,

@@ -21,7 +21,6 @@ use depthpilot::autopilot::Mode;
 use depthpilot::daemon::Daemon;
 use depthpilot::lockstep::Lockstep;
 use depthpilot::metrics::error_stats;
-use depthpilot::mission::transfer::RawMissionItem;
 use depthpilot::params::ParamStore;
 use depthpilot_sim::link::{FrameEncoder, FrameParser, Parsed};
 use depthpilot_sim::SimConfig;
@@ -116,11 +115,8 @@ fn corpus_frames_mutated_never_change_daemon_state() {
                         Parsed::Frame(f) if !changes_state_for_us(&f.message) => {
                             daemon.on_gcs(i as f64 * 0.01, &f.header, &f.message, &mut out);
                         }
-                        Parsed::Undecodable(raw) if raw.message_id == RawMissionItem::MSG_ID => {
-                            if let Some(item) = RawMissionItem::decode(&raw.payload) {
-                                let sender = (raw.header.system_id as u8, raw.header.component_id);
-                                daemon.raw_mission_item(i as f64 * 0.01, sender, &item, &mut out);
-                            }
+                        Parsed::Undecodable(raw) => {
+                            daemon.on_gcs_undecodable(i as f64 * 0.01, &raw, &mut out);
                         }
                         _ => {}
                     }
@@ -296,14 +292,9 @@ fn fly(fuzz_seed: Option<u64>) -> Flight {
                         // As the shell does (run.rs): unknown commands get UNSUPPORTED, mission
                         // items with unknown commands their refusal.
                         f.undecodable += 1;
-                        if raw.message_id == RawMissionItem::MSG_ID {
-                            if let Some(item) = RawMissionItem::decode(&raw.payload) {
-                                let sender = (raw.header.system_id as u8, raw.header.component_id);
-                                let wall = rig.time();
-                                rig.daemon.raw_mission_item(wall, sender, &item, &mut out);
-                                out.clear();
-                            }
-                        }
+                        let wall = rig.time();
+                        rig.daemon.on_gcs_undecodable(wall, &raw, &mut out);
+                        out.clear();
                     }
                 }
             }

@@ -30,7 +30,6 @@ use std::sync::Arc;
 use depthpilot::autopilot::Mode;
 use depthpilot::daemon::AUTOPILOT_COMPID;
 use depthpilot::lockstep::Lockstep;
-use depthpilot::mission::transfer::RawMissionItem;
 use depthpilot::params::{self, ParamId, ParamStore, PARAM_COUNT};
 use depthpilot_sim::link::{FrameEncoder, FrameParser, Parsed};
 use depthpilot_sim::signing::{self, Signer, SigningKey, Verifier, TICKS_PER_S};
@@ -48,8 +47,6 @@ pub const GCS: (u8, u8) = (255, 190);
 pub const KEY: [u8; 32] = [0x5a; 32];
 /// Signing clock at simulated time 0: 2026-01-01 in signing ticks (10 us since 2015).
 pub const CLOCK_BASE: u64 = 347_068_800 * TICKS_PER_S;
-/// MISSION_ITEM_INT's message id (undecodable items are routed by id, as run.rs does).
-const MISSION_ITEM_INT_ID: u32 = 73;
 /// Longest allowed simulated time between two daemon heartbeats [s].
 const HEARTBEAT_GAP: f64 = 1.5;
 /// Longest allowed simulated time before a command's final ACK [s] (vehicle timeout 1.2 s).
@@ -229,27 +226,19 @@ impl Harness {
                     }
                 }
                 Parsed::Undecodable(raw) => {
-                    let sender = (raw.header.system_id.min(255) as u8, raw.header.component_id);
-                    if let Some((command, ts, tc)) = raw.command() {
-                        let ours = self.rig.daemon.params().snapshot().sysid_thismav;
-                        if (ts == ours || ts == 0) && (tc == AUTOPILOT_COMPID || tc == 0) {
-                            self.check_raw_ack(command, sender);
-                        }
-                    } else if raw.message_id == MISSION_ITEM_INT_ID {
-                        if let Some(item) = RawMissionItem::decode(&raw.payload) {
-                            let before = mission_fingerprint(&self.rig);
-                            let mut out = Vec::new();
-                            let wall = self.time();
-                            self.rig
-                                .daemon
-                                .raw_mission_item(wall, sender, &item, &mut out);
-                            let replies: Vec<MavMessage> =
-                                out.into_iter().map(|o| o.message).collect();
-                            self.check_mission_change(&before, &replies);
-                            self.observe(&replies);
-                            all.extend(replies);
-                        }
+                    // As the shell (run.rs) does: the daemon answers mission items itself and
+                    // returns the commands the shell must refuse with a raw UNSUPPORTED ack.
+                    let before = mission_fingerprint(&self.rig);
+                    let mut out = Vec::new();
+                    let wall = self.time();
+                    let refuse = self.rig.daemon.on_gcs_undecodable(wall, &raw, &mut out);
+                    if let Some((command, sender)) = refuse {
+                        self.check_raw_ack(command, sender);
                     }
+                    let replies: Vec<MavMessage> = out.into_iter().map(|o| o.message).collect();
+                    self.check_mission_change(&before, &replies);
+                    self.observe(&replies);
+                    all.extend(replies);
                 }
             }
         }

@@ -584,16 +584,30 @@ impl Daemon {
         self.mission_reply(wall, reply, out);
     }
 
-    /// A MISSION_ITEM_INT whose command the dialect cannot decode, so it gets its specific refusal.
-    pub fn raw_mission_item(
+    /// A GCS frame with a valid CRC that the dialect cannot decode. A MISSION_ITEM_INT with an
+    /// unknown command gets its specific MISSION_ACK (in `out`). A COMMAND_LONG/INT with an
+    /// unknown id addressed to our autopilot is returned as `(command, sender)`: the shell must
+    /// answer COMMAND_ACK(UNSUPPORTED), framed raw (the dialect cannot name the command).
+    pub fn on_gcs_undecodable(
         &mut self,
         wall: f64,
-        sender: (u8, u8),
-        item: &crate::mission::transfer::RawMissionItem,
+        raw: &depthpilot_sim::link::RawFrame,
         out: &mut Vec<Outgoing>,
-    ) {
-        let reply = self.missions.handle_raw_item(wall, sender, item);
-        self.mission_reply(wall, reply, out);
+    ) -> Option<(u16, (u8, u8))> {
+        let sender = (raw.header.system_id.min(255) as u8, raw.header.component_id);
+        if let Some((command, target_system, target_component)) = raw.command() {
+            let ours = (target_system == self.system_id || target_system == 0)
+                && (target_component == AUTOPILOT_COMPID || target_component == 0);
+            return ours.then_some((command, sender));
+        }
+        use crate::mission::transfer::RawMissionItem;
+        if raw.message_id == RawMissionItem::MSG_ID {
+            if let Some(item) = RawMissionItem::decode(&raw.payload) {
+                let reply = self.missions.handle_raw_item(wall, sender, &item);
+                self.mission_reply(wall, reply, out);
+            }
+        }
+        None
     }
 
     fn mission_reply(&mut self, wall: f64, reply: Reply, out: &mut Vec<Outgoing>) {
