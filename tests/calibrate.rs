@@ -11,9 +11,11 @@ mod common;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::{depthpilot, json_report, tempdir};
+use common::{
+    assert_refused, depthpilot, json_report, persisted_params, tempdir, wait_for_persisted,
+};
 use depthpilot::control::reference::{estimate_lag, LagOptions};
-use depthpilot::params::{file::load_state, ParamId, ParamStore};
+use depthpilot::params::ParamId;
 use depthpilot::scenario::{self, Profile, Scenario};
 use depthpilot::tools::calibrate::{analyze, CalibrationPlan};
 use depthpilot_sim::link::{ByteLink, LinkAddress};
@@ -23,14 +25,7 @@ use depthpilot_sim::{SimConfig, Simulator};
 const N_RANGE: std::ops::RangeInclusive<u64> = 45..=63;
 
 fn state_n(dir: &Path) -> Option<f64> {
-    let path = dir.join("params.state");
-    if !path.exists() {
-        return None;
-    }
-    let mut store = ParamStore::new();
-    let warnings = load_state(&mut store, &path);
-    assert!(warnings.is_empty(), "{warnings:?}");
-    Some(store.value(ParamId::REF_LOOKAHEAD_N))
+    persisted_params(dir).map(|store| store.value(ParamId::REF_LOOKAHEAD_N))
 }
 
 #[test]
@@ -253,8 +248,7 @@ fn apply_writes_n_to_a_running_daemon() {
     let dir = tempdir("daemon");
     let dir_s = dir.to_str().unwrap().to_string();
     let daemon = common::DaemonProcess::start("udpin:127.0.0.1:0", &["--state-dir", &dir_s]);
-    let port = daemon.gcs.rsplit(':').next().unwrap().to_string();
-    let gcs = format!("udpout:127.0.0.1:{port}");
+    let gcs = daemon.url();
     let out = depthpilot(&[
         "calibrate",
         "--seed",
@@ -272,15 +266,7 @@ fn apply_writes_n_to_a_running_daemon() {
         .unwrap()
         .contains(&format!("REF_LOOKAHEAD_N = {n}")));
     // The daemon persists GCS-set parameters; wait for it.
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while state_n(&dir) != Some(n) {
-        assert!(
-            Instant::now() < deadline,
-            "daemon state: {:?}",
-            state_n(&dir)
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_for_persisted(&dir, |store| store.value(ParamId::REF_LOOKAHEAD_N) == n);
     drop(daemon);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -302,13 +288,6 @@ fn bad_arguments_exit_2_with_one_line() {
     ] {
         let mut all = vec!["calibrate", "--no-state", "--quiet"];
         all.extend(&args);
-        let out = depthpilot(&all);
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
-        let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
-        assert!(
-            lines.len() == 1 || lines[0].starts_with("error:"),
-            "{args:?}: {err}"
-        );
+        assert_refused(&all);
     }
 }

@@ -164,6 +164,36 @@ fn fixture_manual_prbs_gives_a_plausible_fit() {
     assert!(d["r2"].as_f64().unwrap() > 0.95, "{d}");
 }
 
+/// `n` samples at 50 Hz of a known model driven by a square wave of varying level (`base + span
+/// * [0, 1]`, switching with the sign of two incommensurate sines at `w[1]`, `w[2]`, the level
+/// moving at `w[0]` rad/s), from 2 m: the data set and the simulated depth.
+fn excite(
+    truth: &HeaveFit,
+    n: usize,
+    (base, span): (f64, f64),
+    w: [f64; 3],
+) -> (Dataset, Vec<f64>) {
+    let u: Vec<f64> = (0..n)
+        .map(|i| {
+            let t = i as f64 * 0.02;
+            let level = base + span * ((t * w[0]).sin() * 0.5 + 0.5);
+            if ((t * w[1]).sin() + (t * w[2]).cos()) > 0.0 {
+                level
+            } else {
+                -level
+            }
+        })
+        .collect();
+    let data = Dataset {
+        t: (0..n).map(|i| i as f64 * 0.02).collect(),
+        depth: vec![2.0; n],
+        u,
+        dt: 0.02,
+    };
+    let depth = simulate(truth, &data);
+    (data, depth)
+}
+
 /// A CSV of (t, depth, u) from a known model, with the daemon's column layout.
 #[test]
 fn csv_input_is_fitted() {
@@ -179,28 +209,11 @@ fn csv_input_is_fitted() {
         dt: 0.02,
         drift: Vec::new(),
     };
-    let n = 6000;
-    let u: Vec<f64> = (0..n)
-        .map(|i| {
-            let t = i as f64 * 0.02;
-            let level = 8.0 + 20.0 * ((t * 0.37).sin() * 0.5 + 0.5);
-            if ((t * 0.61).sin() + (t * 0.23).cos()) > 0.0 {
-                level
-            } else {
-                -level
-            }
-        })
-        .collect();
-    let data = Dataset {
-        t: (0..n).map(|i| i as f64 * 0.02).collect(),
-        depth: vec![2.0; n],
-        u: u.clone(),
-        dt: 0.02,
-    };
-    let depth = simulate(&truth, &data);
+    let (data, depth) = excite(&truth, 6000, (8.0, 20.0), [0.37, 0.61, 0.23]);
+    let u = &data.u;
     let mut text = String::from(depthpilot::log::STEP_CSV_HEADER);
     text.push('\n');
-    for i in 0..n {
+    for i in 0..data.t.len() {
         text.push_str(&format!(
             "{:.4},{:.6},0,2,2,{:.4},0,0,0,MANUAL\n",
             data.t[i], depth[i], u[i]
@@ -257,8 +270,7 @@ fn apply_writes_the_model_parameters_to_a_running_daemon() {
     let dir = scratch_file("apply-state");
     let dir_s = dir.to_str().unwrap().to_string();
     let daemon = common::DaemonProcess::start("udpin:127.0.0.1:0", &["--state-dir", &dir_s]);
-    let (_, rest) = daemon.gcs.split_once(':').unwrap();
-    let target = format!("udpout:{rest}");
+    let target = daemon.url();
     let csv = scratch_file("apply.csv");
     // A small CSV fit to apply (from the same known model as above, shorter).
     let truth = HeaveFit {
@@ -273,27 +285,10 @@ fn apply_writes_the_model_parameters_to_a_running_daemon() {
         dt: 0.02,
         drift: Vec::new(),
     };
-    let n = 4000;
-    let u: Vec<f64> = (0..n)
-        .map(|i| {
-            let t = i as f64 * 0.02;
-            let level = 10.0 + 15.0 * ((t * 0.41).sin() * 0.5 + 0.5);
-            if ((t * 0.53).sin() + (t * 0.19).cos()) > 0.0 {
-                level
-            } else {
-                -level
-            }
-        })
-        .collect();
-    let data = Dataset {
-        t: (0..n).map(|i| i as f64 * 0.02).collect(),
-        depth: vec![2.0; n],
-        u: u.clone(),
-        dt: 0.02,
-    };
-    let depth = simulate(&truth, &data);
+    let (data, depth) = excite(&truth, 4000, (10.0, 15.0), [0.41, 0.53, 0.19]);
+    let u = &data.u;
     let mut text = String::from("t,depth,u\n");
-    for i in 0..n {
+    for i in 0..data.t.len() {
         text.push_str(&format!("{:.4},{:.6},{:.4}\n", data.t[i], depth[i], u[i]));
     }
     std::fs::write(&csv, text).unwrap();

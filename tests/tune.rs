@@ -3,11 +3,8 @@
 
 mod common;
 
-use std::path::Path;
-use std::time::{Duration, Instant};
-
-use common::{depthpilot, json_report, tempdir};
-use depthpilot::params::file::{load_config, load_state};
+use common::{assert_refused, depthpilot, json_report, tempdir, wait_for_persisted};
+use depthpilot::params::file::load_config;
 use depthpilot::params::{ParamId, ParamStore, Source};
 
 fn chosen(report: &serde_json::Value) -> Vec<(ParamId, f64)> {
@@ -114,23 +111,12 @@ fn quick_sweep_beats_or_matches_the_defaults_and_writes_a_loadable_config() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-fn state(dir: &Path) -> Option<ParamStore> {
-    let path = dir.join("params.state");
-    if !path.exists() {
-        return None;
-    }
-    let mut store = ParamStore::new();
-    load_state(&mut store, &path);
-    Some(store)
-}
-
 #[test]
 fn apply_writes_the_best_setting_to_a_running_daemon() {
     let dir = tempdir("apply");
     let dir_s = dir.to_str().unwrap().to_string();
     let daemon = common::DaemonProcess::start("udpin:127.0.0.1:0", &["--state-dir", &dir_s]);
-    let port = daemon.gcs.rsplit(':').next().unwrap().to_string();
-    let addr = format!("udpout:127.0.0.1:{port}");
+    let addr = daemon.url();
     let report = json_report(&depthpilot(&[
         "tune",
         "--quick",
@@ -144,22 +130,10 @@ fn apply_writes_the_best_setting_to_a_running_daemon() {
     ]));
     assert_eq!(report["applied"].as_str(), Some(addr.as_str()));
     let want = chosen(&report);
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
-        if let Some(store) = state(&dir) {
-            if want
-                .iter()
-                .all(|&(id, v)| (store.value(id) - v).abs() < 1e-6)
-            {
-                break;
-            }
-        }
-        assert!(
-            Instant::now() < deadline,
-            "daemon state never showed {want:?}"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_for_persisted(&dir, |store| {
+        want.iter()
+            .all(|&(id, v)| (store.value(id) - v).abs() < 1e-6)
+    });
     drop(daemon);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -180,13 +154,6 @@ fn bad_arguments_exit_2_with_one_line() {
     ] {
         let mut all = vec!["tune", "--quiet"];
         all.extend(&args);
-        let out = depthpilot(&all);
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
-        let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
-        assert!(
-            lines.len() == 1 || lines[0].starts_with("error:"),
-            "{args:?}: {err}"
-        );
+        assert_refused(&all);
     }
 }

@@ -56,6 +56,49 @@ pub fn tempdir(name: &str) -> PathBuf {
     dir
 }
 
+/// Runs `depthpilot ARGS` and asserts it refuses them as bad input: exit code 2 and a one-line
+/// message (clap's own usage errors start with `error:` and may add usage lines).
+pub fn assert_refused(args: &[&str]) {
+    let out = depthpilot(args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert!(
+        lines.len() == 1 || lines[0].starts_with("error:"),
+        "{args:?}: {err}"
+    );
+}
+
+/// The parameters a daemon persisted in the state directory `dir` (`params.state`), once it has
+/// written them; a file it wrote must load without a warning.
+pub fn persisted_params(dir: &Path) -> Option<depthpilot::params::ParamStore> {
+    let path = dir.join(depthpilot::persist::PARAMS_FILE);
+    if !path.exists() {
+        return None;
+    }
+    let mut store = depthpilot::params::ParamStore::new();
+    let warnings = depthpilot::params::file::load_state(&mut store, &path);
+    assert!(warnings.is_empty(), "{warnings:?}");
+    Some(store)
+}
+
+/// Waits (up to 10 s) until the parameters persisted in `dir` satisfy `done`.
+pub fn wait_for_persisted(dir: &Path, done: impl Fn(&depthpilot::params::ParamStore) -> bool) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        let store = persisted_params(dir);
+        if store.as_ref().is_some_and(&done) {
+            return;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the daemon's persisted parameters never got there: {:?}",
+            store.map(|s| s.snapshot())
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+}
+
 /// A path for a scratch file of this test process: `<tmp>/dp-scratch-<pid>/<name>`.
 pub fn scratch_file(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("dp-scratch-{}", std::process::id()));
