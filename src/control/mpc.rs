@@ -74,7 +74,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::model::DiscreteModel;
-use super::qp::{DenseQp, QpError, QpSolver, QpStatus};
+use super::qp::{dot, DenseQp, QpError, QpSolver, QpStatus};
 
 /// Eigenvalues of the Hessian below this fraction of the largest eigenvalue of `Su'Su` are raised to
 /// it (bounds the condition number by 1e13; inactive for the paper's sizes, whose smallest
@@ -691,28 +691,6 @@ fn sub_su_t_r(su: &[f64], m: usize, r: &[f64], out: &mut [f64]) {
         }
         jb += 8;
     }
-}
-
-/// Dot product with four independent accumulators (a plain `sum()` is one serial dependency
-/// chain, which dominated the step time).
-#[inline]
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
-    let mut acc = [0.0f64; 4];
-    let mut ca = a.chunks_exact(4);
-    let mut cb = b.chunks_exact(4);
-    for (x, y) in (&mut ca).zip(&mut cb) {
-        acc[0] += x[0] * y[0];
-        acc[1] += x[1] * y[1];
-        acc[2] += x[2] * y[2];
-        acc[3] += x[3] * y[3];
-    }
-    let mut tail = 0.0;
-    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
-        tail += x * y;
-    }
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 #[cfg(test)]

@@ -227,7 +227,7 @@ pub struct QpSolver {
 /// Dot product with four independent accumulators (a plain `sum()` is one serial dependency
 /// chain, which dominated the step time).
 #[inline]
-fn dot(a: &[f64], b: &[f64]) -> f64 {
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [0.0f64; 4];
