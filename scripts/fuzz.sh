@@ -1,20 +1,27 @@
 #!/usr/bin/env bash
 # libFuzzer targets of fuzz/ (issue 6, item 1): installs the pinned cargo-fuzz into .tools if
-# missing, builds every target, runs each for DEPTHPILOT_FUZZ_TIME seconds (default 60) and
-# exits non-zero on a crash, naming the saved input. Works on the stable toolchain: the targets
+# missing, builds every target, then for each target one of
+#   scripts/fuzz.sh              fuzz it for DEPTHPILOT_FUZZ_TIME seconds (default 60);
+#   scripts/fuzz.sh --replay     run every committed input once and mutate nothing: the same
+#                                inputs on every machine however fast, so the test command uses
+#                                it (new crashes are for fuzzing to find, not for CI's luck);
+#   scripts/fuzz.sh --minimise   refresh fuzz/minimised/<target>: the smallest set of the
+#                                committed and local inputs that keeps all their coverage
+#                                (libFuzzer -set_cover_merge), to commit after a long run.
+# Exits non-zero on a crash, naming the saved input. Works on the stable toolchain: the targets
 # are built without a sanitizer (-s none; the Rust code is memory-safe, the fuzzer hunts panics
 # and broken invariants). DEPTHPILOT_FUZZ_SANITIZER=address builds with AddressSanitizer, which
 # needs unstable rustc flags (RUSTC_BOOTSTRAP=1 is set for that build).
 #
 # Environment:
-#   DEPTHPILOT_FUZZ_TIME       seconds per target (default 60)
+#   DEPTHPILOT_FUZZ_TIME       seconds of fuzzing per target (default 60)
 #   DEPTHPILOT_FUZZ_TARGETS    space-separated targets (default: all of fuzz/Cargo.toml)
 #   DEPTHPILOT_FUZZ_SANITIZER  none (default) or address
-#   DEPTHPILOT_FUZZ_SEED       libFuzzer's random seed (default 0: a new one each run; the test
-#                              command fixes it so a CI run is repeatable)
+#   DEPTHPILOT_FUZZ_SEED       libFuzzer's random seed (default 0: a new one each run)
 #   CARGO_BUILD_JOBS           cargo's build parallelism, as for any cargo build
-# Corpus: fuzz/corpus/<target> (kept between runs, git-ignored) plus the committed seeds and
-# regression inputs in fuzz/seeds/<target>. Crashes: fuzz/artifacts/<target>/.
+# Inputs: fuzz/seeds/<target> (hand-made seeds and regression-* inputs of fixed bugs),
+# fuzz/minimised/<target> (committed), fuzz/corpus/<target> (local, kept between runs,
+# git-ignored). Crashes: fuzz/artifacts/<target>/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
@@ -22,6 +29,16 @@ root=$PWD
 CARGO_FUZZ_VERSION=0.13.2
 tools="$root/.tools"
 cargo_fuzz="$tools/bin/cargo-fuzz"
+mode=fuzz
+case "${1:-}" in
+    "") ;;
+    --replay) mode=replay ;;
+    --minimise) mode=minimise ;;
+    *)
+        echo "fuzz.sh: unknown argument '$1' (--replay, --minimise or none)" >&2
+        exit 2
+        ;;
+esac
 time_s=${DEPTHPILOT_FUZZ_TIME:-60}
 sanitizer=${DEPTHPILOT_FUZZ_SANITIZER:-none}
 seed=${DEPTHPILOT_FUZZ_SEED:-0}
@@ -68,19 +85,44 @@ summary=()
 for target in "${targets[@]}"; do
     corpus="fuzz/corpus/$target"
     artifacts="fuzz/artifacts/$target"
-    seeds="fuzz/seeds/$target"
-    mkdir -p "$corpus" "$artifacts"
-    dirs=("$corpus")
-    if [ -d "$seeds" ]; then
-        dirs+=("$seeds")
-    fi
     log="fuzz/artifacts/$target.log"
-    echo "fuzz.sh: running $target for $time_s s (log $log)"
+    mkdir -p "$corpus" "$artifacts"
+    committed=()
+    for dir in "fuzz/seeds/$target" "fuzz/minimised/$target"; do
+        if [ -d "$dir" ]; then
+            committed+=("$dir")
+        fi
+    done
+    case "$mode" in
+        replay)
+            if [ "${#committed[@]}" -eq 0 ]; then
+                echo "fuzz.sh: $target has no committed inputs to replay" >&2
+                exit 1
+            fi
+            # libFuzzer runs every input of the directories it is given, then -runs=0 stops
+            # it before the first mutation.
+            dirs=("${committed[@]}")
+            flags=(-runs=0)
+            echo "fuzz.sh: replaying $(find "${committed[@]}" -type f | wc -l) committed inputs of $target (log $log)"
+            ;;
+        minimise)
+            # The first directory receives the merged set; it must start empty.
+            fresh=$(mktemp -d)
+            dirs=("$fresh" "${committed[@]}" "$corpus")
+            flags=(-set_cover_merge=1)
+            echo "fuzz.sh: minimising the inputs of $target (log $log)"
+            ;;
+        fuzz)
+            # The local corpus receives new inputs; the committed ones run first.
+            dirs=("$corpus" "${committed[@]}")
+            flags=(-max_total_time="$time_s" -seed="$seed")
+            echo "fuzz.sh: running $target for $time_s s (log $log)"
+            ;;
+    esac
     status=0
-    # Every committed seed and regression input runs first (libFuzzer reads the corpus dirs
-    # before mutating); -timeout reports a unit slower than 60 s as a hang.
+    # -timeout reports a unit slower than 60 s as a hang.
     "$cargo_fuzz" run --fuzz-dir fuzz -s "$sanitizer" "$target" "${dirs[@]}" -- \
-        -max_total_time="$time_s" -seed="$seed" -timeout=60 -print_final_stats=1 \
+        "${flags[@]}" -timeout=60 -print_final_stats=1 \
         -artifact_prefix="$artifacts/" </dev/null >"$log" 2>&1 || status=$?
     rate=$(sed -n 's/^stat::average_exec_per_sec: *//p' "$log" | tail -n 1)
     runs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -n 1)
@@ -92,9 +134,22 @@ for target in "${targets[@]}"; do
         if [ -n "$artifact" ]; then
             echo "fuzz.sh: crashing input: $artifact"
             echo "fuzz.sh: reproduce: $cargo_fuzz run --fuzz-dir fuzz -s $sanitizer $target $artifact"
-            echo "fuzz.sh: minimise:  $cargo_fuzz tmin --fuzz-dir fuzz -s $sanitizer $target $artifact"
+            echo "fuzz.sh: shrink it: $cargo_fuzz tmin --fuzz-dir fuzz -s $sanitizer $target $artifact"
         fi
         summary+=("$target: CRASH ${artifact:-(no artifact)}, ${runs:-?} runs, ${rate:-?} execs/s")
+    elif [ "$mode" = replay ]; then
+        summary+=("$target: ok, ${runs:-?} committed inputs replayed, ${rate:-?} execs/s")
+    elif [ "$mode" = minimise ]; then
+        # Keep the hand-made seeds where they are; the minimised set replaces the old one.
+        minimised="fuzz/minimised/$target"
+        for seed_file in "fuzz/seeds/$target"/*; do
+            [ -f "$seed_file" ] && rm -f "$fresh/$(sha1sum "$seed_file" | cut -d' ' -f1)"
+        done
+        rm -rf "$minimised"
+        mkdir -p "$(dirname "$minimised")"
+        mv "$fresh" "$minimised"
+        chmod 755 "$minimised"
+        summary+=("$target: $(find "$minimised" -type f | wc -l) inputs in $minimised")
     else
         summary+=("$target: ok, ${runs:-?} runs, ${rate:-?} execs/s, corpus $(find "$corpus" -type f | wc -l) inputs")
     fi

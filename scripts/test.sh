@@ -8,5 +8,6 @@ cargo clippy --workspace --all-targets -- -D warnings
 DEPTHPILOT_PYTHON=$(tests/python/setup_venv.sh)
 export DEPTHPILOT_PYTHON
 cargo test --workspace --all-targets
-# libFuzzer targets (fuzz/): the committed seeds and regression inputs, then 60 s each.
-DEPTHPILOT_FUZZ_TIME=60 DEPTHPILOT_FUZZ_SEED=1 ./scripts/fuzz.sh
+# libFuzzer targets (fuzz/): every committed input (seeds, regression inputs and the minimised
+# corpus of past fuzzing) once each. Fuzzing itself is scripts/fuzz.sh with a time budget.
+./scripts/fuzz.sh --replay

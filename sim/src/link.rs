@@ -668,15 +668,15 @@ pub struct ParserStats {
     pub skipped_bytes: u64,
     /// CRC-valid frames refused by the signing check (unsigned, bad signature, replay).
     pub signing_rejects: u64,
-    /// Signed frames cut inside their signature, with the next frame right behind (dropped).
-    pub cut_signatures: u64,
+    /// Frames cut inside their CRC or signature, with the next frame right behind (dropped).
+    pub cut_frames: u64,
 }
 
 impl ParserStats {
     /// Frames lost to corruption as a ground station counts them (SYS_STATUS `errors_comm`):
     /// bad CRCs plus frame-shaped bytes of unknown message ids.
     pub fn comm_errors(&self) -> u64 {
-        self.crc_errors + self.unknown_messages + self.cut_signatures
+        self.crc_errors + self.unknown_messages + self.cut_frames
     }
 }
 
@@ -777,15 +777,21 @@ fn check(data: &[u8]) -> Check {
     })
 }
 
-/// Where a complete, CRC-valid frame starts inside the signature of the signed frame at the
-/// start of `data`, if one does. (An incomplete one cannot be told from a signature byte that
-/// happens to be a start byte, ~10 % of signatures; waiting for it would hold up good frames.)
-fn cut_signature(data: &[u8], layout: Layout) -> Option<usize> {
-    if !layout.signed {
-        return None;
-    }
-    let signature = layout.total - SIGNATURE_LEN..layout.total;
-    signature
+/// Where a complete, CRC-valid frame starts inside the CRC or signature of the CRC-valid frame
+/// at the start of `data`, if one does: the frame was cut there and the next frame's first
+/// bytes completed it. Inside the signature this always passes the CRC (it covers header and
+/// payload only); inside the CRC it passes when the next frame's start byte happens to be the
+/// missing CRC byte (1 in 256 cuts). A real frame whose CRC or signature holds a start byte
+/// followed by a whole valid frame is a 1-in-65536 coincidence, so the inner frame wins. (An
+/// incomplete one cannot be told from a tail byte that happens to be a start byte, ~10 % of
+/// signatures; waiting for it would hold up good frames.)
+fn cut_tail(data: &[u8], layout: Layout) -> Option<usize> {
+    let tail = if layout.signed {
+        CRC_LEN + SIGNATURE_LEN
+    } else {
+        CRC_LEN
+    };
+    (layout.total - tail..layout.total)
         .filter(|&i| is_stx(data[i]))
         .find(|&i| matches!(check(&data[i..]), Check::Valid(_)))
 }
@@ -941,11 +947,10 @@ impl FrameParser {
                 Check::UnknownId => self.stats.unknown_messages += 1,
                 Check::BadCrc => self.stats.crc_errors += 1,
                 Check::Valid(layout) => {
-                    // A signed frame cut inside its signature with the next frame right behind
-                    // still passes the CRC (it covers header and payload only): its "signature"
-                    // is the next frame's start. Drop it and resume at that frame.
-                    if let Some(next) = cut_signature(data, layout) {
-                        self.stats.cut_signatures += 1;
+                    // A frame cut inside its CRC or signature, completed by the start of the
+                    // next frame: drop it and resume at that frame.
+                    if let Some(next) = cut_tail(data, layout) {
+                        self.stats.cut_frames += 1;
                         self.stats.skipped_bytes += next as u64;
                         self.start += next;
                         continue;
@@ -1459,7 +1464,7 @@ mod tests {
             parser.push(&bytes);
             let got: Vec<_> = std::iter::from_fn(|| parser.next_frame()).collect();
             let stats = parser.stats();
-            assert_eq!(stats.cut_signatures, 1, "{stats:?}");
+            assert_eq!(stats.cut_frames, 1, "{stats:?}");
             if keyed {
                 assert_eq!(
                     stats.signing_rejects, 1,
@@ -1474,6 +1479,77 @@ mod tests {
                 ));
             }
             assert_eq!(parser.pending(), 0);
+        }
+    }
+
+    #[test]
+    fn a_frame_cut_before_its_last_crc_byte_does_not_eat_the_next_frame() {
+        // Found by gcs_frames in CI: a PARAM_REQUEST_READ whose CRC ends in 0xFD, cut before
+        // that byte, then a whole MISSION_REQUEST_LIST. The next frame's start byte completed
+        // the CRC, and the request was skipped as the tail of the first frame.
+        let mut bytes = vec![
+            0xfd, 0x0d, 0x00, 0x00, 0x05, 0xff, 0x44, 0x14, 0x00, 0x00, 0xbe, 0x8f, 0x01, 0x00,
+            0x44, 0x45, 0x50, 0x54, 0x48, 0x5f, 0x52, 0x48, 0x4f, 0x6b,
+        ];
+        bytes.extend_from_slice(&[
+            0xfd, 0x01, 0x00, 0x00, 0x06, 0xff, 0xbe, 0x2b, 0x00, 0x00, 0x00, 0x2f, 0x28,
+        ]);
+        let mut parser = FrameParser::new();
+        parser.push(&bytes);
+        let got: Vec<_> = std::iter::from_fn(|| parser.next_frame()).collect();
+        let stats = parser.stats();
+        assert_eq!(got.len(), 1, "{stats:?}");
+        assert!(matches!(
+            got[0].message,
+            MavMessage::MISSION_REQUEST_LIST(_)
+        ));
+        assert_eq!(stats.cut_frames, 1, "{stats:?}");
+        assert_eq!(parser.pending(), 0);
+    }
+
+    #[test]
+    fn a_frame_cut_anywhere_never_costs_the_whole_frame_behind_it() {
+        // Every cut of every sample frame under all 256 sequence numbers (so some CRCs hold a
+        // start byte), signed and unsigned, then a whole frame: the second frame is always
+        // read, whichever bytes of it the cut one claimed.
+        let key = crate::signing::SigningKey([3; 32]);
+        let clock: crate::signing::Clock = std::sync::Arc::new(|| 1 << 40);
+        let next = heartbeat();
+        for signed in [false, true] {
+            let mut signer = crate::signing::Signer::new(key.clone(), 0, clock.clone());
+            let mut encoder = FrameEncoder::new(1, 1);
+            let mut encode = |m: &MavMessage| {
+                let mut out = Vec::new();
+                encoder.encode(m, &mut out);
+                if signed {
+                    signer.sign(&mut out, 0);
+                }
+                out
+            };
+            let whole = encode(&next);
+            let frames: Vec<(MavMessage, Vec<u8>)> = sample_messages()
+                .into_iter()
+                .flat_map(|m| std::iter::repeat_n(m, 256))
+                .map(|m| {
+                    let frame = encode(&m);
+                    (m, frame)
+                })
+                .collect();
+            for (cut_message, frame) in frames {
+                for keep in 1..frame.len() {
+                    let mut bytes = frame[..keep].to_vec();
+                    bytes.extend_from_slice(&whole);
+                    let mut parser = FrameParser::new();
+                    parser.push(&bytes);
+                    let got: Vec<_> = std::iter::from_fn(|| parser.next_frame()).collect();
+                    assert_eq!(
+                        got.last().map(|f| &f.message),
+                        Some(&next),
+                        "signed {signed}, {cut_message:?} cut to {keep} bytes: {:?}",
+                        parser.stats()
+                    );
+                }
+            }
         }
     }
 

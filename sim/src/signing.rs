@@ -177,7 +177,7 @@ pub struct Verifier {
     clock: Clock,
     /// Newest timestamp accepted (or seen from our own signer, via [`Verifier::observe`]).
     reference: u64,
-    streams: std::collections::HashMap<(u8, u8, u8), u64>,
+    streams: std::collections::BTreeMap<(u8, u8, u8), u64>,
     rejects: RejectCounter,
 }
 
