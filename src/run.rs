@@ -392,7 +392,7 @@ pub async fn run(
                         }
                         if link == VEHICLE {
                             core.daemon().on_vehicle(now, &header, &message, &mut out);
-                        } else if signed || !signing::presence_requires_signature(options.signing_key.is_some(), &message) {
+                        } else if signing::reaches_daemon(options.signing_key.is_some(), signed, &message) {
                             core.on_gcs(now, &header, &message, &mut out);
                         }
                     }

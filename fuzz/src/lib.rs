@@ -220,8 +220,8 @@ impl Harness {
         while let Some(parsed) = self.parser.next_parsed() {
             match parsed {
                 Parsed::Frame(frame) => {
-                    let key = self.signer.is_some();
-                    if frame.signed || !signing::presence_requires_signature(key, &frame.message) {
+                    let keyed = self.signer.is_some();
+                    if signing::reaches_daemon(keyed, frame.signed, &frame.message) {
                         all.extend(self.deliver(&frame.header, &frame.message));
                     }
                 }

@@ -17,7 +17,7 @@
 //!   are accepted, so an unkeyed display can still watch. ArduPilot is stricter (with signing
 //!   on it drops every unsigned frame but RADIO_STATUS, except on USB); we follow mavlink.io's
 //!   allowance for chosen types. An unsigned heartbeat is not proof of the operator's presence,
-//!   though: it does not keep the GCS-loss failsafe quiet ([`presence_requires_signature`]).
+//!   though: it does not keep the GCS-loss failsafe quiet ([`reaches_daemon`]).
 //! - **Replays**: per stream `(link id, sysid, compid)` the timestamp must strictly increase. A
 //!   new stream is accepted only if its timestamp is at most one minute behind our reference
 //!   (the newest of the wall clock and every timestamp accepted or sent), as mavlink.io says.
@@ -68,12 +68,13 @@ pub fn requires_signature(msgid: u32) -> bool {
     )
 }
 
-/// With a key configured, only a signed HEARTBEAT counts as the operator's ground station being
-/// there: anyone on the link can send an unsigned one, and it must not hold off the GCS-loss
-/// failsafe. The frame still passes the parser (an unkeyed display may watch); the daemon just
-/// does not see it.
-pub fn presence_requires_signature(key_configured: bool, message: &MavMessage) -> bool {
-    key_configured && matches!(message, MavMessage::HEARTBEAT(_))
+/// Whether a frame that passed the parser (and its verifier) is handed to the daemon. With a key
+/// configured, only a signed HEARTBEAT counts as the operator's ground station being there:
+/// anyone on the link can send an unsigned one, and it must not hold off the GCS-loss failsafe.
+/// The frame still passes the parser (an unkeyed display may watch); the daemon just does not
+/// see it.
+pub fn reaches_daemon(key_configured: bool, signed: bool, message: &MavMessage) -> bool {
+    signed || !key_configured || !matches!(message, MavMessage::HEARTBEAT(_))
 }
 
 /// Unix microseconds -> signing timestamp (10 us since 2015-01-01 UTC; 0 before that).
