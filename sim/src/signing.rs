@@ -178,6 +178,8 @@ pub struct Verifier {
     clock: Clock,
     /// Newest timestamp accepted (or seen from our own signer, via [`Verifier::observe`]).
     reference: u64,
+    /// Last timestamp per stream (ordered, not hashed: no random seed, so a fuzzing run's
+    /// coverage does not change with the process).
     streams: std::collections::BTreeMap<(u8, u8, u8), u64>,
     rejects: RejectCounter,
 }
