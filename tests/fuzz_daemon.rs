@@ -181,12 +181,7 @@ fn addressed_frames_drive_every_service_without_panic_or_bad_state() {
                 // unused ones may be NaN (QGC sends NaN for "unchanged", as yaw).
                 for item in rig.daemon.missions().mission().items().iter().skip(1) {
                     let depth = item.target_depth().unwrap_or(0.0);
-                    let speed = if item.command == 178 {
-                        item.param2
-                    } else {
-                        0.0
-                    };
-                    let used = [depth, item.hold_s(), speed];
+                    let used = [depth, item.hold_s(), item.speed_change().unwrap_or(0.0)];
                     prop_assert!(used.iter().all(|v| v.is_finite()), "{:?}", item);
                 }
                 for s in rig.daemon.take_steps() {

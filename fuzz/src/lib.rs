@@ -425,12 +425,7 @@ impl Harness {
         }
         for item in self.rig.daemon.missions().mission().items().iter().skip(1) {
             let depth = item.target_depth().unwrap_or(0.0);
-            let speed = if item.command == 178 {
-                item.param2
-            } else {
-                0.0
-            };
-            let used = [depth, item.hold_s(), speed];
+            let used = [depth, item.hold_s(), item.speed_change().unwrap_or(0.0)];
             assert!(used.iter().all(|v| v.is_finite()), "{item:?}");
         }
         let max = store.snapshot().dp_max_depth;

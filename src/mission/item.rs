@@ -319,6 +319,12 @@ impl MissionItem {
             _ => 0.0,
         }
     }
+
+    /// The vertical speed a DO_CHANGE_SPEED sets (`param2`: m/s or a `SPEED_*` sentinel),
+    /// `None` for the other items.
+    pub fn speed_change(&self) -> Option<f64> {
+        (self.command == cmd::DO_CHANGE_SPEED).then_some(self.param2)
+    }
 }
 
 /// What validation checks against.

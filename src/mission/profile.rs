@@ -218,10 +218,9 @@ impl MissionProfile {
 }
 
 fn apply_speed(item: &MissionItem, default_vspeed: f64, climb: &mut f64, descent: &mut f64) {
-    if item.command != cmd::DO_CHANGE_SPEED {
+    let Some(v) = item.speed_change() else {
         return;
-    }
-    let v = item.param2;
+    };
     let new = if v == SPEED_NO_CHANGE {
         return;
     } else if v == SPEED_DEFAULT {
