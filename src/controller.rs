@@ -2,6 +2,7 @@
 //! look-ahead, preview or online N) -> weight alpha(e) -> constrained MPC. Time comes in as vehicle
 //! time; nothing here reads a clock.
 
+use crate::control::augmented::{AugmentedModel, PredictionState, ThrustTracker};
 use crate::control::estimator::{
     DifferencingEstimator, EstimatorError, HeaveEstimator, KalmanConfig, KalmanEstimator,
 };
@@ -11,7 +12,7 @@ use crate::control::reference::{
     build_reference, AdapterConfig, DepthProfile, LookAheadAdapter, ReferenceError, ReferenceMode,
 };
 use crate::control::weight::{AlphaSchedule, WeightError};
-use crate::params::{EstimatorKind, Params};
+use crate::params::{EstimatorKind, Params, PredictionKind};
 
 /// Why the controller could not be built or could not step.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -107,11 +108,30 @@ impl Estimator {
     }
 }
 
+/// What the MPC predicts with.
+enum Prediction {
+    /// The paper's integrator-embedded model, fed `[depth, speed]`.
+    Paper,
+    /// Lag, dead time and disturbance (MPC_MODEL 1): the free response is computed here.
+    Augmented(Box<AugmentedPrediction>),
+}
+
+struct AugmentedPrediction {
+    model: AugmentedModel,
+    /// The thrust acting on the vehicle, from the commands sent.
+    tracker: ThrustTracker,
+    /// Scratch: commands in flight over the dead time.
+    in_flight: Vec<f64>,
+    /// Scratch: free response over the horizon.
+    free: Vec<f64>,
+}
+
 /// Estimator, reference, weight and MPC for one parameter set. Rebuilt when a parameter that
 /// shapes the prediction changes; everything per step works in preallocated buffers.
 pub struct DepthController {
     tc: f64,
     mpc: Mpc,
+    prediction: Prediction,
     schedule: AlphaSchedule,
     reference_mode: ReferenceMode,
     adapter: Option<LookAheadAdapter>,
@@ -135,10 +155,28 @@ impl DepthController {
             f: params.mdl_f,
             f_q: params.mdl_fq,
         };
-        let discrete: DiscreteModel = model
-            .discretize(params.mpc_tc, 0.0)
-            .map_err(|e| ControllerError::Model(e.to_string()))?;
-        let mpc = Mpc::new(&discrete, mpc_config(params, u_limit))?;
+        let cfg = mpc_config(params, u_limit);
+        let (mpc, prediction) = match params.mpc_model {
+            PredictionKind::Paper => {
+                let discrete: DiscreteModel = model
+                    .discretize(params.mpc_tc, 0.0)
+                    .map_err(|e| ControllerError::Model(e.to_string()))?;
+                (Mpc::new(&discrete, cfg)?, Prediction::Paper)
+            }
+            PredictionKind::Augmented => {
+                let aug =
+                    AugmentedModel::new(&model, params.mdl_lag, params.mdl_delay, params.mpc_tc)
+                        .map_err(|e| ControllerError::Model(e.to_string()))?;
+                let mpc = Mpc::from_step_response(&aug.step_response(cfg.p), cfg)?;
+                let prediction = Prediction::Augmented(Box::new(AugmentedPrediction {
+                    tracker: ThrustTracker::new(aug.lag(), aug.delay_steps() as f64 * aug.tc()),
+                    in_flight: vec![0.0; aug.delay_steps()],
+                    free: vec![0.0; cfg.p],
+                    model: aug,
+                }));
+                (mpc, prediction)
+            }
+        };
         let schedule = AlphaSchedule::from_params(
             params.mpc_alpha_scheduled,
             params.mpc_alpha,
@@ -147,7 +185,7 @@ impl DepthController {
         )?;
         let reference_mode = ReferenceMode::from_params(params.ref_preview, params.ref_lookahead_n);
         let adapter = if params.ref_n_adapt {
-            let cfg = AdapterConfig::new(params.mpc_tc, 0, 200.min(params.mpc_p * 2));
+            let cfg = AdapterConfig::new(params.mpc_tc, 0, 200.min(params.prediction_steps() * 2));
             Some(
                 LookAheadAdapter::new(cfg, params.ref_lookahead_n)
                     .map_err(|e| ControllerError::Model(e.to_string()))?,
@@ -166,6 +204,7 @@ impl DepthController {
                 // EST_ACC_NOISE is the spread of unmodelled acceleration over one control
                 // period; as a force PSD that is (m_z sigma_a)^2 Tc.
                 config.q_force = (model.m_z * params.est_acc_noise).powi(2) * params.mpc_tc;
+                config.q_disturbance = params.est_dist_noise.powi(2);
                 config.stale_after = stale_after;
                 Estimator::Kalman(Box::new(KalmanEstimator::new(config)?))
             }
@@ -173,11 +212,12 @@ impl DepthController {
         Ok(Self {
             tc: params.mpc_tc,
             mpc,
+            prediction,
             schedule,
             reference_mode,
             adapter,
             estimator,
-            reference: vec![0.0; params.mpc_p],
+            reference: vec![0.0; params.prediction_steps()],
             estimate: None,
             pending_sample: None,
             spike_rejects: 0,
@@ -246,7 +286,13 @@ impl DepthController {
     }
 
     fn feed(&mut self, t: f64, depth: f64) -> Result<(), EstimatorError> {
-        let e = self.estimator.as_dyn().update(t, depth, self.u)?;
+        // The force that moved the vehicle since the last sample: the command itself for the
+        // paper's model, the lagged and delayed thrust for the augmented one.
+        let force = match &mut self.prediction {
+            Prediction::Paper => self.u,
+            Prediction::Augmented(aug) => aug.tracker.advance(t),
+        };
+        let e = self.estimator.as_dyn().update(t, depth, force)?;
         self.estimate = Some(Estimate {
             t,
             depth: e.depth,
@@ -315,6 +361,9 @@ impl DepthController {
     pub fn track_external(&mut self, t: f64, u: f64) {
         self.take_pending();
         self.u = if u.is_finite() { u } else { 0.0 };
+        if let Prediction::Augmented(aug) = &mut self.prediction {
+            aug.tracker.command(t, self.u);
+        }
         self.advance_schedule(t);
     }
 
@@ -337,9 +386,26 @@ impl DepthController {
             return Err(ReferenceError::NonFiniteProfile { t, value: z_d }.into());
         }
         let alpha = self.schedule.alpha(z_ref - estimate.depth);
-        let out = self
-            .mpc
-            .step([estimate.depth, estimate.speed], &self.reference, alpha)?;
+        let out = match &mut self.prediction {
+            Prediction::Paper => {
+                self.mpc
+                    .step([estimate.depth, estimate.speed], &self.reference, alpha)?
+            }
+            Prediction::Augmented(aug) => {
+                let state = PredictionState {
+                    depth: estimate.depth,
+                    speed: estimate.speed,
+                    thrust: aug.tracker.thrust(),
+                    disturbance: estimate.disturbance.unwrap_or(0.0),
+                };
+                aug.tracker.last_commands(&mut aug.in_flight);
+                aug.model
+                    .free_response(&state, &aug.in_flight, self.u, &mut aug.free);
+                let out = self.mpc.step_free(&aug.free, &self.reference, alpha)?;
+                aug.tracker.command(t, out.u);
+                out
+            }
+        };
         if let Some(adapter) = &mut self.adapter {
             // A refused sample only skips one adaptation update.
             let _ = adapter.update(t, estimate.depth, profile);
@@ -370,8 +436,8 @@ impl DepthController {
 fn mpc_config(params: &Params, u_limit: f64) -> MpcConfig {
     let u_max = params.mpc_u_max.min(u_limit).max(0.1);
     MpcConfig {
-        p: params.mpc_p,
-        m: params.mpc_m.min(params.mpc_p),
+        p: params.prediction_steps(),
+        m: params.control_steps(),
         u_max,
         du_max: params.mpc_du_max,
         max_depth: params.mpc_envelope.then_some(params.dp_max_depth),

@@ -1,5 +1,6 @@
 //! The pure control core: everything here takes time and measurements as arguments.
 
+pub mod augmented;
 pub mod estimator;
 pub mod model;
 pub mod mpc;

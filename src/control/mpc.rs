@@ -166,7 +166,8 @@ pub enum MpcError {
 #[derive(Debug, Clone)]
 pub struct Mpc {
     cfg: MpcConfig,
-    model: DiscreteModel,
+    /// The paper's model, when the prediction was built from it (else from a step response).
+    model: Option<DiscreteModel>,
     /// Su, p x m row-major.
     su: Vec<f64>,
     /// Sx, p x 2 row-major.
@@ -179,6 +180,8 @@ pub struct Mpc {
     sut_ic: Vec<f64>,
     /// 1 / ||Su row i||, for the envelope rows.
     env_scale: Vec<f64>,
+    /// First prediction step thrust can influence (after the dead time).
+    env_first: usize,
     qp: DenseQp,
     solver: QpSolver,
     /// Right singular vectors of Su (column-major, column i at i*m..).
@@ -192,8 +195,10 @@ pub struct Mpc {
     regularisation: f64,
     x_prev: Option<[f64; 2]>,
     u_prev: f64,
-    last_dx: [f64; 2],
-    last_y: f64,
+    /// Free response of the last step (prediction with dU = 0), length p.
+    free: Vec<f64>,
+    /// Scratch: R - free, length p.
+    error: Vec<f64>,
     planned: Vec<f64>,
 }
 
@@ -237,7 +242,7 @@ impl Mpc {
         {
             return Err(MpcError::NonFinite("model"));
         }
-        let (p, m) = (cfg.p, cfg.m);
+        let p = cfg.p;
         // Markov parameters h_l = C A^(l-1) B and the rows C A^l.
         let mut markov = vec![0.0; p];
         let mut ca_pow = vec![[0.0; 2]; p + 1];
@@ -250,17 +255,11 @@ impl Mpc {
             }
             ak = model.a * ak;
         }
-        let mut su = vec![0.0; p * m];
         let mut step_resp = vec![0.0; p];
         let mut acc = 0.0;
         for i in 0..p {
             acc += markov[i];
             step_resp[i] = acc;
-        }
-        for i in 0..p {
-            for j in 0..m.min(i + 1) {
-                su[i * m + j] = step_resp[i - j];
-            }
         }
         let mut sx = vec![0.0; p * 2];
         let (mut s0, mut s1) = (0.0, 0.0);
@@ -269,6 +268,39 @@ impl Mpc {
             s1 += ca_pow[i + 1][1];
             sx[2 * i] = s0;
             sx[2 * i + 1] = s1;
+        }
+        Self::build(cfg, Some(*model), &step_resp, sx)
+    }
+
+    /// Builds the controller from the depth response to a unit thrust step held from step k on
+    /// (`step_resp[i]` = y(k+1+i), length p): any linear model, e.g. with thruster lag and dead
+    /// time ([`crate::control::augmented`]). Its steps take the free response from the caller
+    /// ([`Mpc::step_free`]).
+    pub fn from_step_response(step_resp: &[f64], cfg: MpcConfig) -> Result<Mpc, MpcError> {
+        check_config(&cfg)?;
+        if step_resp.len() != cfg.p {
+            return Err(MpcError::InvalidConfig(
+                "step response length must equal the prediction horizon",
+            ));
+        }
+        if step_resp.iter().any(|v| !v.is_finite()) {
+            return Err(MpcError::NonFinite("model"));
+        }
+        Self::build(cfg, None, step_resp, vec![0.0; cfg.p * 2])
+    }
+
+    fn build(
+        cfg: MpcConfig,
+        model: Option<DiscreteModel>,
+        step_resp: &[f64],
+        sx: Vec<f64>,
+    ) -> Result<Mpc, MpcError> {
+        let (p, m) = (cfg.p, cfg.m);
+        let mut su = vec![0.0; p * m];
+        for i in 0..p {
+            for j in 0..m.min(i + 1) {
+                su[i * m + j] = step_resp[i - j];
+            }
         }
         let mut sutsu = vec![0.0; m * m];
         let mut sut_sx = vec![0.0; m * 2];
@@ -296,13 +328,16 @@ impl Mpc {
                 }
             })
             .collect::<Vec<_>>();
-        if env_scale.iter().any(|&s| s == 0.0 || !s.is_finite()) {
+        // Rows inside the dead time have no thrust influence: the depth there is already decided,
+        // so they carry no envelope constraint.
+        let env_first = env_scale.iter().position(|&s| s != 0.0).unwrap_or(p);
+        if env_first == p || env_scale.iter().any(|s| !s.is_finite()) {
             return Err(MpcError::InvalidConfig(
                 "model has no thrust influence on depth (C B = 0)",
             ));
         }
 
-        let max_rows = 2 * m + p;
+        let max_rows = 2 * m + p - env_first;
         let mut qp = DenseQp::new(m, max_rows);
         // Fixed rows: thrust (cumulative sums), slew (identity), envelope (scaled Su rows).
         for j in 0..m {
@@ -313,10 +348,10 @@ impl Mpc {
             }
             qp.row_mut(m + j)[j] = 1.0;
         }
-        for i in 0..p {
+        for i in env_first..p {
             let s = env_scale[i];
             for j in 0..m {
-                qp.row_mut(2 * m + i)[j] = su[i * m + j] * s;
+                qp.row_mut(2 * m + i - env_first)[j] = su[i * m + j] * s;
             }
         }
         qp.set_rows(max_rows);
@@ -342,13 +377,14 @@ impl Mpc {
         }
         Ok(Mpc {
             cfg,
-            model: *model,
+            model,
             su,
             sx,
             sutsu,
             sut_sx,
             sut_ic,
             env_scale,
+            env_first,
             qp,
             solver,
             v,
@@ -359,8 +395,8 @@ impl Mpc {
             regularisation: 0.0,
             x_prev: None,
             u_prev: 0.0,
-            last_dx: [0.0; 2],
-            last_y: 0.0,
+            free: vec![0.0; p],
+            error: vec![0.0; p],
             planned: vec![0.0; m],
         })
     }
@@ -370,9 +406,10 @@ impl Mpc {
         &self.cfg
     }
 
-    /// The discrete model the prediction was built from.
-    pub fn model(&self) -> &DiscreteModel {
-        &self.model
+    /// The paper's discrete model the prediction was built from (`None` when it was built from a
+    /// step response).
+    pub fn model(&self) -> Option<&DiscreteModel> {
+        self.model.as_ref()
     }
 
     /// Changes thrust, slew and depth limits without rebuilding the prediction.
@@ -441,10 +478,7 @@ impl Mpc {
     pub fn predicted_outputs(&self, out: &mut [f64]) {
         let m = self.cfg.m;
         for (i, o) in out.iter_mut().enumerate().take(self.cfg.p) {
-            *o = self.sx[2 * i] * self.last_dx[0]
-                + self.sx[2 * i + 1] * self.last_dx[1]
-                + self.last_y
-                + dot(&self.su[i * m..(i + 1) * m], &self.planned);
+            *o = self.free[i] + dot(&self.su[i * m..(i + 1) * m], &self.planned);
         }
     }
 
@@ -545,6 +579,11 @@ impl Mpc {
         alpha: f64,
     ) -> Result<MpcOutput, MpcError> {
         self.check_inputs(x, reference, alpha)?;
+        if self.model.is_none() {
+            return Err(MpcError::InvalidConfig(
+                "built from a step response: step with step_free",
+            ));
+        }
         self.factor_for(alpha)?;
         let (p, m) = (self.cfg.p, self.cfg.m);
         let dx = self.dx_of(x);
@@ -555,6 +594,50 @@ impl Mpc {
                 self.sut_sx[2 * j] * dx[0] + self.sut_sx[2 * j + 1] * dx[1] + self.sut_ic[j] * y;
         }
         sub_su_t_r(&self.su, m, reference, &mut self.qp.g);
+        for i in 0..p {
+            self.free[i] = self.sx[2 * i] * dx[0] + self.sx[2 * i + 1] * dx[1] + y;
+        }
+        let out = self.solve()?;
+        self.x_prev = Some(x);
+        Ok(out)
+    }
+
+    /// One receding-horizon step in position form: `free` is the predicted depth y(k+1..k+p) with
+    /// every future increment zero (the caller's model: state, commands in flight, disturbance),
+    /// `reference` R(k+1..k+p). The cost and constraints are those of [`Mpc::step`]. On error
+    /// nothing changes.
+    pub fn step_free(
+        &mut self,
+        free: &[f64],
+        reference: &[f64],
+        alpha: f64,
+    ) -> Result<MpcOutput, MpcError> {
+        if free.len() != self.cfg.p {
+            return Err(MpcError::ReferenceLength {
+                expected: self.cfg.p,
+                got: free.len(),
+            });
+        }
+        if free.iter().any(|v| !v.is_finite()) {
+            return Err(MpcError::NonFinite("free response"));
+        }
+        self.check_inputs([free[0], 0.0], reference, alpha)?;
+        self.factor_for(alpha)?;
+        let m = self.cfg.m;
+        // g = -Su'(R - free)
+        self.free.copy_from_slice(free);
+        for ((e, r), f) in self.error.iter_mut().zip(reference).zip(free) {
+            *e = r - f;
+        }
+        self.qp.g[..m].fill(0.0);
+        sub_su_t_r(&self.su, m, &self.error, &mut self.qp.g);
+        self.solve()
+    }
+
+    /// Constraint bounds for the gradient already in the QP and the free response in `self.free`,
+    /// then the solve, its fallbacks and the receding-horizon update of u(k-1).
+    fn solve(&mut self) -> Result<MpcOutput, MpcError> {
+        let (p, m) = (self.cfg.p, self.cfg.m);
         let (u_max, du_max, u_prev) = (self.cfg.u_max, self.cfg.du_max, self.u_prev);
         for j in 0..m {
             let scale = 1.0 / ((j + 1) as f64).sqrt();
@@ -565,13 +648,14 @@ impl Mpc {
         }
         let mut rows = 2 * m;
         if let Some(max_depth) = self.cfg.max_depth {
-            for i in 0..p {
-                let base = self.sx[2 * i] * dx[0] + self.sx[2 * i + 1] * dx[1] + y;
+            for i in self.env_first..p {
+                let base = self.free[i];
                 let s = self.env_scale[i];
-                self.qp.lo[rows + i] = (0.0 - base) * s;
-                self.qp.hi[rows + i] = (max_depth - base) * s;
+                let row = rows + i - self.env_first;
+                self.qp.lo[row] = (0.0 - base) * s;
+                self.qp.hi[row] = (max_depth - base) * s;
             }
-            rows += p;
+            rows += p - self.env_first;
         }
         self.qp.set_rows(rows);
         let mut info = self.solver.solve(&self.qp, true)?;
@@ -611,10 +695,7 @@ impl Mpc {
             self.planned[0] = du;
         }
         let u = u_prev + du;
-        self.x_prev = Some(x);
         self.u_prev = u;
-        self.last_dx = dx;
-        self.last_y = y;
         Ok(MpcOutput {
             u,
             du,
@@ -710,7 +791,7 @@ mod tests {
             m: 4,
             ..MpcConfig::default()
         });
-        let dm = *mpc.model();
+        let dm = *mpc.model().unwrap();
         let dx0 = nalgebra::Vector2::new(0.01, -0.02);
         let y0 = 1.3;
         let du = [3.0, -1.0, 0.5, 2.0];

@@ -24,8 +24,9 @@
 //!
 //! Everything here is pure; the SVG drawing lives in `crate::plot`.
 
-use nalgebra::{Complex, Matrix2, Matrix3, RowVector2};
+use nalgebra::{Complex, DMatrix, Matrix2, Matrix3, RowVector2};
 
+use super::augmented::{AugmentedModel, PredictionState};
 use super::mpc::{Mpc, MpcError};
 
 /// Eigenvalues of both closed-loop matrices at one alpha.
@@ -74,14 +75,18 @@ pub fn feedback_gains(mpc: &Mpc, alpha: f64) -> Result<(RowVector2<f64>, f64), M
 /// The paper's 2 x 2 matrix `A - B Kmpc (Sx + Ic C)` at `alpha`.
 pub fn paper_matrix(mpc: &Mpc, alpha: f64) -> Result<Matrix2<f64>, MpcError> {
     let (kx, ky) = feedback_gains(mpc, alpha)?;
-    let dm = mpc.model();
+    let dm = mpc.model().ok_or(MpcError::InvalidConfig(
+        "the paper's matrices need an MPC built from the paper's model",
+    ))?;
     Ok(dm.a - dm.b * (kx + dm.c * ky))
 }
 
 /// The full 3 x 3 closed-loop matrix on `[dx; y]` at `alpha`.
 pub fn closed_loop_matrix(mpc: &Mpc, alpha: f64) -> Result<Matrix3<f64>, MpcError> {
     let (kx, ky) = feedback_gains(mpc, alpha)?;
-    let dm = mpc.model();
+    let dm = mpc.model().ok_or(MpcError::InvalidConfig(
+        "the paper's matrices need an MPC built from the paper's model",
+    ))?;
     let top = dm.a - dm.b * kx; // 2 x 2
     let top_y = -dm.b * ky; // 2 x 1
     let bottom = dm.c * top; // 1 x 2
@@ -134,6 +139,90 @@ pub fn analyze(mpc: &Mpc, alpha: f64) -> Result<StabilityPoint, MpcError> {
     })
 }
 
+/// The closed loop of the unconstrained MPC built on an [`AugmentedModel`] (thruster lag, dead
+/// time), on the true linear plant, as a matrix on the state
+/// `[x(k); commands in flight c_1..c_nd; u(k-1)]` (`x = [z, v]` or `[z, v, F]`):
+///
+/// ```text
+/// u(k)   = u(k-1) - Kmpc Phi xi(k)        (R = 0, disturbance 0: the free response is Phi xi)
+/// x(k+1) = A x(k) + B c_1   (or B u(k) without dead time)
+/// c_j(k+1) = c_{j+1}(k),  c_nd(k+1) = u(k),  u(k)(k+1) = u(k)
+/// ```
+///
+/// `mpc` must have been built from `model`'s step response. With an exact Kalman estimate the
+/// estimator's poles are separate (separation principle), so these are the loop's control poles.
+pub fn augmented_closed_loop(
+    mpc: &Mpc,
+    model: &AugmentedModel,
+    alpha: f64,
+) -> Result<DMatrix<f64>, MpcError> {
+    let k = mpc.kmpc(alpha)?;
+    let p = mpc.config().p;
+    let n = model.states();
+    let nd = model.delay_steps();
+    let dim = n + nd + 1;
+    // Phi column by column: the free response is linear in the state when the disturbance is 0.
+    let mut phi = DMatrix::<f64>::zeros(p, dim);
+    let mut free = vec![0.0; p];
+    let mut in_flight = vec![0.0; nd];
+    for col in 0..dim {
+        let unit = |i: usize| if i == col { 1.0 } else { 0.0 };
+        let state = PredictionState {
+            depth: unit(0),
+            speed: unit(1),
+            thrust: if n == 3 { unit(2) } else { 0.0 },
+            disturbance: 0.0,
+        };
+        for (j, c) in in_flight.iter_mut().enumerate() {
+            *c = unit(n + j);
+        }
+        model.free_response(&state, &in_flight, unit(dim - 1), &mut free);
+        for (i, f) in free.iter().enumerate() {
+            phi[(i, col)] = *f;
+        }
+    }
+    // u(k) = h xi
+    let g = k.transpose() * &phi;
+    let mut h = -g;
+    h[(0, dim - 1)] += 1.0;
+    let (a, b, _) = model.matrices();
+    let mut cl = DMatrix::<f64>::zeros(dim, dim);
+    for r in 0..n {
+        for c in 0..n {
+            cl[(r, c)] = a[(r, c)];
+        }
+        if nd >= 1 {
+            cl[(r, n)] += b[r];
+        } else {
+            for c in 0..dim {
+                cl[(r, c)] += b[r] * h[(0, c)];
+            }
+        }
+    }
+    for j in 0..nd.saturating_sub(1) {
+        cl[(n + j, n + j + 1)] = 1.0;
+    }
+    for c in 0..dim {
+        if nd >= 1 {
+            cl[(n + nd - 1, c)] = h[(0, c)];
+        }
+        cl[(dim - 1, c)] = h[(0, c)];
+    }
+    Ok(cl)
+}
+
+/// Largest |lambda| of [`augmented_closed_loop`] at `alpha`.
+pub fn augmented_max_abs(mpc: &Mpc, model: &AugmentedModel, alpha: f64) -> Result<f64, MpcError> {
+    if !alpha.is_finite() {
+        return Err(MpcError::NonFinite("alpha"));
+    }
+    Ok(augmented_closed_loop(mpc, model, alpha)?
+        .complex_eigenvalues()
+        .iter()
+        .map(|c| c.norm())
+        .fold(0.0, f64::max))
+}
+
 /// `n + 1` evenly spaced alphas over [0, 1] (n >= 1).
 pub fn alpha_grid(n: usize) -> Vec<f64> {
     let n = n.max(1);
@@ -178,6 +267,68 @@ pub fn to_json(points: &[StabilityPoint]) -> serde_json::Value {
 }
 
 #[cfg(test)]
+mod augmented_tests {
+    use super::*;
+    use crate::control::augmented::AugmentedModel;
+    use crate::control::model::HeaveModel;
+    use crate::control::mpc::MpcConfig;
+
+    #[test]
+    fn augmented_matrix_reproduces_the_unconstrained_closed_loop() {
+        let heave = HeaveModel {
+            m_z: 20.0,
+            f: 60.0,
+            f_q: 0.0,
+        };
+        let aug = AugmentedModel::new(&heave, 0.3, 0.08, 0.04).unwrap();
+        let cfg = MpcConfig {
+            p: 50,
+            m: 6,
+            u_max: 1e9,
+            du_max: 1e9,
+            max_depth: None,
+        };
+        let mut mpc = Mpc::from_step_response(&aug.step_response(cfg.p), cfg).unwrap();
+        let alpha = 0.02;
+        let cl = augmented_closed_loop(&mpc, &aug, alpha).unwrap();
+        let nd = aug.delay_steps();
+        // Fly the linear plant with the MPC from 0.3 m, reference 0, and compare state by state.
+        let (a, b, _) = aug.matrices();
+        let mut x = nalgebra::DVector::from_vec(vec![0.3, 0.0, 0.0]);
+        let mut in_flight = vec![0.0; nd];
+        let mut u_prev = 0.0;
+        mpc.reset([0.3, 0.0], 0.0).unwrap();
+        let mut xi = nalgebra::DVector::from_vec(vec![0.3, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        let r = vec![0.0; cfg.p];
+        let mut free = vec![0.0; cfg.p];
+        for step in 0..60 {
+            let state = PredictionState {
+                depth: x[0],
+                speed: x[1],
+                thrust: x[2],
+                disturbance: 0.0,
+            };
+            aug.free_response(&state, &in_flight, u_prev, &mut free);
+            let u = mpc.step_free(&free, &r, alpha).unwrap().u;
+            let applied = in_flight[0];
+            in_flight.remove(0);
+            in_flight.push(u);
+            u_prev = u;
+            x = a * &x + b * applied;
+            xi = &cl * &xi;
+            let sim = [x[0], x[1], x[2], in_flight[0], in_flight[1], u_prev];
+            for (i, v) in sim.iter().enumerate() {
+                assert!(
+                    (xi[i] - v).abs() < 1e-6 * (1.0 + v.abs()),
+                    "step {step} state {i}"
+                );
+            }
+        }
+        assert!(augmented_max_abs(&mpc, &aug, alpha).unwrap() < 1.0);
+    }
+}
+
+#[cfg(test)]
 mod tests {
     use super::super::model::HeaveModel;
     use super::super::mpc::MpcConfig;
@@ -200,7 +351,7 @@ mod tests {
     #[test]
     fn full_matrix_reproduces_the_unconstrained_closed_loop() {
         let mut mpc = paper_mpc();
-        let dm = *mpc.model();
+        let dm = *mpc.model().unwrap();
         for &alpha in &[1.0, 0.3, 0.05] {
             let phi = closed_loop_matrix(&mpc, alpha).unwrap();
             // Linear plant from rest at 0.4 m, reference 0: xi = [dx; y].

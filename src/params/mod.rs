@@ -28,9 +28,30 @@ use std::fmt;
 use thiserror::Error;
 
 pub use table::{
-    DepthSource, EstimatorKind, FromParamValue, GcsFailsafeAction, ParamId, Params, PARAM_COUNT,
-    TABLE,
+    DepthSource, EstimatorKind, FromParamValue, GcsFailsafeAction, ParamId, Params, PredictionKind,
+    PARAM_COUNT, TABLE,
 };
+
+/// Longest prediction horizon in control periods (the range of MPC_P).
+pub const MAX_PREDICTION_STEPS: usize = 400;
+
+impl Params {
+    /// The prediction horizon p in control periods: MPC_HORIZON seconds at MPC_TC when set (so a
+    /// faster rate does not shrink the horizon in time), else MPC_P; never below MPC_M.
+    pub fn prediction_steps(&self) -> usize {
+        let p = if self.mpc_horizon > 0.0 {
+            (self.mpc_horizon / self.mpc_tc).round() as usize
+        } else {
+            self.mpc_p
+        };
+        p.clamp(self.mpc_m.max(1), MAX_PREDICTION_STEPS)
+    }
+
+    /// The control horizon m, never beyond the prediction horizon.
+    pub fn control_steps(&self) -> usize {
+        self.mpc_m.min(self.prediction_steps())
+    }
+}
 
 /// How a parameter travels in MAVLink (`MAV_PARAM_TYPE`); integers use C-cast encoding.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -279,6 +300,13 @@ const RULES: &[PairRule] = &[
         upper: ParamId::MPC_E2,
         strict: true,
         text: "needs MPC_E1 < MPC_E2",
+    },
+    // The augmented model holds the Kalman filter's disturbance estimate over the horizon.
+    PairRule {
+        lower: ParamId::MPC_MODEL,
+        upper: ParamId::EST_MODE,
+        strict: false,
+        text: "MPC_MODEL 1 needs EST_MODE 1 (Kalman)",
     },
 ];
 

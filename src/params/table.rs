@@ -67,6 +67,17 @@ param_enum! {
 }
 
 param_enum! {
+    /// `MPC_MODEL`: what the MPC predicts with.
+    pub enum PredictionKind {
+        /// The paper's integrator-embedded heave model (eq. 5-9): no thruster lag, no dead time.
+        Paper = 0,
+        /// The heave model with the thruster's first-order lag (`MDL_LAG`), the input dead time
+        /// (`MDL_DELAY`) and the estimated disturbance force held over the horizon (offset-free).
+        Augmented = 1,
+    }
+}
+
+param_enum! {
     /// `DEPTH_SOURCE`: which vehicle message carries the depth the loop uses.
     pub enum DepthSource {
         /// GLOBAL_POSITION_INT.relative_alt (mm, negative underwater).
@@ -246,4 +257,15 @@ param_table! {
     // --- Telemetry ---
     TEL_NVF => tel_nvf: bool { Int32, default 1, range 0, 1, units "", Telemetry, rebuild false,
         "1: NAMED_VALUE_FLOAT DP_ZD, DP_ZREF, DP_Z, DP_VZ, DP_U, DP_ALPHA, DP_N, DP_SOLVE every control step." }
+    // --- Prediction model of a real vehicle (appended: indices above stay as they were) ---
+    MPC_MODEL => mpc_model: PredictionKind { Int32, default 0, range 0, 1, units "", Mpc, rebuild true,
+        "Prediction model: 0 the paper's (no lag), 1 with thruster lag MDL_LAG, dead time MDL_DELAY and the estimated disturbance force (offset-free; needs EST_MODE 1 for the force)." }
+    MPC_HORIZON => mpc_horizon: f64 { Real32, default 0.0, range 0.0, 60.0, units "s", Mpc, rebuild true,
+        "Prediction horizon in seconds, so a faster MPC_TC keeps it: p = MPC_HORIZON / MPC_TC (at least MPC_M, at most 400); 0 = MPC_P steps." }
+    MDL_LAG => mdl_lag: f64 { Real32, default 0.0, range 0.0, 2.0, units "s", Model, rebuild true,
+        "Thruster/ESC first-order lag time constant (MPC_MODEL 1; identify measures it); 0 = thrust acts at once." }
+    MDL_DELAY => mdl_delay: f64 { Real32, default 0.0, range 0.0, 1.0, units "s", Model, rebuild true,
+        "Dead time from command to thrust, incl. sensor delay (MPC_MODEL 1), rounded to control periods." }
+    EST_DIST_NOISE => est_dist_noise: f64 { Real32, default 1.0, range 0.0, 1000.0, units "N/s^0.5", Estimator, rebuild false,
+        "Kalman disturbance random walk: how fast the estimated disturbance force (buoyancy, tether) may change." }
 }
