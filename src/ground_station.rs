@@ -46,6 +46,20 @@ pub fn depth_target(target_system: u8, depth: f64) -> MavMessage {
     })
 }
 
+/// The depth target ArduSub's ALT_HOLD takes from a ground station: SET_POSITION_TARGET_GLOBAL_INT
+/// in frame GLOBAL_INT (5) with only z valid (type_mask 3579), `alt = -depth`.
+#[allow(deprecated)] // MAV_FRAME_GLOBAL_INT: the number ArduSub's own ground stations send.
+pub fn ardusub_depth_target(target_system: u8, depth: f64) -> MavMessage {
+    MavMessage::SET_POSITION_TARGET_GLOBAL_INT(SET_POSITION_TARGET_GLOBAL_INT_DATA {
+        alt: -(depth as f32),
+        target_system,
+        target_component: 1,
+        coordinate_frame: MavFrame::MAV_FRAME_GLOBAL_INT,
+        type_mask: PositionTargetTypemask::from_bits_truncate(3579),
+        ..Default::default()
+    })
+}
+
 /// PARAM_SET of `name` (at most 16 characters) to `target_system`'s autopilot: `value` as it goes
 /// on the wire (integers as float values, as QGC and MAVProxy send them), with its type.
 pub fn param_set(

@@ -27,11 +27,13 @@ use crate::control::reference::{estimate_lag, LagOptions, Sinusoid};
 use crate::figures::{tracking_svg, FigureError, TrackingRun};
 use crate::metrics::{self, change_percent};
 use crate::scenario::{self, Profile, Scenario, ScenarioRun};
+use crate::tools::ardusub;
 
 /// `depthpilot experiment` arguments.
 #[derive(Debug, Clone, Args)]
 pub struct ExperimentArgs {
-    /// Experiment to run: `paper` (the paper's Tables 1-4 and beyond).
+    /// Experiment to run: `paper` (the paper's Tables 1-4 and beyond) or `ardusub` (ALT_HOLD
+    /// and depthpilot on ArduSub SITL).
     #[arg(value_name = "NAME")]
     pub name: String,
     /// Directory for CSVs and SVG figures.
@@ -43,10 +45,28 @@ pub struct ExperimentArgs {
     /// Seed of the simulator (noise, disturbance) for the main runs.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// ardusub: ArduSub SITL's run.sh [default: $DEPTHPILOT_ARDUSUB].
+    #[arg(long, value_name = "PATH")]
+    pub sitl: Option<PathBuf>,
+    /// ardusub: SITL speed-up [default: 5; 4..10 is reliable on 2 cores].
+    #[arg(long, value_name = "X")]
+    pub speedup: Option<f64>,
+    /// ardusub: profiles to fly (step, sinusoid, triangle) [default: all].
+    #[arg(long, value_name = "LIST", value_delimiter = ',', num_args = 1..)]
+    pub profiles: Vec<String>,
+    /// ardusub: controllers to fly (althold, depthpilot) [default: both].
+    #[arg(long, value_name = "LIST", value_delimiter = ',', num_args = 1..)]
+    pub controllers: Vec<String>,
+    /// ardusub: a parameter override for depthpilot (repeatable).
+    #[arg(long = "param", value_name = "NAME=VALUE")]
+    pub params: Vec<String>,
+    /// ardusub: length of every profile in s, for quick runs [default: step 60, others 400].
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
 }
 
 /// Experiments `depthpilot experiment` knows.
-pub const EXPERIMENTS: [&str; 1] = ["paper"];
+pub const EXPERIMENTS: [&str; 2] = ["paper", "ardusub"];
 
 /// Extra seeds Table 1 is averaged over (settling times of single runs scatter with the noise).
 pub const TABLE1_SEEDS: u64 = 5;
@@ -379,6 +399,30 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
                 args.name,
                 EXPERIMENTS.join(", ")
             ),
+        });
+    }
+    let ardusub_only = args.sitl.is_some()
+        || args.speedup.is_some()
+        || !args.profiles.is_empty()
+        || !args.controllers.is_empty()
+        || !args.params.is_empty()
+        || args.duration.is_some();
+    if args.name == "ardusub" {
+        return ardusub::run(&ardusub::ArdusubOptions::new(
+            args.sitl,
+            args.speedup,
+            &args.profiles,
+            &args.controllers,
+            &args.params,
+            args.duration,
+            args.out,
+            args.json,
+        )?);
+    }
+    if ardusub_only {
+        return Err(Exit {
+            code: 2,
+            message: "experiment paper: --sitl, --speedup, --profiles, --controllers, --param and --duration apply to experiment ardusub only".to_string(),
         });
     }
     let started = Instant::now();

@@ -2,6 +2,7 @@
 //! log analysis. Each module owns its subcommand's arguments and its `run`.
 
 pub mod analyze;
+pub mod ardusub;
 pub mod calibrate;
 pub mod experiment;
 pub mod identify;
