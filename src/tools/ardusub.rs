@@ -49,10 +49,10 @@ const GUIDED: u32 = 4;
 const LOCAL_POSITION_NED_ID: u32 = 32;
 const OBSERVER_INTERVAL_US: f32 = 50_000.0;
 /// Settled at the start depth: all samples of the last SETTLE_WINDOW s within SETTLE_RANGE of
-/// each other and SETTLE_NEAR of the target (depthpilot's default depth frame differs from
-/// LOCAL_POSITION_NED by a few cm, so "near" is not "on").
-const SETTLE_WINDOW: f64 = 5.0;
-const SETTLE_RANGE: f64 = 0.03;
+/// each other (a slow approach is not settled) and SETTLE_NEAR of the target (depthpilot's
+/// default depth frame differs from LOCAL_POSITION_NED by several cm, so "near" is not "on").
+const SETTLE_WINDOW: f64 = 10.0;
+const SETTLE_RANGE: f64 = 0.02;
 const SETTLE_NEAR: f64 = 0.15;
 /// Vehicle seconds allowed per phase.
 const ARM_TIMEOUT: f64 = 60.0;
@@ -103,8 +103,10 @@ impl ProfileKind {
         }
     }
 
-    /// Desired depth at `t` s from profile start, for a profile `duration` s long.
+    /// Desired depth at `t` s from profile start (the start depth before it), for a profile
+    /// `duration` s long.
     fn depth(self, t: f64, duration: f64) -> f64 {
+        let t = t.max(0.0);
         match self {
             ProfileKind::Step => {
                 if t < step_time(duration) {
@@ -324,6 +326,8 @@ pub struct Score {
     pub overshoot: Option<f64>,
     /// Step: error statistics of the hold at 1 m before the step.
     pub hold: Option<metrics::ErrorStats>,
+    /// Mean signed error (depth - desired) over the profile [m]: a depth-frame offset shows here.
+    pub mean: f64,
     /// LOCAL_POSITION_NED samples per vehicle second in the profile.
     pub rate_hz: f64,
 }
@@ -335,6 +339,13 @@ pub fn score(flight: &Flight) -> Option<Score> {
     let z: Vec<f64> = flight.samples.iter().map(|s| s.1).collect();
     let zd: Vec<f64> = t.iter().map(|&ti| flight.profile.depth(ti, d)).collect();
     let stats = metrics::error_stats(&t, &z, &zd, 0.0, d)?;
+    let errors: Vec<f64> = t
+        .iter()
+        .zip(z.iter().zip(&zd))
+        .filter(|(&ti, _)| (0.0..=d).contains(&ti))
+        .map(|(_, (z, zd))| z - zd)
+        .collect();
+    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
     let (settling, overshoot, hold) = if flight.profile == ProfileKind::Step {
         let ts = step_time(d);
         let response = metrics::step_response(&t, &z, ts, d, 1.0, 2.0, STEP_BAND);
@@ -353,6 +364,7 @@ pub fn score(flight: &Flight) -> Option<Score> {
         settling,
         overshoot,
         hold,
+        mean,
         rate_hz: stats.samples as f64 / d,
     })
 }
@@ -455,6 +467,7 @@ struct Pilot {
     phase_started: f64,
     settle_started: f64,
     settled_after: Option<f64>,
+    profile_t0: Option<f64>,
     vehicle_modes: BTreeSet<u32>,
     next_heartbeat: f64,
     next_heartbeat_wall: f64,
@@ -486,6 +499,7 @@ impl Pilot {
             phase_started: 0.0,
             settle_started: 0.0,
             settled_after: None,
+            profile_t0: None,
             vehicle_modes: BTreeSet::new(),
             next_heartbeat: 0.0,
             next_heartbeat_wall: 0.0,
@@ -508,7 +522,8 @@ impl Pilot {
     fn status_text(&mut self, message: &MavMessage) {
         if let MavMessage::STATUSTEXT(s) = message {
             let text = s.text.to_str().unwrap_or("").trim().to_string();
-            let arming = text.contains("Arm") || text.contains("arm");
+            // ArduPilot words its refusals "Arm: why" and "PreArm: why".
+            let arming = text.starts_with("Arm:") || text.starts_with("PreArm:");
             if self.phase == Phase::Arming && arming && !self.arm_refusals.contains(&text) {
                 self.notes
                     .push(format!("arming refused: {text} (retrying)"));
@@ -732,14 +747,12 @@ impl Pilot {
     fn start_profile(&mut self) {
         let t0 = self.now;
         self.phase = Phase::Profile { t0 };
+        self.profile_t0 = Some(t0);
         self.next_setpoint = t0;
     }
 
     fn t0(&self) -> Option<f64> {
-        match self.phase {
-            Phase::Profile { t0 } => Some(t0),
-            _ => None,
-        }
+        self.profile_t0
     }
 }
 
@@ -962,6 +975,7 @@ fn flight_json(flight: &Flight, score: Option<&Score>) -> Value {
         "controller": flight.controller.key(),
         "duration_s": flight.duration,
         "mae_m": num(score.map(|s| s.stats.mae)),
+        "mean_m": num(score.map(|s| s.mean)),
         "std_m": num(score.map(|s| s.stats.std)),
         "max_m": num(score.map(|s| s.stats.max)),
         "samples": score.map_or(0, |s| s.stats.samples),
@@ -1093,12 +1107,13 @@ pub fn run(options: &ArdusubOptions) -> Result<(), Exit> {
         }
     );
     println!(
-        "{:<9} {:<11} {:>8} {:>8} {:>8} {:>9} {:>7} {:>9} {:>6} {:>7}",
+        "{:<9} {:<11} {:>8} {:>8} {:>8} {:>8} {:>9} {:>7} {:>9} {:>6} {:>7}",
         "profile",
         "controller",
         "MAE mm",
         "std mm",
         "max mm",
+        "mean mm",
         "settle s",
         "over %",
         "hold std",
@@ -1118,12 +1133,13 @@ pub fn run(options: &ArdusubOptions) -> Result<(), Exit> {
             Controller::AltHold => "-",
         };
         println!(
-            "{:<9} {:<11} {:>8} {:>8} {:>8} {:>9} {:>7} {:>9} {:>6} {:>7}",
+            "{:<9} {:<11} {:>8} {:>8} {:>8} {:>8} {:>9} {:>7} {:>9} {:>6} {:>7}",
             f.profile.key(),
             f.controller.key(),
             s.map_or("-".into(), |s| mm(s.stats.mae)),
             s.map_or("-".into(), |s| mm(s.stats.std)),
             s.map_or("-".into(), |s| mm(s.stats.max)),
+            s.map_or("-".into(), |s| mm(s.mean)),
             opt(s.and_then(|s| s.settling), 2),
             opt(s.and_then(|s| s.overshoot), 1),
             s.and_then(|s| s.hold).map_or("-".into(), |h| mm(h.std)),
