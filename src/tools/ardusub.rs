@@ -48,11 +48,10 @@ const GUIDED: u32 = 4;
 /// LOCAL_POSITION_NED's message id and the rate the observer asks for.
 const LOCAL_POSITION_NED_ID: u32 = 32;
 const OBSERVER_INTERVAL_US: f32 = 50_000.0;
-/// Settled at the start depth: all samples of the last SETTLE_WINDOW s within SETTLE_RANGE of
-/// each other (a slow approach is not settled) and SETTLE_NEAR of the target (depthpilot's
-/// default depth frame differs from LOCAL_POSITION_NED by several cm, so "near" is not "on").
+/// Settled at the start depth ([`Pilot::settled`]): SETTLE_NEAR is loose because depthpilot's
+/// default depth frame differs from LOCAL_POSITION_NED by several cm, so "near" is not "on".
 const SETTLE_WINDOW: f64 = 10.0;
-const SETTLE_RANGE: f64 = 0.02;
+const SETTLE_DRIFT: f64 = 0.01;
 const SETTLE_NEAR: f64 = 0.15;
 /// Vehicle seconds allowed per phase.
 const ARM_TIMEOUT: f64 = 60.0;
@@ -463,6 +462,7 @@ struct Pilot {
     samples: Vec<(f64, f64)>,
     arm_attempts: u32,
     arm_refusals: Vec<String>,
+    texts: Vec<String>,
     origin_at: Option<f64>,
     phase_started: f64,
     settle_started: f64,
@@ -495,6 +495,7 @@ impl Pilot {
             samples: Vec::new(),
             arm_attempts: 0,
             arm_refusals: Vec::new(),
+            texts: Vec::new(),
             origin_at: None,
             phase_started: 0.0,
             settle_started: 0.0,
@@ -528,6 +529,10 @@ impl Pilot {
                 self.notes
                     .push(format!("arming refused: {text} (retrying)"));
                 self.arm_refusals.push(text);
+            } else if self.phase != Phase::Arming && !self.texts.contains(&text) {
+                // What the vehicle or the daemon says in flight (failsafes, refusals), once each.
+                self.notes.push(format!("at {:.1} s: \"{text}\"", self.now));
+                self.texts.push(text);
             }
         }
     }
@@ -590,33 +595,26 @@ impl Pilot {
         }
     }
 
-    /// Settled when the last SETTLE_WINDOW s of samples lie within SETTLE_RANGE of each other
-    /// and SETTLE_NEAR of the start depth.
+    /// Settled when the last SETTLE_WINDOW s of samples all lie within SETTLE_NEAR of the start
+    /// depth and the means of the window's two halves differ by at most SETTLE_DRIFT (a slow
+    /// approach is not settled; a controller's own noise does not keep it from settling).
     fn settled(&self) -> bool {
         let z0 = self.profile.depth(0.0, self.duration);
-        let recent: Vec<f64> = self
+        let from = self.now - SETTLE_WINDOW;
+        let recent: Vec<(f64, f64)> = self
             .samples
             .iter()
             .rev()
-            .take_while(|s| s.0 >= self.now - SETTLE_WINDOW)
-            .map(|s| s.1)
+            .take_while(|s| s.0 >= from)
+            .copied()
             .collect();
-        let oldest = self
-            .samples
-            .iter()
-            .rev()
-            .nth(recent.len().saturating_sub(1));
-        let covers = oldest.is_some_and(|s| s.0 <= self.now - SETTLE_WINDOW + 0.2);
-        let (lo, hi) = recent
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &z| {
-                (l.min(z), h.max(z))
-            });
-        covers
-            && recent.len() > 10
-            && hi - lo <= SETTLE_RANGE
-            && (hi - z0).abs() <= SETTLE_NEAR
-            && (lo - z0).abs() <= SETTLE_NEAR
+        let covers = recent.last().is_some_and(|s| s.0 <= from + 0.2);
+        if !covers || recent.len() < 20 || recent.iter().any(|s| (s.1 - z0).abs() > SETTLE_NEAR) {
+            return false;
+        }
+        let mean = |half: &[(f64, f64)]| half.iter().map(|s| s.1).sum::<f64>() / half.len() as f64;
+        let (late, early) = recent.split_at(recent.len() / 2);
+        (mean(late) - mean(early)).abs() <= SETTLE_DRIFT
     }
 
     /// What to send now, and phase changes. `wall` is for the daemon link's heartbeat only.
@@ -801,7 +799,20 @@ pub fn fly(
         options.speedup,
         dir.display()
     ));
-    let daemon_log = dir.join("depthpilot.log");
+    // The daemon's output, tlog and step CSV go to --out: they explain its numbers.
+    let daemon_logs = options
+        .out
+        .join(format!("ardusub_{}_depthpilot", profile.key()));
+    let daemon_log = daemon_logs.join("depthpilot.log");
+    if controller == Controller::Depthpilot {
+        let _ = std::fs::remove_dir_all(&daemon_logs);
+        std::fs::create_dir_all(&daemon_logs).map_err(|e| {
+            failed(format!(
+                "experiment ardusub: {}: {e}",
+                daemon_logs.display()
+            ))
+        })?;
+    }
     let (mut daemon, control_address) = match controller {
         Controller::AltHold => (None, format!("tcpout:127.0.0.1:{port}")),
         Controller::Depthpilot => {
@@ -816,7 +827,9 @@ pub fn fly(
                 .arg("--gcs")
                 .arg(format!("udpin:127.0.0.1:{gcs_port}"))
                 .arg("--no-state")
-                .arg("--quiet");
+                .arg("--quiet")
+                .arg("--log-dir")
+                .arg(&daemon_logs);
             for p in &options.params {
                 cmd.arg("--param").arg(p);
             }
