@@ -138,6 +138,22 @@ pub fn sim_config(seed: u64, sim_params: &[String]) -> Result<SimConfig, Exit> {
     Ok(config)
 }
 
+/// Writes `text` to stdout. A reader that went away (`| head -c 600`) is not an error: the rest
+/// of the output is just not wanted, where `println!` would panic with "Broken pipe".
+pub fn print_out(text: &str) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = out.write_all(text.as_bytes()).and_then(|()| out.flush());
+}
+
+/// A mission file's error, naming the file (a read error names it already).
+fn mission_error(path: &std::path::Path, e: &crate::mission::file::MissionFileError) -> String {
+    match e {
+        crate::mission::file::MissionFileError::Io { .. } => e.to_string(),
+        _ => format!("{}: {e}", path.display()),
+    }
+}
+
 /// Runs `depthpilot run` to completion (Ctrl-C or SIGTERM).
 pub fn run_command(mut args: RunArgs) -> Result<(), Exit> {
     if !(args.speedup.is_finite() && args.speedup > 0.0 && args.speedup <= 1000.0) {
@@ -155,6 +171,15 @@ pub fn run_command(mut args: RunArgs) -> Result<(), Exit> {
     }
     if args.gcs.contains(&LinkAddress::Sim) {
         return Err(bad("--gcs sim: is not a ground station".to_string()));
+    }
+    if let Some((_, twice)) = args
+        .gcs
+        .iter()
+        .enumerate()
+        .find(|(i, a)| args.gcs[..*i].contains(a))
+    {
+        // Two links on one address: the second cannot bind, or the GCS would get every frame twice.
+        return Err(bad(format!("--gcs {twice} given twice")));
     }
     let state_dir = if args.no_state {
         None
@@ -185,12 +210,18 @@ pub fn run_command(mut args: RunArgs) -> Result<(), Exit> {
         ..MissionLimits::default()
     };
     let mission = match (&args.mission, &state_dir) {
-        (Some(path), _) => Some(load_mission_file(path, &limits).map_err(|e| bad(e.to_string()))?),
+        (Some(path), _) => {
+            Some(load_mission_file(path, &limits).map_err(|e| bad(mission_error(path, &e)))?)
+        }
         (None, Some(dir)) if dir.join(MISSION_FILE).exists() => {
-            match load_mission_file(&dir.join(MISSION_FILE), &limits) {
+            let path = dir.join(MISSION_FILE);
+            match load_mission_file(&path, &limits) {
                 Ok(m) => Some(m),
                 Err(e) => {
-                    eprintln!("warning: stored mission ignored: {e}");
+                    eprintln!(
+                        "warning: stored mission ignored: {}",
+                        mission_error(&path, &e)
+                    );
                     None
                 }
             }
@@ -199,7 +230,16 @@ pub fn run_command(mut args: RunArgs) -> Result<(), Exit> {
     };
     let sim = sim_config(args.seed, &args.sim_params)?;
     let signing_key = match &args.signing_key {
-        Some(arg) => Some(depthpilot_sim::signing::SigningKey::from_arg(arg).map_err(bad)?),
+        Some(arg) => {
+            let key = depthpilot_sim::signing::SigningKey::from_arg(arg).map_err(bad)?;
+            if key.0 == [0; 32] {
+                // pymavlink's and QGC's examples use it; anyone could sign with it.
+                return Err(bad(
+                    "--signing-key: an all-zero key protects nothing; use 32 random bytes",
+                ));
+            }
+            Some(key)
+        }
         None => None,
     };
     if signing_key.is_some() {

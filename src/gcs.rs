@@ -101,15 +101,45 @@ pub fn command_ack(command: MavCmd, result: MavResult, to_sysid: u8, to_compid: 
     })
 }
 
-/// STATUSTEXT, cut to the 50 characters one frame carries.
-pub fn status_text(severity: MavSeverity, text: &str) -> MavMessage {
-    let cut: String = text.chars().filter(char::is_ascii).take(50).collect();
-    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-        severity,
-        text: cut.as_str().into(),
-        id: 0,
-        chunk_seq: 0,
-    })
+/// Characters one STATUSTEXT frame carries.
+pub const STATUSTEXT_LEN: usize = 50;
+/// Longest text sent, in chunks of [`STATUSTEXT_LEN`]; anything longer is cut.
+pub const STATUSTEXT_MAX_CHUNKS: usize = 4;
+
+/// STATUSTEXT frames for `text` (non-ASCII characters dropped). A text that fits one frame goes
+/// as one with `id` 0. A longer one goes as MAVLink 2 chunks of 50 characters sharing the
+/// non-zero `id`, `chunk_seq` 0, 1, ...: a chunk shorter than 50 (NUL-terminated) ends the text,
+/// so one that fills its last chunk gets an empty final chunk. QGC and MAVProxy reassemble them.
+pub fn status_texts(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage> {
+    let ascii: Vec<u8> = text
+        .chars()
+        .filter(char::is_ascii)
+        .take(STATUSTEXT_LEN * STATUSTEXT_MAX_CHUNKS)
+        .map(|c| c as u8)
+        .collect();
+    let frame = |chunk: &[u8], id: u16, chunk_seq: u8| {
+        let mut text = [0u8; STATUSTEXT_LEN];
+        text[..chunk.len()].copy_from_slice(chunk);
+        MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: text.into(),
+            id,
+            chunk_seq,
+        })
+    };
+    if ascii.len() <= STATUSTEXT_LEN {
+        return vec![frame(&ascii, 0, 0)];
+    }
+    let id = id.max(1);
+    let mut chunks: Vec<&[u8]> = ascii.chunks(STATUSTEXT_LEN).collect();
+    if ascii.len().is_multiple_of(STATUSTEXT_LEN) && chunks.len() < STATUSTEXT_MAX_CHUNKS {
+        chunks.push(&[]);
+    }
+    chunks
+        .iter()
+        .enumerate()
+        .map(|(seq, chunk)| frame(chunk, id, seq as u8))
+        .collect()
 }
 
 /// CURRENT_MODE for `mode`.
@@ -363,13 +393,47 @@ mod tests {
         assert_eq!((reply.target_system, reply.target_component), (255, 190));
     }
 
+    fn chunks(text: &str, id: u16) -> Vec<(String, u16, u8)> {
+        status_texts(MavSeverity::MAV_SEVERITY_INFO, text, id)
+            .into_iter()
+            .map(|m| {
+                let MavMessage::STATUSTEXT(s) = m else {
+                    unreachable!()
+                };
+                let bytes = &s.text[..];
+                let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
+                (
+                    String::from_utf8(bytes[..end].to_vec()).unwrap(),
+                    s.id,
+                    s.chunk_seq,
+                )
+            })
+            .collect()
+    }
+
     #[test]
-    fn status_text_is_cut_to_fifty_chars() {
-        let MavMessage::STATUSTEXT(s) =
-            status_text(MavSeverity::MAV_SEVERITY_INFO, &"x".repeat(80))
-        else {
-            unreachable!()
-        };
-        assert_eq!(s.text.to_str().unwrap().trim_end_matches('\0').len(), 50);
+    fn status_texts_fit_one_frame_or_go_in_numbered_chunks() {
+        assert_eq!(chunks("Mode GUIDED", 7), [("Mode GUIDED".into(), 0, 0)]);
+        assert_eq!(chunks(&"x".repeat(50), 7), [("x".repeat(50), 0, 0)]);
+        let long = format!("{}{}", "a".repeat(50), "b".repeat(30));
+        assert_eq!(
+            chunks(&long, 7),
+            [("a".repeat(50), 7, 0), ("b".repeat(30), 7, 1)]
+        );
+        // A text that fills its chunks ends with an empty one, so receivers know it is whole.
+        assert_eq!(
+            chunks(&"c".repeat(100), 9),
+            [
+                ("c".repeat(50), 9, 0),
+                ("c".repeat(50), 9, 1),
+                (String::new(), 9, 2)
+            ]
+        );
+        // id 0 means "not chunked": a chunked text never uses it.
+        assert!(chunks(&"d".repeat(60), 0).iter().all(|c| c.1 == 1));
+        let cut = chunks(&"e".repeat(1000), 3);
+        assert_eq!(cut.len(), STATUSTEXT_MAX_CHUNKS);
+        assert_eq!(cut.iter().map(|c| c.0.len()).sum::<usize>(), 200);
+        assert_eq!(chunks("d\u{e9}pth", 1)[0].0, "dpth");
     }
 }

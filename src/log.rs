@@ -1,6 +1,9 @@
-//! Run logs, written off the control path: a `.tlog` of both links and a CSV of every control step.
+//! Run logs, written off the control path: a `.tlog` of what the ground stations saw, a
+//! `.vehicle.tlog` of the vehicle link and a CSV of every control step.
 //!
-//! The control loop hands records to a bounded channel and never waits; a writer thread owns the
+//! Both sides of depthpilot use the same system ids (the vehicle and depthpilot are both system 1
+//! to their peers, depthpilot and the GCS both 255), so one file of both links would show two
+//! vehicles' HEARTBEATs and positions as one when replayed: hence two tlogs. The control loop hands records to a bounded channel and never waits; a writer thread owns the
 //! files, flushes them at least once a second and on shutdown. If the writer falls behind, records
 //! are dropped and counted rather than stalling control. A tlog record is pymavlink's format: an
 //! 8-byte big-endian timestamp in microseconds since the Unix epoch, then one raw MAVLink frame.
@@ -61,8 +64,19 @@ impl StepRecord {
     }
 }
 
+/// Which tlog a frame goes to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Side {
+    Gcs,
+    Vehicle,
+}
+
 enum Record {
-    Frame { unix_us: u64, bytes: Vec<u8> },
+    Frame {
+        side: Side,
+        unix_us: u64,
+        bytes: Vec<u8>,
+    },
     Step(StepRecord),
 }
 
@@ -71,7 +85,10 @@ pub struct RunLog {
     sender: Option<SyncSender<Record>>,
     writer: Option<JoinHandle<io::Result<()>>>,
     dropped: Arc<AtomicU64>,
+    /// Why the writer stopped (a full disk), until [`RunLog::take_failure`] reports it.
+    failure: Arc<std::sync::Mutex<Option<String>>>,
     tlog_path: PathBuf,
+    vehicle_tlog_path: PathBuf,
     csv_path: PathBuf,
 }
 
@@ -80,56 +97,93 @@ const QUEUE_CAPACITY: usize = 16_384;
 const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
 
 impl RunLog {
-    /// Creates `<stem>.tlog` and `<stem>.csv` in `dir` (created if missing) and starts the writer.
-    /// Existing logs are never overwritten: if the stem is taken (two runs started in the same
-    /// second), `<stem>-1`, `<stem>-2`, ... is used.
+    /// Creates `<stem>.tlog`, `<stem>.vehicle.tlog` and `<stem>.csv` in `dir` (created if
+    /// missing) and starts the writer. Existing logs are never overwritten: if the stem is taken
+    /// (two runs started in the same second), `<stem>-1`, `<stem>-2`, ... is used. If the files
+    /// cannot be written (a full disk), none is left behind.
     pub fn create(dir: &Path, stem: &str) -> io::Result<RunLog> {
         std::fs::create_dir_all(dir)?;
-        let (tlog_path, csv_path, tlog) = (0..1000)
+        let (tlog_path, tlog) = (0..1000)
             .find_map(|n| {
                 let stem = if n == 0 {
                     stem.to_string()
                 } else {
                     format!("{stem}-{n}")
                 };
-                let (tlog_path, csv_path) = (
-                    dir.join(format!("{stem}.tlog")),
-                    dir.join(format!("{stem}.csv")),
-                );
-                if csv_path.exists() {
+                let path = dir.join(format!("{stem}.tlog"));
+                if path.with_extension("csv").exists()
+                    || path.with_extension("vehicle.tlog").exists()
+                {
                     return None;
                 }
-                match File::options()
-                    .write(true)
-                    .create_new(true)
-                    .open(&tlog_path)
-                {
-                    Ok(file) => Some(Ok((tlog_path, csv_path, file))),
+                match File::options().write(true).create_new(true).open(&path) {
+                    Ok(file) => Some(Ok((path, file))),
                     Err(e) if e.kind() == io::ErrorKind::AlreadyExists => None,
                     Err(e) => Some(Err(e)),
                 }
             })
             .unwrap_or_else(|| Err(io::Error::other("no free log file name")))?;
-        let tlog = BufWriter::new(tlog);
-        let mut csv = BufWriter::new(File::create(&csv_path)?);
-        writeln!(csv, "{STEP_CSV_HEADER}")?;
-        csv.flush()?;
+        let (vehicle_tlog_path, csv_path) = (
+            tlog_path.with_extension("vehicle.tlog"),
+            tlog_path.with_extension("csv"),
+        );
+        let opened = (|| {
+            let vehicle = File::create(&vehicle_tlog_path)?;
+            let mut csv = BufWriter::new(File::create(&csv_path)?);
+            writeln!(csv, "{STEP_CSV_HEADER}")?;
+            csv.flush()?;
+            // A full disk takes the create and the buffered write; this is where it says no.
+            csv.get_ref().sync_all()?;
+            Ok::<_, io::Error>((vehicle, csv))
+        })();
+        let (vehicle, csv) = match opened {
+            Ok(files) => files,
+            Err(e) => {
+                for path in [&tlog_path, &vehicle_tlog_path, &csv_path] {
+                    let _ = std::fs::remove_file(path);
+                }
+                return Err(e);
+            }
+        };
+        let tlogs = [BufWriter::new(tlog), BufWriter::new(vehicle)];
         let (sender, receiver) = mpsc::sync_channel(QUEUE_CAPACITY);
+        let failure = Arc::new(std::sync::Mutex::new(None));
+        let failed = Arc::clone(&failure);
         let writer = std::thread::Builder::new()
             .name("depthpilot-log".into())
-            .spawn(move || write_loop(receiver, tlog, csv))?;
+            .spawn(move || {
+                let result = write_loop(receiver, tlogs, csv);
+                if let Err(e) = &result {
+                    if let Ok(mut slot) = failed.lock() {
+                        *slot = Some(e.to_string());
+                    }
+                }
+                result
+            })?;
         Ok(RunLog {
             sender: Some(sender),
             writer: Some(writer),
             dropped: Arc::new(AtomicU64::new(0)),
+            failure,
             tlog_path,
+            vehicle_tlog_path,
             csv_path,
         })
     }
 
-    /// Queues one raw frame for the tlog (never blocks).
+    /// Queues one raw frame of a ground-station link, either way, for the tlog (never blocks).
     pub fn frame(&self, unix_us: u64, bytes: &[u8]) {
         self.offer(Record::Frame {
+            side: Side::Gcs,
+            unix_us,
+            bytes: bytes.to_vec(),
+        });
+    }
+
+    /// Queues one raw frame of the vehicle link, either way, for the vehicle tlog.
+    pub fn vehicle_frame(&self, unix_us: u64, bytes: &[u8]) {
+        self.offer(Record::Frame {
+            side: Side::Vehicle,
             unix_us,
             bytes: bytes.to_vec(),
         });
@@ -148,14 +202,25 @@ impl RunLog {
         }
     }
 
+    /// Why the writer stopped writing (once: later calls return None until it fails again,
+    /// which it cannot, as it has stopped).
+    pub fn take_failure(&self) -> Option<String> {
+        self.failure.lock().ok().and_then(|mut slot| slot.take())
+    }
+
     /// Records dropped because the writer fell behind.
     pub fn dropped(&self) -> u64 {
         self.dropped.load(Ordering::Relaxed)
     }
 
-    /// Path of the tlog.
+    /// Path of the tlog (the ground stations' side).
     pub fn tlog_path(&self) -> &Path {
         &self.tlog_path
+    }
+
+    /// Path of the vehicle link's tlog.
+    pub fn vehicle_tlog_path(&self) -> &Path {
+        &self.vehicle_tlog_path
     }
 
     /// Path of the step CSV.
@@ -187,13 +252,18 @@ impl Drop for RunLog {
 
 fn write_loop(
     receiver: Receiver<Record>,
-    mut tlog: BufWriter<File>,
+    mut tlogs: [BufWriter<File>; 2],
     mut csv: BufWriter<File>,
 ) -> io::Result<()> {
     let mut last_flush = Instant::now();
     loop {
         match receiver.recv_timeout(FLUSH_INTERVAL) {
-            Ok(Record::Frame { unix_us, bytes }) => {
+            Ok(Record::Frame {
+                side,
+                unix_us,
+                bytes,
+            }) => {
+                let tlog = &mut tlogs[usize::from(side == Side::Vehicle)];
                 tlog.write_all(&unix_us.to_be_bytes())?;
                 tlog.write_all(&bytes)?;
             }
@@ -202,14 +272,18 @@ fn write_loop(
             Err(RecvTimeoutError::Disconnected) => break,
         }
         if last_flush.elapsed() >= FLUSH_INTERVAL {
-            tlog.flush()?;
+            for tlog in &mut tlogs {
+                tlog.flush()?;
+            }
             csv.flush()?;
             last_flush = Instant::now();
         }
     }
-    tlog.flush()?;
+    for tlog in &mut tlogs {
+        tlog.flush()?;
+        tlog.get_ref().sync_all()?;
+    }
     csv.flush()?;
-    tlog.get_ref().sync_all()?;
     csv.get_ref().sync_all()
 }
 
@@ -222,6 +296,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("depthpilot-log-test-{}", std::process::id()));
         let log = RunLog::create(&dir, "run").unwrap();
         log.frame(0x0102_0304_0506_0708, &[0xFD, 1, 2]);
+        log.vehicle_frame(9, &[0xFE, 3]);
         log.step(StepRecord {
             t: 1.5,
             depth: 1.0,
@@ -234,10 +309,17 @@ mod tests {
             solve_us: 1.25,
             mode: "AUTO",
         });
-        let (tlog, csv) = (log.tlog_path().to_owned(), log.csv_path().to_owned());
+        let (tlog, vehicle, csv) = (
+            log.tlog_path().to_owned(),
+            log.vehicle_tlog_path().to_owned(),
+            log.csv_path().to_owned(),
+        );
+        assert_eq!(vehicle, dir.join("run.vehicle.tlog"));
         log.close().unwrap();
         let bytes = std::fs::read(tlog).unwrap();
         assert_eq!(bytes, [1, 2, 3, 4, 5, 6, 7, 8, 0xFD, 1, 2]);
+        let bytes = std::fs::read(vehicle).unwrap();
+        assert_eq!(bytes, [0, 0, 0, 0, 0, 0, 0, 9, 0xFE, 3]);
         let text = std::fs::read_to_string(csv).unwrap();
         let mut lines = text.lines();
         assert_eq!(lines.next(), Some(STEP_CSV_HEADER));

@@ -172,7 +172,7 @@ fn log_capture(rig: &mut Lockstep, log: Option<&RunLog>) {
             // A captured chunk is one tick's output: zero or more whole frames, and a tlog record
             // holds exactly one.
             for frame in split_frames(&bytes) {
-                log.frame(now_us, frame);
+                log.vehicle_frame(now_us, frame);
             }
         }
     }
@@ -351,8 +351,9 @@ pub async fn run(
             let log = RunLog::create(dir, &stem)
                 .map_err(|e| format!("cannot create logs in {}: {e}", dir.display()))?;
             println!(
-                "logging to {} and {}",
+                "logging to {}, {} and {}",
                 log.tlog_path().display(),
+                log.vehicle_tlog_path().display(),
                 log.csv_path().display()
             );
             Some(log)
@@ -376,6 +377,7 @@ pub async fn run(
     let mut status_every = tokio::time::interval(Duration::from_secs(1));
     let tty = std::io::stdout().is_terminal();
     let mut out: Vec<Outgoing> = Vec::new();
+    let mut link_reports = LinkReports::default();
     tokio::pin!(shutdown);
 
     loop {
@@ -388,7 +390,11 @@ pub async fn run(
                     Incoming::Frame { link, frame, raw, signed } => {
                         let (header, message) = *frame;
                         if let Some(log) = &log {
-                            log.frame(unix_us(), &raw);
+                            if link == VEHICLE {
+                                log.vehicle_frame(unix_us(), &raw);
+                            } else {
+                                log.frame(unix_us(), &raw);
+                            }
                         }
                         if link == VEHICLE {
                             core.daemon().on_vehicle(now, &header, &message, &mut out);
@@ -401,14 +407,14 @@ pub async fn run(
                     }
                     Incoming::Undecodable { .. } => {}
                     Incoming::Event { link, event } => {
-                        let side = if link == VEHICLE { "vehicle" } else { "GCS" };
-                        let text = format!("{side} {event}");
-                        println!("{text}");
-                        let severity = match event {
-                            LinkEvent::Up { .. } => MavSeverity::MAV_SEVERITY_INFO,
-                            _ => MavSeverity::MAV_SEVERITY_WARNING,
-                        };
-                        out.push(Outgoing { link: Link::Gcs, message: gcs::status_text(severity, &text) });
+                        if let Some(text) = link_reports.text(link, &event, now) {
+                            println!("{text}");
+                            let severity = match event {
+                                LinkEvent::Up { .. } => MavSeverity::MAV_SEVERITY_INFO,
+                                _ => MavSeverity::MAV_SEVERITY_WARNING,
+                            };
+                            core.daemon().tell(&mut out, severity, &text);
+                        }
                     }
                 }
             }
@@ -424,7 +430,13 @@ pub async fn run(
                 persist.save_if_changed(core.daemon());
             }
             _ = status_every.tick() => {
-                report_signing_rejects(&mut gcs_links, &mut out);
+                report_signing_rejects(&mut gcs_links, core.daemon(), &mut out);
+                if let Some(e) = log.as_ref().and_then(RunLog::take_failure) {
+                    // A full disk: say so where the operator looks, once; the run goes on.
+                    let text = format!("Logs stopped: {e}");
+                    eprintln!("log: {text}");
+                    core.daemon().tell(&mut out, MavSeverity::MAV_SEVERITY_WARNING, &text);
+                }
                 if options.status_line {
                     let line = core.daemon().status_line();
                     if tty {
@@ -457,6 +469,56 @@ pub async fn run(
     Ok(())
 }
 
+/// A failing connect is told at most this often per link [s]; with the reconnect backoff
+/// starting at 0.25 s it would otherwise repeat several times a second.
+const CONNECT_FAILED_REPEAT: f64 = 10.0;
+/// Peers remembered per link for "link up" (a `udpin` link answers the last sender, and may
+/// see any number of them).
+const PEERS_REMEMBERED: usize = 16;
+
+/// Which link events are told to the operator (printed and sent as STATUSTEXT): every loss; a
+/// peer's arrival once until it goes away (two senders on one `udpin` link would otherwise say
+/// "link up" at every switch); a failing connect at most once per [`CONNECT_FAILED_REPEAT`] per
+/// link, saying how many failures were not told.
+#[derive(Default)]
+struct LinkReports {
+    peers: std::collections::HashMap<usize, Vec<std::net::SocketAddr>>,
+    failed: std::collections::HashMap<usize, (f64, u32)>,
+}
+
+impl LinkReports {
+    fn text(&mut self, link: usize, event: &LinkEvent, now: f64) -> Option<String> {
+        let side = if link == VEHICLE { "vehicle" } else { "GCS" };
+        let peers = self.peers.entry(link).or_default();
+        match event {
+            LinkEvent::Up { peer } => {
+                self.failed.remove(&link);
+                if peers.contains(peer) {
+                    return None;
+                }
+                if peers.len() >= PEERS_REMEMBERED {
+                    peers.remove(0);
+                }
+                peers.push(*peer);
+            }
+            LinkEvent::Down { peer, .. } => peers.retain(|p| p != peer),
+            LinkEvent::ConnectFailed { .. } => {
+                let (told, held) = self.failed.entry(link).or_insert((f64::NEG_INFINITY, 0));
+                if now - *told < CONNECT_FAILED_REPEAT {
+                    *held += 1;
+                    return None;
+                }
+                let more = std::mem::take(held);
+                *told = now;
+                if more > 0 {
+                    return Some(format!("{side} {event} ({more} more failed)"));
+                }
+            }
+        }
+        Some(format!("{side} {event}"))
+    }
+}
+
 /// Frames the dialect cannot decode still get their answer: a command with an unknown id its
 /// COMMAND_ACK(UNSUPPORTED) from the addressed component, a mission item with an unknown command
 /// its specific MISSION_ACK.
@@ -481,7 +543,11 @@ fn undecodable_from_gcs(
 
 /// Tells the GCS when signing refused frames: NAMED_VALUE_FLOAT `DP_SIGREJ` (the link's total)
 /// and a STATUSTEXT naming the reasons, once per second while the count grows.
-fn report_signing_rejects(gcs_links: &mut [LinkHandle], out: &mut Vec<Outgoing>) {
+fn report_signing_rejects(
+    gcs_links: &mut [LinkHandle],
+    daemon: &mut Daemon,
+    out: &mut Vec<Outgoing>,
+) {
     use depthpilot_sim::signing::Reject;
     for (i, link) in gcs_links.iter_mut().enumerate() {
         let Some((counter, reported)) = link.rejects.as_mut() else {
@@ -500,10 +566,7 @@ fn report_signing_rejects(gcs_links: &mut [LinkHandle], out: &mut Vec<Outgoing>)
             counter.get(Reject::BadSignature),
             counter.get(Reject::Replay)
         );
-        out.push(Outgoing {
-            link: Link::Gcs,
-            message: gcs::status_text(MavSeverity::MAV_SEVERITY_WARNING, &text),
-        });
+        daemon.tell(out, MavSeverity::MAV_SEVERITY_WARNING, &text);
         out.push(Outgoing {
             link: Link::Gcs,
             message: gcs::named_value(0, "DP_SIGREJ", total as f64),
@@ -544,7 +607,7 @@ fn send_all(
                 bytes.clear();
                 link.encoder.encode(&item.message, &mut bytes);
                 if let Some(log) = log {
-                    log.frame(unix_us(), &bytes);
+                    log.vehicle_frame(unix_us(), &bytes);
                 }
                 // A full queue means the link is gone; the frame is dropped, not waited for.
                 let _ = link.to_link.try_send(bytes.clone());

@@ -77,7 +77,12 @@ const REBOOT_TIME_STEP_BACK: f64 = 1.0;
 struct MissionRun {
     profile: MissionProfile,
     start: f64,
-    last_t: f64,
+    /// Index into the profile's nav timings of the first item not yet reached.
+    next_reach: usize,
+    /// Items reached but not yet told by STATUSTEXT (first, last, depth of the last).
+    untold: Option<(u16, u16, f64)>,
+    /// Mission time before which no further "Reached" text goes out.
+    next_reach_text: f64,
     current_seq: u16,
     complete: bool,
 }
@@ -163,6 +168,7 @@ pub struct Daemon {
     wall_per_vehicle_second: f64,
     steps: Vec<StepRecord>,
     statustexts_sent: u64,
+    text_id: u16,
     uid: u64,
 }
 
@@ -230,6 +236,7 @@ impl Daemon {
             wall_per_vehicle_second: 1.0 / speedup,
             steps: Vec::new(),
             statustexts_sent: 0,
+            text_id: 0,
             uid: 0x6470_696c_6f74_0001,
             snapshot,
         };
@@ -339,13 +346,24 @@ impl Daemon {
         line
     }
 
+    /// A STATUSTEXT to every GCS link, also logged.
     fn say(&mut self, out: &mut Vec<Outgoing>, severity: MavSeverity, text: &str) {
         tracing::info!(target: "depthpilot", "{text}");
+        self.tell(out, severity, text);
+    }
+
+    /// A STATUSTEXT to every GCS link (in MAVLink 2 chunks when longer than one frame), for
+    /// the shell's own texts: every text from our id goes through here so chunk ids never clash.
+    pub fn tell(&mut self, out: &mut Vec<Outgoing>, severity: MavSeverity, text: &str) {
         self.statustexts_sent += 1;
-        out.push(Outgoing {
-            link: Link::Gcs,
-            message: gcs::status_text(severity, text),
-        });
+        // Ids of chunked texts only need to differ from the previous ones; 0 means unchunked.
+        self.text_id = self.text_id.wrapping_add(1).max(1);
+        for message in gcs::status_texts(severity, text, self.text_id) {
+            out.push(Outgoing {
+                link: Link::Gcs,
+                message,
+            });
+        }
     }
 
     fn heartbeat_now(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
@@ -494,7 +512,9 @@ impl Daemon {
         self.mission_run = Some(MissionRun {
             profile,
             start: t,
-            last_t: 0.0,
+            next_reach: 0,
+            untold: None,
+            next_reach_text: f64::NEG_INFINITY,
             current_seq: first,
             complete: false,
         });

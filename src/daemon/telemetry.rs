@@ -10,6 +10,20 @@ use crate::controller::StepOutcome;
 use crate::gcs::{self, DepthReport};
 use crate::log::StepRecord;
 
+/// How close the estimated depth must come to an item's depth to reach it [m]: twice the 5 %
+/// settling band of the paper's 1 m steps.
+const REACH_RADIUS: f64 = 0.1;
+/// At most one "Reached waypoint" STATUSTEXT per this much mission time [s]; a dense mission
+/// (waypoints every 2 s) otherwise floods the GCS's message list.
+const REACH_TEXT_INTERVAL: f64 = 10.0;
+
+/// Whether `depth` counts as at `target`. At the surface the MPC's depth envelope keeps the
+/// vehicle about 0.1 m down, so there anything above the surfaced depth counts.
+fn at_depth(depth: f64, target: f64) -> bool {
+    (depth - target).abs() <= REACH_RADIUS
+        || (target <= super::SURFACED_DEPTH && depth <= super::SURFACED_DEPTH)
+}
+
 impl Daemon {
     /// GLOBAL_POSITION_INT, VFR_HUD, ALTITUDE and the DP_* named values for one step, plus the
     /// step's CSV record and mission progress.
@@ -73,34 +87,66 @@ impl Daemon {
             solve_us: self.last_solve_us,
             mode: self.mode.name(),
         });
-        self.mission_progress(t, out);
+        self.mission_progress(t, estimate.depth, out);
     }
 
-    fn mission_progress(&mut self, t: f64, out: &mut Vec<Outgoing>) {
+    /// MISSION_ITEM_REACHED for each item once, in order, when the vehicle's estimated depth
+    /// gets within [`REACH_RADIUS`] of it after the profile has arrived there (as ArduPilot
+    /// reports a waypoint when the vehicle is at it, not when its time comes). An item the
+    /// vehicle went past without meeting (it met a later one first) is reported then. The
+    /// "Reached" STATUSTEXT is held to one per [`REACH_TEXT_INTERVAL`], naming every item since.
+    fn mission_progress(&mut self, t: f64, depth: f64, out: &mut Vec<Outgoing>) {
         if self.mode != Mode::Auto {
             return;
         }
         let Some(run) = &mut self.mission_run else {
             return;
         };
-        let (previous, now) = (run.last_t, t - run.start);
-        let reached: Vec<u16> = run.profile.reached_between(previous, now).collect();
-        run.last_t = now;
+        let now = t - run.start;
+        let nav = run.profile.nav_timings();
+        let met = nav
+            .iter()
+            .enumerate()
+            .skip(run.next_reach)
+            .take_while(|(_, n)| n.t_reached <= now)
+            .filter(|(_, n)| at_depth(depth, n.depth))
+            .map(|(i, _)| i)
+            .last();
+        let mut reached = Vec::new();
+        if let Some(last) = met {
+            reached.extend(nav[run.next_reach..=last].iter().map(|n| (n.seq, n.depth)));
+            run.next_reach = last + 1;
+        }
+        if let (Some(&(first, _)), Some(&(last, d))) = (reached.first(), reached.last()) {
+            let from = run.untold.map_or(first, |u| u.0);
+            run.untold = Some((from, last, d));
+        }
+        let all_reached = run.next_reach >= nav.len();
         let current = run.profile.current_seq(now).unwrap_or(run.current_seq);
         let changed = current != run.current_seq;
         run.current_seq = current;
-        let announce_complete = run.profile.is_finished(now) && !run.complete;
+        let announce_complete = run.profile.is_finished(now) && all_reached && !run.complete;
         run.complete |= announce_complete;
-        for seq in reached {
+        let mut text = None;
+        if let Some((first, last, d)) = run.untold {
+            if now >= run.next_reach_text || announce_complete {
+                run.untold = None;
+                run.next_reach_text = now + REACH_TEXT_INTERVAL;
+                text = Some(if first == last {
+                    format!("Reached waypoint #{last} at {d:.2} m")
+                } else {
+                    format!("Reached waypoints #{first}-#{last}")
+                });
+            }
+        }
+        for (seq, _) in reached {
             out.push(Outgoing {
                 link: Link::Gcs,
                 message: MavMessage::MISSION_ITEM_REACHED(MISSION_ITEM_REACHED_DATA { seq }),
             });
-            self.say(
-                out,
-                MavSeverity::MAV_SEVERITY_INFO,
-                &format!("Reached waypoint #{seq}"),
-            );
+        }
+        if let Some(text) = text {
+            self.say(out, MavSeverity::MAV_SEVERITY_INFO, &text);
         }
         if changed {
             out.push(Outgoing {

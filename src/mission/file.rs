@@ -86,11 +86,12 @@ pub fn parse_plan(text: &str) -> Result<Vec<MissionItem>, MissionFileError> {
         .ok_or_else(|| plan_err("no \"mission\" object"))?;
     match mission.get("version").and_then(Value::as_u64) {
         Some(2) => {}
-        other => {
+        Some(other) => {
             return Err(plan_err(format!(
-                "mission version {other:?} not supported (need 2)"
+                "mission version {other} not supported (need 2)"
             )))
         }
+        None => return Err(plan_err("no mission version (need 2)")),
     }
     let home = mission
         .get("plannedHomePosition")

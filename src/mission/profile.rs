@@ -31,6 +31,8 @@ pub struct NavTiming {
     pub t_reached: f64,
     /// When its hold ends and the next item becomes current.
     pub t_done: f64,
+    /// The profile's depth at the item: its target, or the depth held for a delay [m].
+    pub depth: f64,
 }
 
 /// Why a profile cannot be built.
@@ -137,6 +139,7 @@ impl MissionProfile {
                 t_start,
                 t_reached,
                 t_done: t,
+                depth: z,
             });
         }
         Ok(Self {

@@ -152,7 +152,7 @@ pub enum ParamError {
         value: f64,
     },
     /// An INT32 parameter given a fractional value.
-    #[error("{name} = {value}: must be an integer")]
+    #[error("{name} = {}: must be an integer", shortest(*.value))]
     NotInteger {
         /// Parameter.
         name: &'static str,
@@ -160,7 +160,7 @@ pub enum ParamError {
         value: f64,
     },
     /// Outside `min..=max`.
-    #[error("{name} = {value}: out of range {min}..{max}{}", units_suffix(.units))]
+    #[error("{name} = {}: out of range {min}..{max}{}", shortest(*.value), units_suffix(.units))]
     OutOfRange {
         /// Parameter.
         name: &'static str,
@@ -174,7 +174,7 @@ pub enum ParamError {
         units: &'static str,
     },
     /// Valid alone, but breaks a rule between parameters (e.g. `MPC_M <= MPC_P`).
-    #[error("{name} = {value}: {rule}")]
+    #[error("{name} = {}: {rule}", shortest(*.value))]
     Inconsistent {
         /// Parameter being written.
         name: &'static str,
@@ -183,6 +183,17 @@ pub enum ParamError {
         /// The rule, in words.
         rule: &'static str,
     },
+}
+
+/// A value as its sender wrote it: a MAVLink REAL32 (0.6 arrives as 0.6000000238418579) is
+/// shown as the shortest decimal that gives the same f32.
+fn shortest(value: f64) -> String {
+    let single = value as f32;
+    if f64::from(single) == value {
+        single.to_string()
+    } else {
+        value.to_string()
+    }
 }
 
 fn suggestion_suffix(s: Option<&'static str>) -> String {

@@ -707,7 +707,7 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
             "cases": case_json,
             "targets": targets.iter().map(|(n, t, m, ok)| json!({"name": n, "target": t, "measured": m, "met": ok})).collect::<Vec<_>>(),
         });
-        println!("{object}");
+        crate::cli::print_out(&format!("{object}\n"));
         return Ok(());
     }
 

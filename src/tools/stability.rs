@@ -70,9 +70,9 @@ pub fn run(args: StabilityArgs) -> Result<(), Exit> {
         message: format!("stability: {e}"),
     })?;
     if args.json {
-        println!("{}", to_json(&points));
+        crate::cli::print_out(&format!("{}\n", to_json(&points)));
     } else {
-        print!("{}", format_table(&points));
+        crate::cli::print_out(&format_table(&points));
     }
     if let Some(path) = &args.svg {
         crate::plot::stability_svg(&points, path).map_err(|e| Exit {
@@ -80,7 +80,7 @@ pub fn run(args: StabilityArgs) -> Result<(), Exit> {
             message: format!("stability: {e}"),
         })?;
         if !args.json {
-            println!("eigenvalue plot written to {}", path.display());
+            crate::cli::print_out(&format!("eigenvalue plot written to {}\n", path.display()));
         }
     }
     Ok(())

@@ -729,8 +729,11 @@ pub fn run(args: TuneArgs) -> Result<(), Exit> {
     } else {
         print_tables(&report, args.top);
         println!(
-            "chosen ({:?}): {}",
-            args.objective,
+            "chosen (best {}): {}",
+            match args.objective {
+                Objective::Mae => "MAE",
+                Objective::Settling => "settling time",
+            },
             chosen
                 .iter()
                 .map(|(id, v)| format!("{}={}", id.name(), id.def().format_value(*v)))

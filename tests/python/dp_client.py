@@ -36,6 +36,7 @@ class Client:
         self.named = {}
         self.named_series = {}
         self.statustexts = []
+        self.chunks = {}
         self.inbox = []
         self.inbox_base = 0  # messages trimmed from the front; marks are absolute positions
         self.last = {}
@@ -79,13 +80,31 @@ class Client:
                     self.named[m.name] = m.value
                     self.named_series.setdefault(m.name, []).append((m.time_boot_ms / 1000.0, m.value))
                 elif t == "STATUSTEXT":
-                    self.statustexts.append(m.text)
-                    print(f"  statustext: {m.text}", flush=True)
+                    text = self._assemble(m)
+                    if text is not None:
+                        self.statustexts.append(text)
+                        print(f"  statustext: {text}", flush=True)
                 else:
                     self.inbox.append(m)
                     if len(self.inbox) > 40000:
                         del self.inbox[:20000]
                         self.inbox_base += 20000
+
+    def _assemble(self, m):
+        """The whole text of a STATUSTEXT, or None while chunks are missing. MAVLink 2 sends a text
+        longer than 50 characters as chunks sharing a non-zero id, chunk_seq 0, 1, ...; a chunk
+        shorter than 50 ends it (MAVProxy and QGC reassemble them the same way)."""
+        if not getattr(m, "id", 0):
+            return m.text
+        parts = self.chunks.setdefault((m.get_srcSystem(), m.get_srcComponent(), m.id), {})
+        parts[m.chunk_seq] = m.text
+        if len(m.text) == 50:
+            return None
+        del self.chunks[(m.get_srcSystem(), m.get_srcComponent(), m.id)]
+        # A lost chunk shows as " ... ", as MAVProxy shows it, so a check for the whole text fails.
+        return " ... ".join(parts[i] for i in sorted(parts)) if sorted(parts) != list(range(len(parts))) else "".join(
+            parts[i] for i in sorted(parts)
+        )
 
     def close(self):
         self.running = False

@@ -3,7 +3,8 @@ into it: `param set MPC_E1 0.08` and `wp load <triangle.waypoints>`. MAVProxy is
 its commands fed on stdin (its interactive shell reads a pipe line by line; `--non-interactive`
 would ignore stdin, and `--cmd` runs before the parameter list is known, when `param set` still
 refuses the name). After MAVProxy has exited, pymavlink checks on the same link that the daemon
-kept both: MPC_E1 reads 0.08 and the mission has the file's items.
+kept both: MPC_E1 reads 0.08 and the mission has the file's items. On the way, both show a
+STATUSTEXT longer than one frame whole (MAVLink 2 chunks).
 
 Usage: mavproxy_session.py --url tcp:127.0.0.1:PORT --mission mission/triangle.waypoints
 """
@@ -20,6 +21,8 @@ import time
 from dp_client import Client, Failure, check, load_waypoints, main_guard, mavlink
 
 MPC_E1 = 0.08
+LONG_REFUSAL = "DO_CHANGE_ALTITUDE refused: depth 1000000.00 not in 0..10.0"
+PYMAVLINK_REFUSAL = "SET_POSITION_TARGET_GLOBAL_INT refused: depth 1000000.00 not in 0..10.0"
 
 
 def mavproxy_command():
@@ -144,6 +147,16 @@ def drive_mavproxy(url, mission_path, workdir):
         check(not refused, "MAVProxy knew MPC_E1 from the parameter list")
         check(True, f"MAVProxy: param set MPC_E1 {MPC_E1} acknowledged")
 
+        # A refusal longer than one STATUSTEXT frame (50 characters) arrives whole: MAVProxy
+        # reassembles the MAVLink 2 chunks (id, chunk_seq) and prints the text once.
+        since = mp.mark()
+        mp.send("mode GUIDED")
+        mp.expect(r"AP: Mode GUIDED", 10, since)
+        since = mp.mark()
+        mp.send("long DO_CHANGE_ALTITUDE -1000000")
+        mp.expect(re.escape(f"AP: {LONG_REFUSAL}") + "$", 10, since)
+        check(True, f"MAVProxy shows the whole {len(LONG_REFUSAL)}-character refusal")
+
         since = mp.mark()
         mp.send(f"wp load {mission_path}")
         loaded = int(mp.expect(r"Loaded (\d+) waypoints from", 10, since).group(1))
@@ -179,6 +192,13 @@ def verify_with_pymavlink(url, expected):
         check(True, "every item matches the WPL file (command, frame, params, depth)")
         depths = [-it.z for it in items[1:] if it.command == mavlink.MAV_CMD_NAV_WAYPOINT]
         check(depths == [1.5, 2.0, 1.0, 2.0, 1.0, 1.5], f"triangle depths {depths}")
+
+        # pymavlink hands out each chunk; dp_client joins them by (id, chunk_seq).
+        check(client.set_mode("GUIDED") == mavlink.MAV_RESULT_ACCEPTED, "GUIDED")
+        since = client.n_statustexts()
+        client.depth_target_global(1e6)
+        client.wait(lambda: PYMAVLINK_REFUSAL in client.statustext_since(since), 5, "the whole refusal")
+        check(True, f"pymavlink: the whole {len(PYMAVLINK_REFUSAL)}-character refusal, in chunks")
     finally:
         client.close()
 

@@ -3,10 +3,12 @@
     read_tlog.py fly   --url URL --target D --seconds S --speedup X
         a short pymavlink flight: GUIDED, arm, a depth target D, S simulated seconds of it.
     read_tlog.py check --dir DIR --target D [--killed]
-        the .tlog through pymavlink (and a record-by-record walk of the format) and the step CSV.
+        both tlogs through pymavlink (and a record-by-record walk of the format) and the step CSV.
 
-`check` without --killed is for a daemon stopped with SIGTERM: the logs are complete, the tlog has
-both links' frames in order and ends with the neutral MANUAL_CONTROL of the shutdown, the CSV has
+`check` without --killed is for a daemon stopped with SIGTERM: the logs are complete; the .tlog
+holds what the ground station saw and replays as one vehicle (the mode changes once, no duplicate
+GLOBAL_POSITION_INT); the .vehicle.tlog holds the vehicle link and ends with the neutral
+MANUAL_CONTROL of the shutdown; the CSV has
 one row per control step and its GUIDED rows track the target. With --killed (SIGKILL) only what
 was flushed is required: every tlog record but a truncated last one is whole and parses, every CSV
 line but possibly the last is complete.
@@ -84,7 +86,8 @@ def read_tlog(path):
     return messages
 
 
-def check_tlog(path, killed):
+def check_records(path, killed):
+    """The file's framing and timestamps; pymavlink's messages."""
     data = open(path, "rb").read()
     records, tail = walk_records(data)
     check(len(records) > 100, f"tlog {os.path.basename(path)}: {len(records)} records, {len(data)} bytes")
@@ -112,20 +115,58 @@ def check_tlog(path, killed):
             if m.get_type() == mtype and (src is None or (m.get_srcSystem(), m.get_srcComponent()) == src) and cond(m)
         ]
 
-    autopilot = (1, 1)
-    pilot = (255, 190)
-    check(of("HEARTBEAT", autopilot, lambda m: m.type == mavlink.MAV_TYPE_SUBMARINE), "HEARTBEAT type 12 (SUBMARINE) from 1/1")
-    check(of("HEARTBEAT", pilot, lambda m: m.type == mavlink.MAV_TYPE_GCS), "HEARTBEAT of the ground station side (255/190)")
-    manual = of("MANUAL_CONTROL", pilot, lambda m: m.target == 1)
+    return of
+
+
+def replayed_modes(path):
+    """The flight modes a replay shows, in order, as pymavlink tracks them from the HEARTBEATs."""
+    mlog = mavutil.mavlink_connection(path, dialect="ardupilotmega")
+    modes = []
+    while mlog.recv_match(type="HEARTBEAT") is not None:
+        if not modes or modes[-1] != mlog.flightmode:
+            modes.append(mlog.flightmode)
+    mlog.close()
+    return modes
+
+
+AUTOPILOT = (1, 1)
+PILOT = (255, 190)
+
+
+def check_gcs_tlog(path, killed):
+    """What the ground station saw: one vehicle (depthpilot, 1/1) and the GCS itself (255/190)."""
+    of = check_records(path, killed)
+    check(of("HEARTBEAT", AUTOPILOT, lambda m: m.type == mavlink.MAV_TYPE_SUBMARINE), "HEARTBEAT type 12 (SUBMARINE) from 1/1")
+    check(of("HEARTBEAT", PILOT, lambda m: m.type == mavlink.MAV_TYPE_GCS), "the ground station's HEARTBEAT (255/190)")
+    check(of("COMMAND_LONG", PILOT, lambda m: m.command == mavlink.MAV_CMD_DO_SET_MODE), "the GCS's DO_SET_MODE (GCS -> daemon)")
+    check(of("COMMAND_ACK", AUTOPILOT), "COMMAND_ACK (daemon -> GCS)")
+    check(of("NAMED_VALUE_FLOAT", AUTOPILOT, lambda m: m.name == "DP_Z"), "NAMED_VALUE_FLOAT DP_Z (daemon -> GCS)")
+    check(not of("MANUAL_CONTROL", PILOT), "no MANUAL_CONTROL to the vehicle: that is the vehicle link's")
+    # Replayed, the tlog shows what the GCS saw: the mode changes once (MANUAL -> GUIDED) and
+    # each GLOBAL_POSITION_INT of system 1 comes once, in time order.
+    modes = replayed_modes(path)
+    check(modes == ["MANUAL", "GUIDED"], f"replayed modes {modes}: no flipping")
+    gpi = of("GLOBAL_POSITION_INT", AUTOPILOT)
+    check(len(gpi) > 100, f"GLOBAL_POSITION_INT: {len(gpi)}")
+    boot = [m.time_boot_ms for m in of("GLOBAL_POSITION_INT", None, lambda m: m.get_srcSystem() == 1)]
+    check(all(b > a for a, b in zip(boot, boot[1:])), "GLOBAL_POSITION_INT of system 1: time_boot_ms strictly increases (no duplicates)")
+    if not killed:
+        check(of("SET_POSITION_TARGET_GLOBAL_INT", PILOT), "the GCS's depth setpoint (GCS -> daemon)")
+    return {"gpi": len(gpi)}
+
+
+def check_vehicle_tlog(path, killed):
+    """The vehicle link: the vehicle (1/1, kept in MANUAL) and depthpilot as its pilot (255/190)."""
+    of = check_records(path, killed)
+    check(of("HEARTBEAT", PILOT, lambda m: m.type == mavlink.MAV_TYPE_GCS), "depthpilot's GCS HEARTBEAT to the vehicle (255/190)")
+    modes = replayed_modes(path)
+    check(len(modes) <= 2 and modes[-1] == "MANUAL", f"the vehicle is put in MANUAL and stays there: {modes}")
+    manual = of("MANUAL_CONTROL", PILOT, lambda m: m.target == 1)
     check(len(manual) > 50, f"MANUAL_CONTROL to the vehicle: {len(manual)}")
     check(any(m.z != NEUTRAL_Z for m in manual), "MANUAL_CONTROL carries thrust (z != 500)")
-    check(of("COMMAND_LONG", pilot, lambda m: m.command == mavlink.MAV_CMD_DO_SET_MODE), "the GCS's DO_SET_MODE (GCS -> daemon)")
-    check(of("COMMAND_ACK", autopilot), "COMMAND_ACK (daemon -> GCS)")
-    check(of("NAMED_VALUE_FLOAT", autopilot, lambda m: m.name == "DP_Z"), "NAMED_VALUE_FLOAT DP_Z (daemon -> GCS)")
-    gpi = of("GLOBAL_POSITION_INT", autopilot)
-    check(len(gpi) > 100, f"GLOBAL_POSITION_INT: {len(gpi)}")
+    check(not of("NAMED_VALUE_FLOAT", AUTOPILOT, lambda m: m.name.startswith("DP_")), "no DP_* values: those went to the GCS")
+    gpi = of("GLOBAL_POSITION_INT", AUTOPILOT)
     if not killed:
-        check(of("SET_POSITION_TARGET_GLOBAL_INT", pilot), "the GCS's depth setpoint (GCS -> daemon)")
         check(manual[-1].z == NEUTRAL_Z, f"the last MANUAL_CONTROL (shutdown) is neutral: z = {manual[-1].z}")
     return {"gpi": len(gpi), "manual": len(manual)}
 
@@ -177,14 +218,17 @@ def check_csv(path, target, killed):
 
 
 def check_logs(args):
-    tlogs = glob.glob(os.path.join(args.dir, "*.tlog"))
+    vehicle = glob.glob(os.path.join(args.dir, "*.vehicle.tlog"))
+    tlogs = [p for p in glob.glob(os.path.join(args.dir, "*.tlog")) if p not in vehicle]
     csvs = glob.glob(os.path.join(args.dir, "*.csv"))
-    check(len(tlogs) == 1 and len(csvs) == 1, f"one tlog and one CSV in {args.dir}")
-    tl = check_tlog(tlogs[0], args.killed)
+    check(len(tlogs) == 1 and len(vehicle) == 1 and len(csvs) == 1, f"one tlog, one vehicle tlog and one CSV in {args.dir}")
+    gc = check_gcs_tlog(tlogs[0], args.killed)
+    vl = check_vehicle_tlog(vehicle[0], args.killed)
     cs = check_csv(csvs[0], args.target, args.killed)
-    check(tl["manual"] >= 0.9 * cs["rows"], f"a MANUAL_CONTROL per control step at least ({tl['manual']} for {cs['rows']} steps)")
-    check(tl["gpi"] > 2 * cs["rows"], f"vehicle-rate GLOBAL_POSITION_INT from the vehicle link ({tl['gpi']} for {cs['rows']} steps)")
-    print(f"summary: {tl} {cs}", flush=True)
+    check(vl["manual"] >= 0.9 * cs["rows"], f"a MANUAL_CONTROL per control step at least ({vl['manual']} for {cs['rows']} steps)")
+    check(vl["gpi"] > 2 * cs["rows"], f"vehicle-rate GLOBAL_POSITION_INT on the vehicle link ({vl['gpi']} for {cs['rows']} steps)")
+    check(abs(gc["gpi"] - cs["rows"]) <= 0.1 * cs["rows"] + 5, f"one GLOBAL_POSITION_INT per control step to the GCS ({gc['gpi']} for {cs['rows']} steps)")
+    print(f"summary: gcs {gc} vehicle {vl} csv {cs}", flush=True)
 
 
 def main():
