@@ -22,7 +22,7 @@ from dp_client import Client, Failure, check, load_waypoints, main_guard, mavlin
 
 MPC_E1 = 0.08
 LONG_REFUSAL = "DO_CHANGE_ALTITUDE refused: depth 1000000.00 not in 0..10.0"
-PYMAVLINK_REFUSAL = "SET_POSITION_TARGET_GLOBAL_INT refused: depth 1000000.00 not in 0..10.0"
+PYMAVLINK_REFUSAL = "Position target refused: depth 1000000.00 not in 0..10.0"
 
 
 def mavproxy_command():
