@@ -15,6 +15,20 @@ use common::{assert_refused, depthpilot_text, scratch_file, workspace};
 
 const BIN: &str = env!("CARGO_BIN_EXE_depthpilot");
 
+/// `depthpilot run` on the embedded simulator with no state and a UDP GCS port, then `more`.
+fn sim_run<'a>(more: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec![
+        "run",
+        "--vehicle",
+        "sim:",
+        "--no-state",
+        "--gcs",
+        "udpin:127.0.0.1:0",
+    ];
+    args.extend_from_slice(more);
+    args
+}
+
 /// Runs `depthpilot ARGS`; SIGTERMs it after `limit`.
 fn run_for(args: &[&str], env: &[(&str, &str)], limit: Duration) -> Output {
     let mut child = Command::new(BIN)
@@ -58,17 +72,7 @@ fn stability_json_into_a_reader_that_closed_exits_0_without_a_panic() {
 fn logs_on_a_pipe_have_no_colour_codes() {
     // SIGTERM makes the daemon log "depthpilot stopping: neutral thrust" at INFO.
     let out = run_for(
-        &[
-            "run",
-            "--vehicle",
-            "sim:",
-            "--speedup",
-            "10",
-            "--gcs",
-            "udpin:127.0.0.1:0",
-            "--no-state",
-            "--quiet",
-        ],
+        &sim_run(&["--speedup", "10", "--quiet"]),
         &[("DEPTHPILOT_LOG", "info")],
         Duration::from_secs(2),
     );
@@ -92,16 +96,7 @@ fn mission_file_errors_name_the_file_and_read_well() {
         (&wpl, "WPL line"),
     ] {
         let path = file.to_str().unwrap();
-        let args = [
-            "run",
-            "--vehicle",
-            "sim:",
-            "--no-state",
-            "--gcs",
-            "udpin:127.0.0.1:0",
-            "--mission",
-            path,
-        ];
+        let args = sim_run(&["--mission", path]);
         assert_refused(&args);
         let (_, _, err) = depthpilot_text(&args);
         assert!(
@@ -148,16 +143,7 @@ fn the_same_gcs_address_twice_is_a_usage_error() {
 fn an_all_zero_signing_key_is_refused() {
     let zero = "0".repeat(64);
     let out = run_for(
-        &[
-            "run",
-            "--vehicle",
-            "sim:",
-            "--no-state",
-            "--gcs",
-            "udpin:127.0.0.1:0",
-            "--signing-key",
-            &zero,
-        ],
+        &sim_run(&["--signing-key", &zero]),
         &[],
         Duration::from_secs(10),
     );
@@ -169,15 +155,7 @@ fn an_all_zero_signing_key_is_refused() {
 #[test]
 fn two_senders_on_one_udpin_link_are_announced_once_each() {
     let mut child = Command::new(BIN)
-        .args([
-            "run",
-            "--vehicle",
-            "sim:",
-            "--no-state",
-            "--quiet",
-            "--gcs",
-            "udpin:127.0.0.1:0",
-        ])
+        .args(sim_run(&["--quiet"]))
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()

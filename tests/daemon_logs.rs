@@ -15,8 +15,9 @@ fn fresh_dir(name: &str) -> PathBuf {
     dir
 }
 
-fn start_and_fly(dir: &Path, seconds: &str) -> DaemonProcess {
-    let daemon = DaemonProcess::start(
+/// The daemon on the embedded simulator at 20x, logging into `dir`.
+fn start_logging(dir: &Path) -> DaemonProcess {
+    DaemonProcess::start(
         "tcpin:127.0.0.1:0",
         &[
             "--vehicle",
@@ -27,7 +28,11 @@ fn start_and_fly(dir: &Path, seconds: &str) -> DaemonProcess {
             "--log-dir",
             dir.to_str().expect("utf-8 path"),
         ],
-    );
+    )
+}
+
+fn start_and_fly(dir: &Path, seconds: &str) -> DaemonProcess {
+    let daemon = start_logging(dir);
     let (ok, output) = run_python(
         "read_tlog.py",
         &[
@@ -148,18 +153,7 @@ fn a_disk_that_fills_mid_run_is_told_to_the_gcs_and_the_run_goes_on() {
     let Some(disk) = SmallDisk::mount("fills", "256k") else {
         return;
     };
-    let mut daemon = DaemonProcess::start(
-        "tcpin:127.0.0.1:0",
-        &[
-            "--vehicle",
-            "sim:",
-            "--speedup",
-            "20",
-            "--no-state",
-            "--log-dir",
-            disk.0.to_str().unwrap(),
-        ],
-    );
+    let mut daemon = start_logging(&disk.0);
     let addr = daemon.gcs.trim_start_matches("tcpin:").to_string();
     let mut stream = std::net::TcpStream::connect(&addr).expect("connect");
     stream
