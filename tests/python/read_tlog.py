@@ -227,7 +227,9 @@ def check_logs(args):
     cs = check_csv(csvs[0], args.target, args.killed)
     check(vl["manual"] >= 0.9 * cs["rows"], f"a MANUAL_CONTROL per control step at least ({vl['manual']} for {cs['rows']} steps)")
     check(vl["gpi"] > 2 * cs["rows"], f"vehicle-rate GLOBAL_POSITION_INT on the vehicle link ({vl['gpi']} for {cs['rows']} steps)")
-    check(abs(gc["gpi"] - cs["rows"]) <= 0.1 * cs["rows"] + 5, f"one GLOBAL_POSITION_INT per control step to the GCS ({gc['gpi']} for {cs['rows']} steps)")
+    # After SIGKILL the files end at different points (each flushes its own buffer when full).
+    slack = 0.5 if args.killed else 0.1
+    check(abs(gc["gpi"] - cs["rows"]) <= slack * cs["rows"] + 5, f"one GLOBAL_POSITION_INT per control step to the GCS ({gc['gpi']} for {cs['rows']} steps)")
     print(f"summary: gcs {gc} vehicle {vl} csv {cs}", flush=True)
 
 
