@@ -387,10 +387,11 @@ static NEXT_INSTANCE: AtomicU16 = AtomicU16::new(0);
 
 /// A SITL instance whose ports (SERIAL0..2 = 5760 + 10 N + 0, 2, 3) are free now.
 fn free_instance() -> Result<u16, Exit> {
-    // Start from the process id so parallel runs on one machine start apart.
-    let base = 20 + (std::process::id() % 300) as u16;
-    for _ in 0..300 {
-        let n = base + NEXT_INSTANCE.fetch_add(1, Ordering::Relaxed) % 300;
+    // SITL keeps the instance in a byte (-I 272 listens as 16), so stay in 20..250; start from
+    // the process id so parallel runs on one machine start apart.
+    let base = std::process::id() as u16 % 230;
+    for _ in 0..230 {
+        let n = 20 + (base + NEXT_INSTANCE.fetch_add(1, Ordering::Relaxed) % 230) % 230;
         let port = 5760 + 10 * n;
         let free = [port, port + 2, port + 3]
             .iter()
