@@ -1164,3 +1164,95 @@ pub fn run(options: &ArdusubOptions) -> Result<(), Exit> {
     println!("CSVs and SVGs in {}", options.out.display());
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn flight(profile: ProfileKind, duration: f64, depth: impl Fn(f64) -> f64) -> Flight {
+        let samples = (-200..=(duration * 20.0) as i64)
+            .map(|i| {
+                let t = i as f64 / 20.0;
+                (t, depth(t))
+            })
+            .collect();
+        Flight {
+            profile,
+            controller: Controller::AltHold,
+            duration,
+            samples,
+            arm_attempts: 1,
+            arm_refusals: Vec::new(),
+            origin_at: 41.0,
+            settled_after: Some(10.0),
+            vehicle_modes: BTreeSet::new(),
+            vehicle_seconds: 100.0,
+            wall_seconds: 20.0,
+        }
+    }
+
+    #[test]
+    fn sitl_instances_fit_in_a_byte() {
+        for _ in 0..300 {
+            let n = free_instance().unwrap();
+            assert!((20..250).contains(&n), "{n}");
+        }
+    }
+
+    #[test]
+    fn a_step_is_scored_on_settling_hold_and_offset() {
+        // 4 mm above 1 m with a 2 mm square wobble, then a first-order approach to 2 m (tau 0.5 s).
+        let f = flight(ProfileKind::Step, 60.0, |t| {
+            let wobble = if (t * 2.0).floor() as i64 % 2 == 0 {
+                0.002
+            } else {
+                -0.002
+            };
+            if t < 30.0 {
+                1.0 - 0.004 + wobble
+            } else {
+                2.0 - (-(t - 30.0) / 0.5).exp()
+            }
+        });
+        let s = score(&f).unwrap();
+        let settling = s.settling.unwrap();
+        // 1 m -> within 5 cm: 0.5 ln 20 = 1.50 s, to the next 50 ms sample.
+        assert!((1.45..1.6).contains(&settling), "{settling}");
+        let hold = s.hold.unwrap();
+        assert!((hold.std - 0.002).abs() < 2e-4, "{}", hold.std);
+        assert!((hold.mae - 0.004).abs() < 5e-4, "{}", hold.mae);
+        assert!(s.mean < 0.0 && s.overshoot == Some(0.0));
+        assert!((s.rate_hz - 20.0).abs() < 0.1, "{}", s.rate_hz);
+        // Samples before the profile start do not count.
+        assert_eq!(s.stats.samples, 1201);
+    }
+
+    #[test]
+    fn settling_needs_no_drift_not_silence() {
+        let mut pilot = Pilot::new(Controller::Depthpilot, ProfileKind::Sinusoid, 100.0);
+        // Noisy (+-1 cm) but steady 6 cm off the start depth: settled.
+        for i in 0..300 {
+            let t = i as f64 / 20.0;
+            let noise = if i % 2 == 0 { 0.01 } else { -0.01 };
+            pilot.samples.push((t, 1.44 + noise));
+            pilot.now = t;
+        }
+        assert!(pilot.settled());
+        // A slow approach (3 cm in 10 s) is not settled, nor is a depth 20 cm away.
+        let mut slow = Pilot::new(Controller::Depthpilot, ProfileKind::Sinusoid, 100.0);
+        let mut far = Pilot::new(Controller::Depthpilot, ProfileKind::Sinusoid, 100.0);
+        for i in 0..300 {
+            let t = i as f64 / 20.0;
+            slow.samples.push((t, 1.4 + 0.003 * t));
+            far.samples.push((t, 1.3));
+            slow.now = t;
+            far.now = t;
+        }
+        assert!(!slow.settled());
+        assert!(!far.settled());
+        // Too little history is not settled either.
+        pilot.samples.truncate(100);
+        pilot.now = 4.95;
+        assert!(!pilot.settled());
+    }
+}
