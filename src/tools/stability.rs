@@ -10,7 +10,8 @@ use clap::Args;
 use crate::cli::Exit;
 use crate::control::model::HeaveModel;
 use crate::control::mpc::{Mpc, MpcConfig};
-use crate::control::stability::{alpha_grid, format_table, sweep, to_json};
+use crate::control::augmented::AugmentedModel;
+use crate::control::stability::{alpha_grid, augmented_max_abs, format_table, sweep, to_json};
 
 /// `depthpilot stability` arguments.
 #[derive(Debug, Clone, Args)]
@@ -39,6 +40,12 @@ pub struct StabilityArgs {
     /// Linear damping f [N s/m] (default: UVIC-I).
     #[arg(long)]
     pub f: Option<f64>,
+    /// Thruster lag [s]: also sweep the loop of the augmented model (MPC_MODEL 1) with this lag.
+    #[arg(long)]
+    pub lag: Option<f64>,
+    /// Dead time [s] for the augmented sweep (rounded to control periods).
+    #[arg(long)]
+    pub delay: Option<f64>,
 }
 
 /// Runs `depthpilot stability`.
@@ -69,10 +76,53 @@ pub fn run(args: StabilityArgs) -> Result<(), Exit> {
         code: 1,
         message: format!("stability: {e}"),
     })?;
+    let augmented = if args.lag.is_some() || args.delay.is_some() {
+        let aug = AugmentedModel::new(
+            &model,
+            args.lag.unwrap_or(0.0),
+            args.delay.unwrap_or(0.0),
+            args.tc,
+        )
+        .map_err(|e| bad(format!("stability: {e}")))?;
+        let aug_mpc = Mpc::from_step_response(&aug.step_response(cfg.p), cfg)
+            .map_err(|e| bad(format!("stability: {e}")))?;
+        let rows = alpha_grid(args.steps)
+            .into_iter()
+            .map(|a| augmented_max_abs(&aug_mpc, &aug, a).map(|r| (a, r)))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| Exit {
+                code: 1,
+                message: format!("stability: {e}"),
+            })?;
+        Some(rows)
+    } else {
+        None
+    };
     if args.json {
-        crate::cli::print_out(&format!("{}\n", to_json(&points)));
+        let mut json = to_json(&points);
+        if let Some(rows) = &augmented {
+            json["augmented"] = serde_json::json!(rows
+                .iter()
+                .map(|(a, r)| serde_json::json!({"alpha": a, "max_abs": r, "stable": *r < 1.0}))
+                .collect::<Vec<_>>());
+        }
+        crate::cli::print_out(&format!("{json}\n"));
     } else {
         crate::cli::print_out(&format_table(&points));
+        if let Some(rows) = &augmented {
+            let mut table = format!(
+                "\naugmented model (lag {} s, dead time {} s): alpha    max|lambda|    stable\n",
+                args.lag.unwrap_or(0.0),
+                args.delay.unwrap_or(0.0)
+            );
+            for (a, r) in rows {
+                table.push_str(&format!(
+                    "{a:<8.3} {r:<14.6} {}\n",
+                    if *r < 1.0 { "yes" } else { "no" }
+                ));
+            }
+            crate::cli::print_out(&table);
+        }
     }
     if let Some(path) = &args.svg {
         crate::plot::stability_svg(&points, path).map_err(|e| Exit {
