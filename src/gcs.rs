@@ -27,8 +27,19 @@ pub fn capabilities() -> MavProtocolCapability {
         | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 }
 
+/// HEARTBEAT.system_status: CRITICAL while a failsafe is latched, UNINIT until the vehicle's
+/// first heartbeat (its state is unknown), else ACTIVE when armed, STANDBY when not.
+pub fn system_state(failsafe: bool, armed: bool, vehicle_heard: bool) -> MavState {
+    match (failsafe, vehicle_heard, armed) {
+        (true, _, _) => MavState::MAV_STATE_CRITICAL,
+        (false, false, _) => MavState::MAV_STATE_UNINIT,
+        (false, true, true) => MavState::MAV_STATE_ACTIVE,
+        (false, true, false) => MavState::MAV_STATE_STANDBY,
+    }
+}
+
 /// The vehicle heartbeat: SUBMARINE, ARDUPILOTMEGA, ArduSub base_mode bits and custom mode.
-pub fn heartbeat(mode: Mode, armed: bool, failsafe: bool) -> MavMessage {
+pub fn heartbeat(mode: Mode, armed: bool, system_status: MavState) -> MavMessage {
     let mut base_mode = MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
         | MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
@@ -38,11 +49,6 @@ pub fn heartbeat(mode: Mode, armed: bool, failsafe: bool) -> MavMessage {
     if armed {
         base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
     }
-    let system_status = match (failsafe, armed) {
-        (true, _) => MavState::MAV_STATE_CRITICAL,
-        (false, true) => MavState::MAV_STATE_ACTIVE,
-        (false, false) => MavState::MAV_STATE_STANDBY,
-    };
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
         custom_mode: mode.custom_mode(),
         mavtype: MavType::MAV_TYPE_SUBMARINE,
@@ -201,21 +207,47 @@ pub fn named_value(time_boot_ms: u32, name: &str, value: f64) -> MavMessage {
     })
 }
 
-/// SYS_STATUS: the depth sensor present, enabled and healthy unless its failsafe is latched.
-pub fn sys_status(depth_healthy: bool, drop_rate_comm: u16) -> MavMessage {
-    let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL;
-    // ArduPilot reports the geofence healthy when there is no breach; without it MAVProxy and QGC
-    // announce a fence breach. depthpilot's depth envelope never "breaches" as a fence would.
-    let fence = MavSysStatusSensor::MAV_SYS_STATUS_GEOFENCE;
+/// What SYS_STATUS reports healthy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Health {
+    /// Depth samples are arriving and good (the vehicle's pressure sensor).
+    pub depth_sensor: bool,
+    /// The MPC can hold depth: controller built, depth sensor and vehicle link good.
+    pub depth_control: bool,
+    /// The vehicle link is up: its thrusters take our commands.
+    pub vehicle_link: bool,
+}
+
+/// SYS_STATUS: the depth sensor (ABSOLUTE_PRESSURE), depth control (Z_ALTITUDE_CONTROL) and the
+/// vehicle's thrusters behind the link (MOTOR_OUTPUTS), present and enabled, healthy as `health`
+/// says. No GEOFENCE: depthpilot has no fence, and a fence bit makes ground stations announce one.
+pub fn sys_status(health: Health, drop_rate_comm: u16) -> MavMessage {
+    let present = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS;
+    let mut healthy = MavSysStatusSensor::empty();
+    for (ok, bit) in [
+        (
+            health.depth_sensor,
+            MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
+        ),
+        (
+            health.depth_control,
+            MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL,
+        ),
+        (
+            health.vehicle_link,
+            MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS,
+        ),
+    ] {
+        if ok {
+            healthy |= bit;
+        }
+    }
     MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-        onboard_control_sensors_present: sensors | fence,
-        onboard_control_sensors_enabled: sensors | fence,
-        onboard_control_sensors_health: if depth_healthy {
-            sensors | fence
-        } else {
-            fence
-        },
+        onboard_control_sensors_present: present,
+        onboard_control_sensors_enabled: present,
+        onboard_control_sensors_health: healthy,
         voltage_battery: u16::MAX,
         current_battery: -1,
         battery_remaining: -1,
@@ -290,16 +322,19 @@ mod tests {
 
     #[test]
     fn heartbeat_matches_ardusub_bits() {
-        let MavMessage::HEARTBEAT(hb) = heartbeat(Mode::Manual, false, false) else {
+        let standby = system_state(false, false, true);
+        let MavMessage::HEARTBEAT(hb) = heartbeat(Mode::Manual, false, standby) else {
             unreachable!()
         };
         assert_eq!(hb.base_mode.bits(), 0x51);
         assert_eq!(hb.custom_mode, 19);
-        let MavMessage::HEARTBEAT(hb) = heartbeat(Mode::Manual, true, false) else {
+        assert_eq!(hb.system_status, MavState::MAV_STATE_STANDBY);
+        let MavMessage::HEARTBEAT(hb) = heartbeat(Mode::Manual, true, standby) else {
             unreachable!()
         };
         assert_eq!(hb.base_mode.bits(), 0xD1);
-        let MavMessage::HEARTBEAT(hb) = heartbeat(Mode::Auto, true, true) else {
+        let critical = system_state(true, true, true);
+        let MavMessage::HEARTBEAT(hb) = heartbeat(Mode::Auto, true, critical) else {
             unreachable!()
         };
         assert_eq!(hb.base_mode.bits(), 0xD9);

@@ -405,7 +405,7 @@ pub async fn run(
                         let text = format!("{side} {event}");
                         println!("{text}");
                         let severity = match event {
-                            LinkEvent::Up { .. } => MavSeverity::MAV_SEVERITY_INFO,
+                            LinkEvent::Up { .. } | LinkEvent::DeviceBack { .. } => MavSeverity::MAV_SEVERITY_INFO,
                             _ => MavSeverity::MAV_SEVERITY_WARNING,
                         };
                         out.push(Outgoing { link: Link::Gcs, message: gcs::status_text(severity, &text) });
@@ -421,7 +421,9 @@ pub async fn run(
                         log.step(step);
                     }
                 }
-                persist.save_if_changed(core.daemon());
+                if let Some(text) = persist.save_if_changed(core.daemon()) {
+                    out.push(Outgoing { link: Link::Gcs, message: gcs::status_text(MavSeverity::MAV_SEVERITY_WARNING, text) });
+                }
             }
             _ = status_every.tick() => {
                 report_signing_rejects(&mut gcs_links, &mut out);
@@ -444,7 +446,7 @@ pub async fn run(
     send_all(&mut out, &mut core, &mut gcs_links, log.as_ref());
     // Give link tasks a moment to put the last frames on the wire.
     tokio::time::sleep(Duration::from_millis(100)).await;
-    persist.save_if_changed(core.daemon());
+    persist.flush(core.daemon());
     if tty && options.status_line {
         println!();
     }

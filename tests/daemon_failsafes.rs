@@ -429,6 +429,12 @@ fn frozen_depth_leaves_the_depth_mode_with_neutral_thrust_and_clears() {
         "clears when it moves again"
     );
     assert!(!f.rig.daemon.failsafe_active());
+    f.expect_text(cleared, "Depth back: holding");
+    assert_eq!(
+        f.rig.daemon.mode(),
+        Mode::AltHold,
+        "holds, not left drifting"
+    );
     f.fly(3.0);
     let excursion = f.excursion(HOLD, t0, f.t());
     eprintln!("frozen: excursion {excursion:.3} m over 7 s (neutral thrust)");
@@ -529,7 +535,12 @@ fn telemetry_dropout_trips_stale_depth_then_clears() {
     assert!(trip - t0 >= 0.95 && trip - t0 < 1.2);
     assert!((cleared - t0 - 2.0).abs() < 0.2);
     assert!(f.text_after(t0, "vehicle link").is_none(), "{:?}", f.texts);
-    assert_eq!(f.rig.daemon.mode(), Mode::Manual);
+    f.expect_text(cleared, "Depth back: holding");
+    assert_eq!(
+        f.rig.daemon.mode(),
+        Mode::AltHold,
+        "holds where it is on return"
+    );
     assert!(
         f.rig.sim.armed() && !f.rig.sim.pilot_failsafe(),
         "keep-alive kept going"
@@ -567,7 +578,12 @@ fn vehicle_link_closed_briefly_goes_neutral_and_recovers() {
         back - t0 >= 2.5 && back - t0 < 3.6,
         "back with the first heartbeat"
     );
-    assert_eq!(f.rig.daemon.mode(), Mode::Manual);
+    f.expect_text(back, "Depth back: holding");
+    assert_eq!(
+        f.rig.daemon.mode(),
+        Mode::AltHold,
+        "holds where it is on return"
+    );
     assert!(
         f.rig.sim.armed(),
         "shorter than the vehicle's own pilot failsafe"

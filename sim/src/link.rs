@@ -194,6 +194,11 @@ pub enum LinkEvent {
         reason: String,
         retry_in: Duration,
     },
+    /// The serial device failed or went away (unplugged, USB re-enumeration); it is reopened
+    /// by its path with backoff, silently until it is back.
+    DeviceLost { device: String, reason: String },
+    /// The serial device was opened again.
+    DeviceBack { device: String },
 }
 
 impl fmt::Display for LinkEvent {
@@ -210,6 +215,11 @@ impl fmt::Display for LinkEvent {
                 "connect to {peer} failed ({reason}); retry in {:.1} s",
                 retry_in.as_secs_f64()
             ),
+            // What matters first: a STATUSTEXT carries 50 characters and device paths are long.
+            Self::DeviceLost { device, reason } => {
+                write!(f, "serial lost, reopening: {device} ({reason})")
+            }
+            Self::DeviceBack { device } => write!(f, "serial reopened: {device}"),
         }
     }
 }
@@ -245,7 +255,14 @@ enum Transport {
         retry_at: Instant,
         backoff: Duration,
     },
-    Serial(tokio_serial::SerialStream),
+    Serial {
+        device: String,
+        baud: u32,
+        /// `None` while the device is gone and being reopened.
+        port: Option<tokio_serial::SerialStream>,
+        retry_at: Instant,
+        backoff: Duration,
+    },
 }
 
 /// An async raw-byte link. `recv` is cancel-safe (use it in `select!`); await `send` to the end.
@@ -312,13 +329,13 @@ impl ByteLink {
                 retry_at: Instant::now(),
                 backoff: RECONNECT_MIN,
             },
-            LinkAddress::Serial { device, baud } => {
-                use tokio_serial::SerialPortBuilderExt;
-                let port = tokio_serial::new(device, *baud)
-                    .open_native_async()
-                    .map_err(|e| io::Error::other(format!("{device}: {e}")))?;
-                Transport::Serial(port)
-            }
+            LinkAddress::Serial { device, baud } => Transport::Serial {
+                device: device.clone(),
+                baud: *baud,
+                port: Some(open_serial(device, *baud)?),
+                retry_at: Instant::now(),
+                backoff: RECONNECT_MIN,
+            },
             LinkAddress::Sim => {
                 return Err(io::Error::new(
                     io::ErrorKind::Unsupported,
@@ -341,9 +358,19 @@ impl ByteLink {
 
     /// Wraps an already connected serial stream (e.g. one end of `SerialStream::pair()` in tests).
     pub fn from_serial(address: LinkAddress, port: tokio_serial::SerialStream) -> ByteLink {
+        let (device, baud) = match &address {
+            LinkAddress::Serial { device, baud } => (device.clone(), *baud),
+            _ => (String::new(), 0),
+        };
         ByteLink {
             address,
-            transport: Transport::Serial(port),
+            transport: Transport::Serial {
+                device,
+                baud,
+                port: Some(port),
+                retry_at: Instant::now(),
+                backoff: RECONNECT_MIN,
+            },
             events: VecDeque::new(),
             dropped_bytes: 0,
         }
@@ -362,7 +389,7 @@ impl ByteLink {
             }
             Transport::TcpIn { listener, .. } => listener.local_addr().ok(),
             Transport::TcpOut { stream, .. } => stream.as_ref().and_then(|s| s.local_addr().ok()),
-            Transport::Serial(_) => None,
+            Transport::Serial { .. } => None,
         }
     }
 
@@ -373,7 +400,7 @@ impl ByteLink {
             Transport::UdpOut { remote, .. } => Some(*remote),
             Transport::TcpIn { client, .. } => client.as_ref().map(|(_, a)| *a),
             Transport::TcpOut { remote, stream, .. } => stream.as_ref().map(|_| *remote),
-            Transport::Serial(_) => None,
+            Transport::Serial { .. } => None,
         }
     }
 
@@ -381,7 +408,8 @@ impl ByteLink {
     pub fn is_up(&self) -> bool {
         match &self.transport {
             Transport::UdpIn { peer, .. } => peer.is_some(),
-            Transport::UdpOut { .. } | Transport::Serial(_) => true,
+            Transport::UdpOut { .. } => true,
+            Transport::Serial { port, .. } => port.is_some(),
             Transport::TcpIn { client, .. } => client.is_some(),
             Transport::TcpOut { stream, .. } => stream.is_some(),
         }
@@ -508,16 +536,43 @@ impl ByteLink {
                         self.events.push_back(LinkEvent::Down { peer, reason });
                     }
                 },
-                Transport::Serial(port) => {
-                    let n = port.read(buf).await?;
-                    if n > 0 {
-                        return Ok(n);
+                Transport::Serial {
+                    device,
+                    baud,
+                    port,
+                    retry_at,
+                    backoff,
+                } => match port {
+                    None => {
+                        tokio::time::sleep_until(*retry_at).await;
+                        match open_serial(device, *baud) {
+                            Ok(p) => {
+                                *port = Some(p);
+                                *backoff = RECONNECT_MIN;
+                                let device = device.clone();
+                                self.events.push_back(LinkEvent::DeviceBack { device });
+                            }
+                            Err(e) => {
+                                // Said once when lost; retries stay quiet.
+                                tracing::debug!("reopen failed: {e}");
+                                *retry_at = Instant::now() + *backoff;
+                                *backoff = (*backoff * 2).min(RECONNECT_MAX);
+                            }
+                        }
                     }
-                    return Err(io::Error::new(
-                        io::ErrorKind::UnexpectedEof,
-                        "serial device closed",
-                    ));
-                }
+                    Some(p) => {
+                        let reason = match p.read(buf).await {
+                            Ok(0) => "device closed".to_string(),
+                            Ok(n) => return Ok(n),
+                            Err(e) => e.to_string(),
+                        };
+                        *port = None;
+                        *retry_at = Instant::now() + RECONNECT_MIN;
+                        let device = device.clone();
+                        self.events
+                            .push_back(LinkEvent::DeviceLost { device, reason });
+                    }
+                },
             }
         }
     }
@@ -570,9 +625,37 @@ impl ByteLink {
                 }
                 Ok(())
             }
-            Transport::Serial(port) => port.write_all(bytes).await,
+            Transport::Serial {
+                device,
+                port,
+                retry_at,
+                ..
+            } => {
+                let Some(p) = port else {
+                    self.dropped_bytes += bytes.len() as u64;
+                    return Ok(());
+                };
+                if let Err(e) = p.write_all(bytes).await {
+                    *port = None;
+                    *retry_at = Instant::now() + RECONNECT_MIN;
+                    self.dropped_bytes += bytes.len() as u64;
+                    let (device, reason) = (device.clone(), e.to_string());
+                    self.events
+                        .push_back(LinkEvent::DeviceLost { device, reason });
+                }
+                Ok(())
+            }
         }
     }
+}
+
+/// Opens a serial device by path (a udev symlink survives re-enumeration, the device node may
+/// not), raw, at `baud`.
+fn open_serial(device: &str, baud: u32) -> io::Result<tokio_serial::SerialStream> {
+    use tokio_serial::SerialPortBuilderExt;
+    tokio_serial::new(device, baud)
+        .open_native_async()
+        .map_err(|e| io::Error::other(format!("{device}: {e}")))
 }
 
 async fn write_with_timeout(stream: &mut TcpStream, bytes: &[u8]) -> Result<(), String> {

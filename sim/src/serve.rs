@@ -199,7 +199,10 @@ fn handle_events<S: Lockstep>(link: &mut ByteLink, sim: &mut S) {
     for event in link.take_events() {
         match event {
             LinkEvent::ConnectFailed { .. } => tracing::debug!("{event}"),
-            LinkEvent::Up { .. } | LinkEvent::Down { .. } => {
+            LinkEvent::Up { .. }
+            | LinkEvent::Down { .. }
+            | LinkEvent::DeviceLost { .. }
+            | LinkEvent::DeviceBack { .. } => {
                 tracing::info!("{event}");
                 sim.peer_changed();
             }

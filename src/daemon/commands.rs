@@ -240,8 +240,8 @@ impl Daemon {
             _ if !id.is_finite() || id < 0.0 || id.fract() != 0.0 => {
                 return Some(MavResult::MAV_RESULT_DENIED)
             }
-            0 => gcs::heartbeat(self.mode, self.view.armed, self.failsafe_active()),
-            1 => gcs::sys_status(!self.failsafes.depth.is_active(), 0),
+            0 => self.own_heartbeat(),
+            1 => self.own_sys_status(),
             42 => self.mission_current(),
             148 => gcs::autopilot_version(self.uid),
             242 => gcs::home_position(),

@@ -153,6 +153,13 @@ pub struct Daemon {
     vehicle_mode_requested_at: f64,
     pending_vehicle_command: Option<PendingVehicleCommand>,
     mission_start_seq: u16,
+    /// The item a mission interrupted by the depth failsafe resumes at (AUTO), if any.
+    mission_paused: Option<u16>,
+    /// The depth mode to re-enter when the depth failsafe that left it clears, still armed.
+    resume_after_depth: Option<Mode>,
+    /// Wall time of the first tick: without any vehicle heartbeat since, the link counts as
+    /// lost after FS_VEH_TIMEOUT too.
+    first_wall: Option<f64>,
     depth_watch: DepthWatch,
     last_z: i16,
     last_step: Option<StepOutcome>,
@@ -185,6 +192,9 @@ impl Daemon {
                 ..TransferConfig::default()
             }),
             mission_start_seq: 1,
+            mission_paused: None,
+            resume_after_depth: None,
+            first_wall: None,
             params,
             view: VehicleView::new(),
             mode: Mode::Manual,
@@ -349,12 +359,33 @@ impl Daemon {
     }
 
     fn heartbeat_now(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
-        let failsafe = self.failsafe_active();
         out.push(Outgoing {
             link: Link::Gcs,
-            message: gcs::heartbeat(self.mode, self.view.armed, failsafe),
+            message: self.own_heartbeat(),
         });
         self.next_heartbeat = wall + 1.0;
+    }
+
+    /// Our HEARTBEAT to the ground station.
+    pub(crate) fn own_heartbeat(&self) -> MavMessage {
+        let vehicle_heard = self.view.last_heartbeat.is_some();
+        let state = gcs::system_state(self.failsafe_active(), self.view.armed, vehicle_heard);
+        gcs::heartbeat(self.mode, self.view.armed, state)
+    }
+
+    /// Our SYS_STATUS: what is really there, from the vehicle link and the depth samples.
+    pub(crate) fn own_sys_status(&self) -> MavMessage {
+        let vehicle_link =
+            self.view.last_heartbeat.is_some() && !self.failsafes.vehicle.is_active();
+        let depth_sensor =
+            self.depth_watch.last_wall.is_some() && !self.failsafes.depth.is_active();
+        let depth_control = depth_sensor && vehicle_link && self.controller.is_some();
+        let health = gcs::Health {
+            depth_sensor,
+            depth_control,
+            vehicle_link,
+        };
+        gcs::sys_status(health, 0)
     }
 
     fn thrust_map(&self) -> ThrustMap {
@@ -457,9 +488,19 @@ impl Daemon {
                     self.snapshot.pilot_speed.max(self.snapshot.ref_vspeed),
                 );
             }
-            Mode::Auto => self.start_mission(t, depth)?,
+            Mode::Auto => {
+                // A mission paused by the depth failsafe resumes at its item, as ArduSub's.
+                let start_seq = self.mission_start_seq;
+                self.mission_start_seq = self.mission_paused.unwrap_or(start_seq);
+                let started = self.start_mission(t, depth);
+                self.mission_start_seq = start_seq;
+                started?;
+                self.mission_paused = None;
+            }
             Mode::Manual => {}
         }
+        // A mode chosen since (by the pilot or another failsafe) wins over the automatic resume.
+        self.resume_after_depth = None;
         if mode != Mode::Auto {
             self.mission_run = None;
         }
@@ -631,6 +672,7 @@ impl Daemon {
         match event {
             MissionEvent::Changed { .. } => {
                 self.mission_start_seq = 1;
+                self.mission_paused = None;
                 self.say(
                     out,
                     MavSeverity::MAV_SEVERITY_INFO,
@@ -668,6 +710,7 @@ impl Daemon {
             }
             MissionEvent::SetCurrent { seq } => {
                 self.mission_start_seq = seq;
+                self.mission_paused = None;
                 if self.mode == Mode::Auto {
                     let t = self.vehicle_time();
                     let depth = self.current_depth().unwrap_or(0.0);
@@ -822,9 +865,11 @@ impl Daemon {
         self.last_pilot_vehicle_t = f64::NEG_INFINITY;
         self.last_manual_control_t = f64::NEG_INFINITY;
         self.mission_run = None;
+        self.mission_paused = None;
         if self.mode.is_depth_mode() {
             let _ = self.enter_mode(wall, Mode::Manual, out);
         }
+        self.resume_after_depth = None;
         self.request_depth_stream(wall, out);
     }
 
@@ -1167,7 +1212,7 @@ impl Daemon {
     fn once_a_second(&mut self, out: &mut Vec<Outgoing>) {
         out.push(Outgoing {
             link: Link::Gcs,
-            message: gcs::sys_status(!self.failsafes.depth.is_active(), 0),
+            message: self.own_sys_status(),
         });
         out.push(Outgoing {
             link: Link::Gcs,
@@ -1237,8 +1282,15 @@ impl Daemon {
                     MavSeverity::MAV_SEVERITY_CRITICAL,
                     &format!("Failsafe: depth {why}, neutral thrust"),
                 );
-                if self.mode.is_depth_mode() {
+                let interrupted = self.mode;
+                if interrupted.is_depth_mode() {
+                    self.pause_mission();
                     let _ = self.enter_mode(wall, Mode::Manual, out);
+                    // Not left drifting: the depth modes resume when the depth comes back.
+                    self.resume_after_depth = self.view.armed.then_some(match interrupted {
+                        Mode::Surface => Mode::Surface,
+                        _ => Mode::AltHold,
+                    });
                 }
                 self.send_manual_control(wall, NEUTRAL_Z, out);
             }
@@ -1280,13 +1332,13 @@ impl Daemon {
             ),
             None => {}
         }
-        // Vehicle link: no heartbeat within FS_VEH_TIMEOUT (wall; the link layer reconnects).
-        let vehicle_lost = self
-            .view
-            .last_heartbeat
-            .is_some_and(|w| wall - w > self.snapshot.fs_veh_timeout);
+        // Vehicle link: no heartbeat within FS_VEH_TIMEOUT (wall; the link layer reconnects),
+        // counted from start while none was ever heard, so a missing vehicle is not "healthy".
+        let heard = self.view.last_heartbeat;
+        let since = heard.unwrap_or(*self.first_wall.get_or_insert(wall));
+        let vehicle_lost = wall - since > self.snapshot.fs_veh_timeout;
         match self.failsafes.vehicle.update(vehicle_lost, wall) {
-            Some(LatchEvent::Tripped) => {
+            Some(LatchEvent::Tripped) if heard.is_some() => {
                 self.say(
                     out,
                     MavSeverity::MAV_SEVERITY_CRITICAL,
@@ -1294,7 +1346,12 @@ impl Daemon {
                 );
                 self.send_manual_control(wall, NEUTRAL_Z, out);
             }
-            Some(LatchEvent::Reminder) => self.say(
+            Some(LatchEvent::Tripped | LatchEvent::Reminder) if heard.is_none() => self.say(
+                out,
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Failsafe: no vehicle heartbeat, cannot fly",
+            ),
+            Some(LatchEvent::Tripped | LatchEvent::Reminder) => self.say(
                 out,
                 MavSeverity::MAV_SEVERITY_CRITICAL,
                 "Failsafe: vehicle link lost",
@@ -1311,6 +1368,46 @@ impl Daemon {
             }
             None => {}
         }
+        self.resume_after_depth_gap(wall, out);
+    }
+
+    /// The depth failsafe interrupted an AUTO mission: it pauses at the item being flown.
+    fn pause_mission(&mut self) {
+        if let (Mode::Auto, Some(run)) = (self.mode, &self.mission_run) {
+            if !run.complete {
+                self.mission_paused = Some(run.current_seq);
+            }
+        }
+    }
+
+    /// Once depth telemetry and the vehicle link are back and the vehicle is still armed, the
+    /// depth failsafe's MANUAL gives way to a hold at the depth the vehicle is at now (SURFACE
+    /// goes on surfacing); a paused mission waits for AUTO. Disarmed: nothing to hold.
+    fn resume_after_depth_gap(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
+        let Some(mode) = self.resume_after_depth else {
+            return;
+        };
+        if self.failsafes.depth.is_active()
+            || self.failsafes.vehicle.is_active()
+            || !self.fresh_depth(wall)
+        {
+            return;
+        }
+        self.resume_after_depth = None;
+        if !self.view.armed {
+            return;
+        }
+        if let Err(why) = self.enter_mode(wall, mode, out) {
+            self.say(out, MavSeverity::MAV_SEVERITY_WARNING, &why);
+            return;
+        }
+        let depth = self.current_depth().unwrap_or(0.0);
+        let text = match (mode, self.mission_paused) {
+            (Mode::Surface, _) => "Depth back: surfacing again".to_string(),
+            (_, Some(seq)) => format!("Depth back: holding {depth:.2} m, AUTO resumes #{seq}"),
+            _ => format!("Depth back: holding {depth:.2} m"),
+        };
+        self.say(out, MavSeverity::MAV_SEVERITY_WARNING, &text);
     }
 
     fn gcs_failsafe_action(&mut self, wall: f64, out: &mut Vec<Outgoing>) {

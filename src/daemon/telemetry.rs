@@ -128,10 +128,13 @@ impl Daemon {
             }
             (Some(run), Mode::Auto) => (run.current_seq, MissionState::MISSION_STATE_ACTIVE),
             _ if total == 0 => (0, MissionState::MISSION_STATE_NO_MISSION),
-            _ => (
-                self.mission_start_seq(),
-                MissionState::MISSION_STATE_NOT_STARTED,
-            ),
+            _ => match self.mission_paused {
+                Some(seq) => (seq, MissionState::MISSION_STATE_PAUSED),
+                None => (
+                    self.mission_start_seq(),
+                    MissionState::MISSION_STATE_NOT_STARTED,
+                ),
+            },
         };
         gcs::mission_current(seq, items, state, mission.id())
     }

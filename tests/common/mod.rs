@@ -6,6 +6,7 @@ pub mod python;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
+use std::sync::{Arc, Mutex};
 
 /// The workspace root.
 pub fn workspace() -> PathBuf {
@@ -116,6 +117,29 @@ pub struct DaemonProcess {
     pub child: Child,
     /// The GCS link as bound (port 0 resolved), e.g. `tcpin:127.0.0.1:40123`.
     pub gcs: String,
+    /// Every stdout line after the GCS link line.
+    pub stdout: Arc<Mutex<Vec<String>>>,
+    /// Every stderr line (also echoed to the test's stderr).
+    pub stderr: Arc<Mutex<Vec<String>>>,
+}
+
+/// Keeps reading `lines` (so the process never blocks on its pipe), optionally echoing them to
+/// the test's stderr.
+fn collect_lines(
+    lines: impl Iterator<Item = std::io::Result<String>> + Send + 'static,
+    echo: bool,
+) -> Arc<Mutex<Vec<String>>> {
+    let collected = Arc::new(Mutex::new(Vec::new()));
+    let sink = Arc::clone(&collected);
+    std::thread::spawn(move || {
+        for line in lines.map_while(Result::ok) {
+            if echo {
+                eprintln!("{line}");
+            }
+            sink.lock().unwrap().push(line);
+        }
+    });
+    collected
 }
 
 impl DaemonProcess {
@@ -126,9 +150,13 @@ impl DaemonProcess {
             .args(["--gcs", gcs, "--quiet"])
             .args(args)
             .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
+            .stderr(Stdio::piped())
             .spawn()
             .expect("spawn depthpilot");
+        let stderr = collect_lines(
+            BufReader::new(child.stderr.take().expect("stderr")).lines(),
+            true,
+        );
         let stdout = child.stdout.take().expect("stdout");
         let mut lines = BufReader::new(stdout).lines();
         let gcs = loop {
@@ -145,8 +173,23 @@ impl DaemonProcess {
             }
         };
         // Keep draining stdout so the daemon never blocks on a full pipe.
-        std::thread::spawn(move || for _ in lines.by_ref() {});
-        DaemonProcess { child, gcs }
+        let stdout = collect_lines(lines, false);
+        DaemonProcess {
+            child,
+            gcs,
+            stdout,
+            stderr,
+        }
+    }
+
+    /// The stdout and stderr lines so far that contain `fragment`.
+    pub fn lines_with(&self, fragment: &str) -> Vec<String> {
+        let out = self.stdout.lock().unwrap().clone();
+        let err = self.stderr.lock().unwrap().clone();
+        out.into_iter()
+            .chain(err)
+            .filter(|l| l.contains(fragment))
+            .collect()
     }
 
     /// The pymavlink URL of the GCS link (`tcp:` for `tcpin:`, `udpout:` for `udpin:`).
@@ -175,6 +218,91 @@ impl Drop for DaemonProcess {
             let _ = self.child.wait();
         }
     }
+}
+
+/// A `depthpilot-sim` process (the simulator's own binary) serving `tcpin:127.0.0.1:0`; killed
+/// on drop. Its package is not this one, so cargo builds it first (a no-op when up to date).
+pub struct SimProcess {
+    pub child: Child,
+    /// The bound TCP address, `127.0.0.1:PORT`.
+    pub address: String,
+}
+
+impl SimProcess {
+    pub fn start(args: &[&str]) -> SimProcess {
+        let mut child = Command::new(sim_binary())
+            .args(["--listen", "tcpin:127.0.0.1:0"])
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn depthpilot-sim");
+        let mut lines = BufReader::new(child.stdout.take().expect("stdout")).lines();
+        let line = lines
+            .next()
+            .expect("depthpilot-sim exited before listening")
+            .expect("read stdout");
+        // "depthpilot-sim: MAVLink on tcpin:127.0.0.1:PORT (...)"
+        let address = line
+            .split_whitespace()
+            .find_map(|w| w.strip_prefix("tcpin:"))
+            .unwrap_or_else(|| panic!("no address in {line:?}"))
+            .to_string();
+        std::thread::spawn(move || for _ in lines.by_ref() {});
+        SimProcess { child, address }
+    }
+
+    /// Sends a signal (`STOP`, `CONT`, ...) to the simulator.
+    pub fn signal(&self, signal: &str) {
+        let status = Command::new("kill")
+            .args([&format!("-{signal}"), &self.child.id().to_string()])
+            .status()
+            .expect("run kill");
+        assert!(status.success(), "kill -{signal}");
+    }
+}
+
+impl Drop for SimProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The `depthpilot-sim` binary next to `depthpilot`, built with the same profile.
+fn sim_binary() -> PathBuf {
+    static BUILD: std::sync::Once = std::sync::Once::new();
+    let depthpilot = Path::new(env!("CARGO_BIN_EXE_depthpilot"));
+    let profile = depthpilot
+        .parent()
+        .and_then(|d| d.file_name())
+        .and_then(|n| n.to_str())
+        .unwrap_or("debug");
+    BUILD.call_once(|| {
+        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+        let status = Command::new(cargo)
+            .args([
+                "build",
+                "--quiet",
+                "-p",
+                "depthpilot-sim",
+                "--bin",
+                "depthpilot-sim",
+            ])
+            .args([
+                "--profile",
+                if profile == "release" {
+                    "release"
+                } else {
+                    "test"
+                },
+            ])
+            .current_dir(workspace())
+            .status()
+            .expect("run cargo build -p depthpilot-sim");
+        assert!(status.success(), "cargo build -p depthpilot-sim failed");
+    });
+    depthpilot.with_file_name("depthpilot-sim")
 }
 
 /// Runs a script from tests/python with the venv python; returns (success, output).
