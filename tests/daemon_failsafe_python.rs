@@ -173,6 +173,7 @@ struct SerialAdapter {
 
 impl SerialAdapter {
     fn plug(path: &std::path::Path, sim: &str) -> SerialAdapter {
+        use std::os::fd::AsRawFd;
         use tokio_serial::SerialPort;
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let (unplug, unplugged) = tokio::sync::oneshot::channel::<()>();
@@ -184,6 +185,15 @@ impl SerialAdapter {
                 .unwrap();
             runtime.block_on(async move {
                 let (mut master, slave) = tokio_serial::SerialStream::pair().expect("pty pair");
+                // Else the daemon and the scripts spawned meanwhile inherit the pty and keep
+                // it open after the "unplug", so it never hangs up.
+                for fd in [master.as_raw_fd(), slave.as_raw_fd()] {
+                    // SAFETY: fcntl on fds these streams own; no memory is involved.
+                    assert_eq!(
+                        unsafe { libc::fcntl(fd, libc::F_SETFD, libc::FD_CLOEXEC) },
+                        0
+                    );
+                }
                 let device = slave.name().expect("pty name");
                 let _ = std::fs::remove_file(&link);
                 std::os::unix::fs::symlink(&device, &link).unwrap();
