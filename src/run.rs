@@ -410,7 +410,7 @@ pub async fn run(
                         if let Some(text) = link_reports.text(link, &event, now) {
                             println!("{text}");
                             let severity = match event {
-                                LinkEvent::Up { .. } => MavSeverity::MAV_SEVERITY_INFO,
+                                LinkEvent::Up { .. } | LinkEvent::DeviceBack { .. } => MavSeverity::MAV_SEVERITY_INFO,
                                 _ => MavSeverity::MAV_SEVERITY_WARNING,
                             };
                             core.daemon().tell(&mut out, severity, &text);
@@ -427,7 +427,9 @@ pub async fn run(
                         log.step(step);
                     }
                 }
-                persist.save_if_changed(core.daemon());
+                if let Some(text) = persist.save_if_changed(core.daemon()) {
+                    core.daemon().tell(&mut out, MavSeverity::MAV_SEVERITY_WARNING, text);
+                }
             }
             _ = status_every.tick() => {
                 report_signing_rejects(&mut gcs_links, core.daemon(), &mut out);
@@ -456,7 +458,7 @@ pub async fn run(
     send_all(&mut out, &mut core, &mut gcs_links, log.as_ref());
     // Give link tasks a moment to put the last frames on the wire.
     tokio::time::sleep(Duration::from_millis(100)).await;
-    persist.save_if_changed(core.daemon());
+    persist.flush(core.daemon());
     if tty && options.status_line {
         println!();
     }
@@ -502,6 +504,8 @@ impl LinkReports {
                 peers.push(*peer);
             }
             LinkEvent::Down { peer, .. } => peers.retain(|p| p != peer),
+            // Each said once by the link itself (retries stay quiet).
+            LinkEvent::DeviceLost { .. } | LinkEvent::DeviceBack { .. } => {}
             LinkEvent::ConnectFailed { .. } => {
                 let (told, held) = self.failed.entry(link).or_insert((f64::NEG_INFINITY, 0));
                 if now - *told < CONNECT_FAILED_REPEAT {

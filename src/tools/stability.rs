@@ -8,9 +8,9 @@ use std::path::PathBuf;
 use clap::Args;
 
 use crate::cli::Exit;
+use crate::control::augmented::AugmentedModel;
 use crate::control::model::HeaveModel;
 use crate::control::mpc::{Mpc, MpcConfig};
-use crate::control::augmented::AugmentedModel;
 use crate::control::stability::{alpha_grid, augmented_max_abs, format_table, sweep, to_json};
 
 /// `depthpilot stability` arguments.
