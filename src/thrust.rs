@@ -1,10 +1,12 @@
 //! The thrust map: net vertical force u [N, + down] to MANUAL_CONTROL.z and back.
 //!
-//! ArduSub in MANUAL turns `z` (0..1000, 500 neutral, above 500 = up) into a normalised vertical
-//! thrust `t = gain * (z - 500) / 500`. The thrusters ignore |t| below a deadband `db` and above it
+//! ArduSub in MANUAL turns `z` (0..1000, 500 neutral, above 500 = up) into the throttle PWM
+//! `1500 + (z - 500) * 0.8 * gain * JS_THR_GAIN` (clamped to 1100..1900), i.e. a normalised
+//! vertical thrust `t = (pwm - 1500) / 400 = gain * JS_THR_GAIN * (z - 500) / 500` in -1..1. The
+//! thrusters ignore |t| below a deadband `db` (in PWM terms: `400 db` us around 1500) and above it
 //! give `F_up = F_full * (|t| - db) / (1 - db)` (sign kept). The map inverts that chain, so the MPC
 //! can think in newtons: deadband compensation is the `db +` term, the pilot gain is read from the
-//! vehicle's NAMED_VALUE_FLOAT `PilotGain`.
+//! vehicle's NAMED_VALUE_FLOAT `PilotGain` and JS_THR_GAIN from its parameter.
 
 /// Parameters of the force <-> stick chain.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -15,6 +17,8 @@ pub struct ThrustMap {
     pub pilot_gain: f64,
     /// Thruster deadband in normalised thrust, 0 <= db < 1.
     pub deadband: f64,
+    /// The vehicle's JS_THR_GAIN (throttle-only gain, ArduSub 0.5..4; 1 = none).
+    pub throttle_gain: f64,
 }
 
 /// MANUAL_CONTROL.z that means "no vertical thrust".
@@ -26,7 +30,13 @@ impl ThrustMap {
         if !self.is_valid() {
             return 0.0;
         }
-        (self.full_force * (self.pilot_gain - self.deadband) / (1.0 - self.deadband)).max(0.0)
+        let reach = self.scale().min(1.0);
+        (self.full_force * (reach - self.deadband) / (1.0 - self.deadband)).max(0.0)
+    }
+
+    /// Normalised thrust per unit of (z - 500) / 500.
+    fn scale(&self) -> f64 {
+        self.pilot_gain * self.throttle_gain
     }
 
     fn is_valid(&self) -> bool {
@@ -34,6 +44,8 @@ impl ThrustMap {
             && self.full_force > 0.0
             && self.pilot_gain.is_finite()
             && self.pilot_gain > 0.0
+            && self.throttle_gain.is_finite()
+            && self.throttle_gain > 0.0
             && self.deadband.is_finite()
             && (0.0..1.0).contains(&self.deadband)
     }
@@ -47,7 +59,7 @@ impl ThrustMap {
         let up = -u_down;
         let magnitude = self.deadband + (1.0 - self.deadband) * up.abs() / self.full_force;
         let thrust = magnitude.min(1.0).copysign(up);
-        let z = 500.0 + 500.0 * thrust / self.pilot_gain;
+        let z = 500.0 + 500.0 * thrust / self.scale();
         z.round().clamp(0.0, 1000.0) as i16
     }
 
@@ -56,7 +68,9 @@ impl ThrustMap {
         if !self.is_valid() {
             return 0.0;
         }
-        let thrust = self.pilot_gain * (f64::from(z.clamp(0, 1000)) - 500.0) / 500.0;
+        // ArduSub's PWM clamp (1100..1900 us) is |t| <= 1.
+        let thrust =
+            (self.scale() * (f64::from(z.clamp(0, 1000)) - 500.0) / 500.0).clamp(-1.0, 1.0);
         let magnitude = ((thrust.abs() - self.deadband) / (1.0 - self.deadband)).max(0.0);
         -(self.full_force * magnitude).copysign(thrust)
     }
@@ -71,6 +85,7 @@ mod tests {
             full_force: 80.0,
             pilot_gain: 0.5,
             deadband: 0.062,
+            throttle_gain: 1.0,
         }
     }
 
@@ -120,5 +135,28 @@ mod tests {
         };
         assert_eq!(bad.max_force(), 0.0);
         assert_eq!(bad.z_for_force(5.0), 500);
+    }
+
+    #[test]
+    fn throttle_gain_follows_ardusub_pwm_mapping() {
+        // JS_THR_GAIN 2 at pilot gain 0.5: z = 0 is 1100 us, the full force; the deadband is
+        // the same PWM band, so half as many z counts wide.
+        let m = ThrustMap {
+            throttle_gain: 2.0,
+            ..map()
+        };
+        assert!((m.max_force() - 80.0).abs() < 1e-12);
+        assert!((m.force_for_z(0) - 80.0).abs() < 1e-9);
+        assert_eq!(m.z_for_force(1e-6), 469);
+        assert_eq!(m.force_for_z(470), 0.0);
+        assert_eq!(m.z_for_force(1e6), 0);
+        // Beyond the clamp (JS_THR_GAIN 4): no more force than full.
+        let m4 = ThrustMap {
+            throttle_gain: 4.0,
+            ..map()
+        };
+        assert!((m4.force_for_z(0) - 80.0).abs() < 1e-9);
+        assert!((m4.max_force() - 80.0).abs() < 1e-12);
+        assert_eq!(m4.z_for_force(1e6), 250);
     }
 }

@@ -384,6 +384,28 @@ impl Tlog {
         Series::sorted(pairs)
     }
 
+    /// The vehicle's parameter `name` from its PARAM_VALUE messages, in vehicle time (e.g.
+    /// JS_THR_GAIN, which depthpilot's THR_FULL changes at connect and restores at exit).
+    pub fn vehicle_param(&self, name: &str) -> Series {
+        let sysid = self.vehicle_sysid();
+        let map = self.wall_to_vehicle();
+        let pairs = self
+            .records
+            .iter()
+            .filter_map(|r| match &r.message {
+                MavMessage::PARAM_VALUE(m)
+                    if sysid.is_none_or(|s| r.header.system_id as u8 == s)
+                        && m.param_id.to_str().map(|s| s.trim_end_matches('\0')) == Ok(name) =>
+                {
+                    map.vehicle_time(r.wall)
+                        .map(|t| (t, f64::from(m.param_value)))
+                }
+                _ => None,
+            })
+            .collect();
+        Series::sorted(pairs)
+    }
+
     /// The vehicle's pilot gain (last NAMED_VALUE_FLOAT `PilotGain` in 0..1).
     pub fn pilot_gain(&self) -> Option<f64> {
         self.named_value("PilotGain")

@@ -15,7 +15,7 @@
 //! Measured on the default plant (seed 19, noise and disturbance on): a 1 m step from 2 m to 3 m
 //! overshoots 3.4 cm and stays within 5 cm after 4.0 s. Like ArduSub, ALT_HOLD drives the motors
 //! directly, so it has the full `SIM_THR_MAX` while MANUAL has `JS_GAIN` of it. The controller
-//! holds the EKF depth (the GLOBAL_POSITION_INT source, `SIM_OFS_GPI` from the truth).
+//! holds the EKF depth (LOCAL_POSITION_NED, `Simulator::ekf_offset` from the truth).
 //!
 //! Pilot input in ALT_HOLD is a climb-rate request, as on ArduSub: the stick's PWM offset
 //! `0.8 * JS_GAIN * (z - 500)` us inside `THR_DZ` holds depth; beyond it the rate rises linearly

@@ -31,4 +31,4 @@ pub mod signing;
 pub use faults::{Fault, FaultError};
 pub use params::{param_table, ParamError, ParamId, ParamKind, ParamSpec, Params};
 pub use plant::{HeaveParams, HeaveState};
-pub use vehicle::{modes, SimConfig, Simulator};
+pub use vehicle::{modes, SimConfig, SimVehicle, Simulator};

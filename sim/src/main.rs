@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use clap::{CommandFactory, FromArgMatches, Parser};
 use depthpilot_sim::link::{ByteLink, LinkAddress};
 use depthpilot_sim::serve::{serve, ServeConfig};
-use depthpilot_sim::{param_table, SimConfig, Simulator};
+use depthpilot_sim::{param_table, SimConfig, SimVehicle, Simulator};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -27,6 +27,10 @@ struct Args {
     /// Seed of every random process (disturbance, sensor noise, spikes).
     #[arg(long, value_name = "N", default_value_t = 0)]
     seed: u64,
+    /// Vehicle preset: uvic (the paper's UVIC-I, default) or bluerov2 (ArduSub SITL's BlueROV2,
+    /// fitted to its logs); --param values apply on top.
+    #[arg(long, value_name = "NAME", default_value = "uvic", value_parser = parse_vehicle)]
+    vehicle: SimVehicle,
     /// Set a parameter at boot (repeatable); the table is below.
     #[arg(long = "param", value_name = "NAME=VALUE", value_parser = parse_param)]
     params: Vec<(String, f64)>,
@@ -40,6 +44,13 @@ fn parse_listen(s: &str) -> Result<LinkAddress, String> {
         Ok(a) => Ok(a),
         Err(e) => Err(e.problem.to_string()),
     }
+}
+
+fn parse_vehicle(s: &str) -> Result<SimVehicle, String> {
+    SimVehicle::from_name(s).ok_or_else(|| {
+        let names: Vec<&str> = SimVehicle::ALL.iter().map(|v| v.name()).collect();
+        format!("unknown vehicle `{s}` (known: {})", names.join(", "))
+    })
 }
 
 fn parse_speedup(s: &str) -> Result<f64, String> {
@@ -134,7 +145,7 @@ fn main() -> ExitCode {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
 
-    let mut config = SimConfig::new(args.seed);
+    let mut config = SimConfig::for_vehicle(args.seed, args.vehicle);
     for (name, value) in &args.params {
         if let Err(e) = config.set_param(name, *value) {
             eprintln!("error: --param {name}={value}: {e}");

@@ -21,6 +21,11 @@
 //! Each thruster follows its command with a first-order lag (`SIM_THR_TAU = 0.2 s`, typical of a
 //! T200 thruster spinning up in water). A failed thruster (`SIM_THR_FAIL`) gives no force, so the
 //! vehicle loses a quarter of its vertical authority.
+//!
+//! `JS_THR_GAIN` multiplies the throttle channel on top of `JS_GAIN` (as on ArduSub), so callers
+//! pass the product as the gain. `SIM_THR_CURVE = 1` replaces the linear curve by the one of
+//! ArduSub's SITL submarine: `F_up = SIM_THR_MAX * c |c|` for `|c|` above the deadband, nothing
+//! inside it (the BlueROV2 preset: two 51.48 N thrusters, deadband 25 us).
 
 /// Number of vertical thrusters.
 pub const THRUSTER_COUNT: usize = 4;
@@ -34,6 +39,8 @@ pub struct ThrusterParams {
     pub tau: f64,
     /// Deadband as a fraction of full output.
     pub deadband: f64,
+    /// Quadratic curve `c |c|` outside the deadband instead of the linear one.
+    pub quadratic: bool,
 }
 
 impl Default for ThrusterParams {
@@ -42,7 +49,27 @@ impl Default for ThrusterParams {
             max_force: 80.0,
             tau: 0.2,
             deadband: 0.06,
+            quadratic: false,
         }
+    }
+}
+
+/// Steady (after the lag) upward force fraction in [-1, 1] of one thruster for output `c`, on the
+/// curve `p` selects.
+#[inline]
+pub fn thrust_shape(c: f64, p: &ThrusterParams) -> f64 {
+    if !p.quadratic {
+        return deadband_shape(c, p.deadband);
+    }
+    let c = if c.is_finite() {
+        c.clamp(-1.0, 1.0)
+    } else {
+        0.0
+    };
+    if c.abs() <= p.deadband {
+        0.0
+    } else {
+        c * c.abs()
     }
 }
 
@@ -63,7 +90,8 @@ pub fn deadband_shape(c: f64, deadband: f64) -> f64 {
 }
 
 /// ArduSub MANUAL mapping of MANUAL_CONTROL `z` (0..1000, 500 neutral, above 500 = up) to the
-/// normalised vertical output `c` in [-1, 1] (positive up).
+/// normalised vertical output `c` in [-1, 1] (positive up); `gain` is `JS_GAIN * JS_THR_GAIN`
+/// (the clamp is ArduSub's 1100..1900 us).
 #[inline]
 pub fn manual_z_to_output(z: i16, gain: f64) -> f64 {
     (gain * (f64::from(z) - 500.0) / 500.0).clamp(-1.0, 1.0)
@@ -72,7 +100,7 @@ pub fn manual_z_to_output(z: i16, gain: f64) -> f64 {
 /// Steady vertical force [N, + DOWN, the plant's sign] that MANUAL_CONTROL `z` produces with all
 /// four thrusters healthy. Useful for a thrust map on the pilot side.
 pub fn steady_force_from_manual_z(z: i16, gain: f64, p: &ThrusterParams) -> f64 {
-    -p.max_force * deadband_shape(manual_z_to_output(z, gain), p.deadband)
+    -p.max_force * thrust_shape(manual_z_to_output(z, gain), p)
 }
 
 /// The MANUAL_CONTROL `z` that gives (as closely as 1/1000 steps allow) the steady force `force`
@@ -86,7 +114,11 @@ pub fn manual_z_for_force(force: f64, gain: f64, p: &ThrusterParams) -> i16 {
     if frac_up == 0.0 {
         return 500;
     }
-    let c = frac_up.signum() * (p.deadband + frac_up.abs() * (1.0 - p.deadband));
+    let c = if p.quadratic {
+        frac_up.signum() * frac_up.abs().sqrt().max(p.deadband + 1e-9)
+    } else {
+        frac_up.signum() * (p.deadband + frac_up.abs() * (1.0 - p.deadband))
+    };
     let z = 500.0 + c * 500.0 / gain;
     z.round().clamp(0.0, 1000.0) as i16
 }
@@ -132,7 +164,7 @@ impl Thrusters {
     /// `lag_factor` is `1 - exp(-dt / tau)` (1 for no lag), precomputed by the caller.
     #[inline]
     pub fn step(&mut self, c: f64, p: &ThrusterParams, lag_factor: f64) {
-        let target = p.max_force / THRUSTER_COUNT as f64 * deadband_shape(c, p.deadband);
+        let target = p.max_force / THRUSTER_COUNT as f64 * thrust_shape(c, p);
         for (i, f) in self.force_up.iter_mut().enumerate() {
             let t = if Some(i) == self.failed { 0.0 } else { target };
             *f += (t - *f) * lag_factor;
@@ -177,5 +209,28 @@ mod tests {
             assert!((back - f).abs() < 0.1, "{f} -> {z} -> {back}");
         }
         assert_eq!(manual_z_for_force(f64::NAN, 0.5, &p), 500);
+    }
+
+    #[test]
+    fn quadratic_curve_has_a_pwm_deadband_and_round_trips() {
+        let p = ThrusterParams {
+            max_force: 102.96,
+            tau: 0.1,
+            deadband: 0.0625,
+            quadratic: true,
+        };
+        // SITL: z = 300 at gain 0.5 is 1580 us, o = 0.2: 102.96 * 0.04 N down.
+        assert!((steady_force_from_manual_z(300, 0.5, &p) - 4.1184).abs() < 1e-9);
+        // Nothing for 1475 < pwm < 1525, i.e. 438 < z < 562 at gain 0.5.
+        assert_eq!(steady_force_from_manual_z(440, 0.5, &p), 0.0);
+        assert_eq!(steady_force_from_manual_z(560, 0.5, &p), 0.0);
+        assert!(steady_force_from_manual_z(437, 0.5, &p) > 0.0);
+        // JS_THR_GAIN 2 at gain 0.5: z = 1000 reaches 1900 us, the full force.
+        assert!((steady_force_from_manual_z(1000, 1.0, &p) + 102.96).abs() < 1e-9);
+        for f in [-20.0, -3.0, 1.0, 4.0, 30.0] {
+            let z = manual_z_for_force(f, 1.0, &p);
+            let back = steady_force_from_manual_z(z, 1.0, &p);
+            assert!((back - f).abs() < 0.25, "{f} -> {z} -> {back}");
+        }
     }
 }

@@ -29,6 +29,8 @@ use crate::params::{param_table, ParamError, ParamId, ParamKind, Params, PARAM_C
 use crate::plant::{HeaveParams, HeaveState};
 use crate::sensors::{DepthReading, DepthSensor, SampleFaults, SensorParams, SENSOR_HZ};
 use crate::thrusters::{lag_factor, manual_z_to_output, ThrusterParams, Thrusters};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 /// Physics tick [us] (400 Hz RK4).
 pub const TICK_US: u64 = 2_500;
@@ -54,6 +56,61 @@ pub mod modes {
 /// ArduSub modes that exist but are not simulated (they need a position estimate): FAILED.
 const KNOWN_UNSIMULATED_MODES: [u32; 7] = [1, 3, 4, 7, 16, 20, 21];
 
+/// The vehicles the simulator has presets for (`depthpilot-sim --vehicle NAME`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SimVehicle {
+    /// The paper's UVIC-I (the parameter table's defaults).
+    UvicI,
+    /// A BlueROV2-class vehicle: ArduSub SITL's `vectored` frame, fitted to its MANUAL logs.
+    BlueRov2,
+}
+
+/// BlueROV2 preset. Thrust, deadband and curve are ArduSub's SITL submarine: two vertical
+/// thrusters of 51.48 N * o|o|, o = (pwm - 1500)/400, nothing for 1475 < pwm < 1525. Mass, drag,
+/// buoyancy and lag are fitted to SITL's MANUAL PRBS log in its LOCAL_POSITION_NED frame: drag
+/// and buoyancy give its two steady speeds, mass, lag and sensor delay the depth change over
+/// each 1-4 s hold (15 mm RMS, tests/bluerov2_plant.rs).
+const BLUEROV2_PRESET: [(&str, f64); 12] = [
+    ("SIM_MZ", 5.5),
+    ("SIM_F", 0.0),
+    ("SIM_FQ", -66.0),
+    ("SIM_THR_MAX", 102.96),
+    ("SIM_THR_TAU", 0.05),
+    ("SIM_THR_DB", 0.0625),
+    ("SIM_THR_CURVE", 1.0),
+    ("SIM_BUOY", -0.6),
+    ("SIM_DIST_SIGMA", 0.1),
+    ("SIM_DEPTH_DELAY", 0.1),
+    ("SIM_OFS_VFR", 0.12),
+    ("SIM_OFS_RND", 0.05),
+];
+
+impl SimVehicle {
+    /// All presets, for `--help`.
+    pub const ALL: [SimVehicle; 2] = [SimVehicle::UvicI, SimVehicle::BlueRov2];
+
+    /// The name `--vehicle` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            SimVehicle::UvicI => "uvic",
+            SimVehicle::BlueRov2 => "bluerov2",
+        }
+    }
+
+    /// The preset of `name` (`uvic`, `bluerov2`).
+    pub fn from_name(name: &str) -> Option<SimVehicle> {
+        Self::ALL.into_iter().find(|v| v.name() == name)
+    }
+
+    /// Parameter values that differ from the table's defaults.
+    pub fn preset(self) -> &'static [(&'static str, f64)] {
+        match self {
+            SimVehicle::UvicI => &[],
+            SimVehicle::BlueRov2 => &BLUEROV2_PRESET,
+        }
+    }
+}
+
 /// Everything needed to build a [`Simulator`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimConfig {
@@ -77,6 +134,21 @@ impl SimConfig {
             seed,
             initial: HeaveState::default(),
             params: Params::default(),
+        }
+    }
+
+    /// Defaults of `vehicle` with the given seed; `set_param` may change any of them after.
+    pub fn for_vehicle(seed: u64, vehicle: SimVehicle) -> Self {
+        let mut cfg = Self::new(seed);
+        cfg.apply_vehicle(vehicle);
+        cfg
+    }
+
+    /// Sets the parameters of `vehicle`'s preset (the others keep their values).
+    pub fn apply_vehicle(&mut self, vehicle: SimVehicle) {
+        for (name, value) in vehicle.preset() {
+            let set = self.params.set_by_name(name, *value);
+            debug_assert!(set.is_ok(), "preset {name}: {set:?}");
         }
     }
 
@@ -172,6 +244,14 @@ pub struct Simulator {
     out: Vec<u8>,
 
     extra_buoyancy: f64,
+    /// Draws of the random datum offsets (`SIM_OFS_RND`): a new EKF origin at each boot, a new
+    /// home at each arming.
+    datum_rng: ChaCha8Rng,
+    /// EKF-origin offset in units of `SIM_OFS_RND` (-1..1), drawn at boot.
+    ekf_datum: f64,
+    /// Home offset of GLOBAL_POSITION_INT.relative_alt in units of `SIM_OFS_RND`, drawn at boot
+    /// and at each arming.
+    home_datum: f64,
     spike_next: Option<f64>,
     nan_next: bool,
     nan_param_done: bool,
@@ -248,12 +328,40 @@ impl Simulator {
             encoder: FrameEncoder::new(1, COMPID),
             out: Vec::with_capacity(4096),
             extra_buoyancy: 0.0,
+            // Its own stream, so the datum draws leave the noise and disturbance sequences alone.
+            datum_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x6461_7475_6d00_0000),
+            ekf_datum: 0.0,
+            home_datum: 0.0,
             spike_next: None,
             nan_next: false,
             nan_param_done: false,
         };
         sim.apply_params();
+        sim.draw_boot_datums();
         sim
+    }
+
+    fn draw_boot_datums(&mut self) {
+        self.ekf_datum = self.datum_rng.gen_range(-1.0..=1.0);
+        self.home_datum = self.datum_rng.gen_range(-1.0..=1.0);
+    }
+
+    /// Offset [m, + deeper] of LOCAL_POSITION_NED.z (the EKF frame, which ALT_HOLD controls)
+    /// from the depth sensor reading: `SIM_OFS_GPI` plus this boot's random EKF origin.
+    pub fn ekf_offset(&self) -> f64 {
+        self.params.get(ParamId::SIM_OFS_GPI)
+            + self.ekf_datum * self.params.get(ParamId::SIM_OFS_RND)
+    }
+
+    /// Offset [m, + deeper] of GLOBAL_POSITION_INT.relative_alt from the depth sensor reading:
+    /// the EKF offset plus the random home offset of the last arming (or boot).
+    pub fn gpi_offset(&self) -> f64 {
+        self.ekf_offset() + self.home_datum * self.params.get(ParamId::SIM_OFS_RND)
+    }
+
+    /// Offset [m, + deeper] of VFR_HUD.alt from the depth sensor reading.
+    pub fn vfr_offset(&self) -> f64 {
+        self.params.get(ParamId::SIM_OFS_VFR)
     }
 
     // ------------------------------------------------------------------ lockstep API
@@ -394,6 +502,7 @@ impl Simulator {
     /// Reboot that keeps already queued output (the COMMAND_ACK of a reboot command goes out).
     fn reboot_keeping_output(&mut self) {
         self.boot_us = self.t_us;
+        self.draw_boot_datums();
         self.armed = false;
         self.mode = modes::MANUAL;
         self.pilot_z = 500;
@@ -587,8 +696,9 @@ impl Simulator {
         if !control_tick && matches!(self.mode, modes::ALT_HOLD | modes::SURFACE) {
             return;
         }
-        let gain = self.params.get(ParamId::JS_GAIN);
-        let depth = self.reading.depth + self.params.get(ParamId::SIM_OFS_GPI);
+        // ArduSub scales the throttle channel by both gains in every mode.
+        let gain = self.params.get(ParamId::JS_GAIN) * self.params.get(ParamId::JS_THR_GAIN);
+        let depth = self.reading.depth + self.ekf_offset();
         let dt = SENSOR_US as f64 * 1e-6;
         let bottom = self.params.get(ParamId::SIM_BOTTOM);
         self.output = match self.mode {
@@ -683,6 +793,7 @@ impl Simulator {
             max_force: p.get(ParamId::SIM_THR_MAX),
             tau: p.get(ParamId::SIM_THR_TAU),
             deadband: p.get(ParamId::SIM_THR_DB),
+            quadratic: p.get(ParamId::SIM_THR_CURVE) != 0.0,
         };
         self.lag = lag_factor(TICK_US as f64 * 1e-6, self.thr_params.tau);
         self.sensor_params = SensorParams {
@@ -710,7 +821,7 @@ impl Simulator {
         }
         self.apply_params();
         self.update_thruster_failure();
-        if index == ParamId::JS_GAIN as usize {
+        if index == ParamId::JS_GAIN as usize || index == ParamId::JS_THR_GAIN as usize {
             self.update_output();
         }
     }
@@ -726,7 +837,9 @@ impl Simulator {
             // The pilot-input timer starts at arming, so arming without a joystick gets a grace.
             self.last_pilot_us = self.t_us;
             self.pilot_failsafe = false;
-            self.althold = AltHold::new(self.reading.depth + self.params.get(ParamId::SIM_OFS_GPI));
+            // ArduSub sets home at arming: relative_alt gets a new datum.
+            self.home_datum = self.datum_rng.gen_range(-1.0..=1.0);
+            self.althold = AltHold::new(self.reading.depth + self.ekf_offset());
             self.status_text(MavSeverity::MAV_SEVERITY_INFO, "Arming motors");
         } else {
             self.status_text(MavSeverity::MAV_SEVERITY_INFO, "Disarming motors");
@@ -740,7 +853,7 @@ impl Simulator {
         match mode {
             modes::STABILIZE | modes::ALT_HOLD | modes::SURFACE | modes::MANUAL => {
                 if mode != self.mode && (mode == modes::ALT_HOLD || mode == modes::SURFACE) {
-                    let depth = self.reading.depth + self.params.get(ParamId::SIM_OFS_GPI);
+                    let depth = self.reading.depth + self.ekf_offset();
                     self.althold = AltHold::new(depth);
                 }
                 self.mode = mode;
@@ -1116,7 +1229,8 @@ impl Simulator {
     fn emit_stream(&mut self, i: usize) {
         let time_boot_ms = self.time_boot_ms();
         let r = self.reading;
-        let depth_ekf = r.depth + self.params.get(ParamId::SIM_OFS_GPI);
+        let depth_ekf = r.depth + self.ekf_offset();
+        let depth_gpi = r.depth + self.gpi_offset();
         let msg = match STREAMS[i].0 {
             StreamMsg::Heartbeat => {
                 let mut base = MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
@@ -1170,11 +1284,11 @@ impl Simulator {
                 ..Default::default()
             }),
             StreamMsg::GlobalPositionInt => {
-                if !depth_ekf.is_finite() {
+                if !depth_gpi.is_finite() {
                     // An integer field cannot carry NaN: the sample is simply not sent.
                     return;
                 }
-                let alt_mm = (-depth_ekf * 1000.0).round() as i32;
+                let alt_mm = (-depth_gpi * 1000.0).round() as i32;
                 MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
                     time_boot_ms,
                     lat: 0,
@@ -1196,7 +1310,7 @@ impl Simulator {
                 })
             }
             StreamMsg::VfrHud => {
-                let depth = r.depth + self.params.get(ParamId::SIM_OFS_VFR);
+                let depth = r.depth + self.vfr_offset();
                 let throttle = ((self.thrusters.output_fraction(&self.thr_params) + 1.0) * 50.0)
                     .round() as u16;
                 MavMessage::VFR_HUD(VFR_HUD_DATA {

@@ -11,6 +11,9 @@
 
 mod commands;
 mod telemetry;
+mod throttle_gain;
+
+pub(crate) use throttle_gain::NAME as JS_THR_GAIN;
 
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity, MavType};
 use mavlink::MavHeader;
@@ -164,6 +167,8 @@ pub struct Daemon {
     steps: Vec<StepRecord>,
     statustexts_sent: u64,
     uid: u64,
+    /// The vehicle's JS_THR_GAIN: read at connect, set by THR_FULL, restored at exit.
+    throttle_gain: throttle_gain::ThrottleGain,
 }
 
 impl Daemon {
@@ -231,6 +236,7 @@ impl Daemon {
             steps: Vec::new(),
             statustexts_sent: 0,
             uid: 0x6470_696c_6f74_0001,
+            throttle_gain: throttle_gain::ThrottleGain::default(),
             snapshot,
         };
         daemon.rebuild_controller_if_needed();
@@ -362,6 +368,7 @@ impl Daemon {
             full_force: self.snapshot.thr_fmax,
             pilot_gain: self.view.pilot_gain.unwrap_or(self.snapshot.thr_gain),
             deadband: self.snapshot.thr_deadband,
+            throttle_gain: self.throttle_gain.in_effect(),
         }
     }
 
@@ -570,6 +577,7 @@ impl Daemon {
         if reply.changed.is_some() {
             self.rebuild_controller_if_needed();
             self.missions.set_limits(mission_limits(&self.snapshot));
+            self.throttle_gain_update(wall, out);
         }
     }
 
@@ -712,7 +720,8 @@ impl Daemon {
         self.pilot_wall = Some(wall);
         if self.mode == Mode::Manual && !self.streaming_suppressed() {
             // Full control at once: pass the pilot's frame straight through.
-            self.send_manual_control(wall, self.pilot.z, out);
+            let z = self.throttle_gain.pilot_z(self.pilot.z);
+            self.send_manual_control(wall, z, out);
         }
     }
 
@@ -759,6 +768,7 @@ impl Daemon {
         let was_armed = self.view.armed;
         let had_heartbeat = self.view.last_heartbeat;
         let gain_before = self.view.pilot_gain;
+        let limit_before = self.thrust_map().max_force();
         let pressure = PressureModel {
             surface_hpa: self.surface_pressure(message),
             density: self.snapshot.depth_rho,
@@ -776,6 +786,7 @@ impl Daemon {
                 self.vehicle_heartbeat(wall, had_heartbeat, was_armed, out);
             }
             MavMessage::COMMAND_ACK(ack) => self.relay_vehicle_ack(ack, out),
+            MavMessage::PARAM_VALUE(value) => self.throttle_gain_value(wall, value, out),
             MavMessage::STATUSTEXT(_)
             | MavMessage::ATTITUDE(_)
             | MavMessage::SCALED_PRESSURE2(_)
@@ -788,6 +799,10 @@ impl Daemon {
             _ => {}
         }
         if self.view.pilot_gain != gain_before {
+            // THR_FULL follows the pilot gain.
+            self.throttle_gain_update(wall, out);
+        }
+        if self.thrust_map().max_force() != limit_before {
             let (params, u_limit) = (self.snapshot, self.thrust_map().max_force());
             if let Some(c) = &mut self.controller {
                 let _ = c.set_limits(&params, u_limit);
@@ -869,6 +884,7 @@ impl Daemon {
         if reconnected || self.vehicle_streams_requested_at.is_none() {
             // (Re)connected: ask for the depth stream at the control rate.
             self.request_depth_stream(wall, out);
+            self.throttle_gain_connect(wall, out);
             out.push(Outgoing {
                 link: Link::Vehicle,
                 message: vehicle::gcs_heartbeat(),
@@ -1112,7 +1128,7 @@ impl Daemon {
             && !self.streaming_suppressed()
         {
             self.last_pilot_vehicle_t = t;
-            let z = self.pilot_sticks(wall).z;
+            let z = self.throttle_gain.pilot_z(self.pilot_sticks(wall).z);
             self.send_manual_control(wall, z, out);
         }
     }
@@ -1128,6 +1144,7 @@ impl Daemon {
         let reply = self.missions.poll(wall);
         self.mission_reply(wall, reply, out);
         self.check_failsafes(wall, out);
+        self.throttle_gain_tick(wall, out);
         if let Some(pending) = &self.pending_vehicle_command {
             if wall > pending.deadline {
                 let (command, (sysid, compid)) = (pending.command, pending.requester);
@@ -1154,7 +1171,7 @@ impl Daemon {
         {
             // Wall-clock keep-alive for when vehicle telemetry pauses (dropouts).
             let z = if self.mode == Mode::Manual {
-                self.pilot_sticks(wall).z
+                self.throttle_gain.pilot_z(self.pilot_sticks(wall).z)
             } else if self.failsafes.depth.is_active() || self.failsafes.vehicle.is_active() {
                 NEUTRAL_Z
             } else {
@@ -1383,6 +1400,7 @@ impl Daemon {
             MavSeverity::MAV_SEVERITY_WARNING,
             "depthpilot stopping: neutral thrust",
         );
+        self.throttle_gain_restore(wall, out);
     }
 
     /// Whether `depth` is a target depthpilot accepts (finite, 0..DP_MAX_DEPTH).

@@ -246,4 +246,7 @@ param_table! {
     // --- Telemetry ---
     TEL_NVF => tel_nvf: bool { Int32, default 1, range 0, 1, units "", Telemetry, rebuild false,
         "1: NAMED_VALUE_FLOAT DP_ZD, DP_ZREF, DP_Z, DP_VZ, DP_U, DP_ALPHA, DP_N, DP_SOLVE every control step." }
+    // --- Thrust authority ---
+    THR_FULL => thr_full: bool { Int32, default 1, range 0, 1, units "", Thrust, rebuild false,
+        "1: set the vehicle's JS_THR_GAIN to 1/pilot gain at connect (and when the pilot gain changes) so z spans the full vertical thrust; the old value is restored at exit. 0: leave it." }
 }

@@ -279,12 +279,22 @@ pub fn record_from_tlog(
         full_force: stick.fmax,
         pilot_gain: gain,
         deadband: stick.deadband,
+        throttle_gain: 1.0,
     };
+    // JS_THR_GAIN as the vehicle reported it at each stick sample (THR_FULL changes it).
+    let throttle_gain = tlog.vehicle_param(crate::daemon::JS_THR_GAIN);
     let u = Series {
         t: z.t.clone(),
-        v: z.v
+        v: z.t
             .iter()
-            .map(|&z| map.force_for_z(z.round() as i16))
+            .zip(&z.v)
+            .map(|(&t, &z)| {
+                let map = ThrustMap {
+                    throttle_gain: throttle_gain.hold(t).unwrap_or(1.0),
+                    ..map
+                };
+                map.force_for_z(z.round() as i16)
+            })
             .collect(),
     };
     // Default window: the longest armed stretch, from the first non-neutral stick on, and from
