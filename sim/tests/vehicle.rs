@@ -797,3 +797,56 @@ mod fuzz {
         }
     }
 }
+
+/// The newest LOCAL_POSITION_NED.z and GLOBAL_POSITION_INT depth (m, down) after `seconds`.
+fn ekf_and_gpi_depth(sim: &mut Simulator, seconds: f64) -> (f64, f64) {
+    let msgs = run_collect(sim, seconds);
+    let lpn = msgs.iter().rev().find_map(|m| match m {
+        MavMessage::LOCAL_POSITION_NED(d) => Some(f64::from(d.z)),
+        _ => None,
+    });
+    let gpi = msgs.iter().rev().find_map(|m| match m {
+        MavMessage::GLOBAL_POSITION_INT(d) => Some(-f64::from(d.relative_alt) / 1000.0),
+        _ => None,
+    });
+    (
+        lpn.expect("LOCAL_POSITION_NED"),
+        gpi.expect("GLOBAL_POSITION_INT"),
+    )
+}
+
+#[test]
+fn datum_offsets_are_seeded_per_boot_and_home_moves_at_arming() {
+    let cfg = |seed| {
+        let mut c = quiet_config(seed);
+        c.set_param("SIM_OFS_RND", 0.05).unwrap();
+        c
+    };
+    // At rest on the surface the readings are the datums themselves.
+    let mut a = Simulator::new(cfg(1));
+    let (lpn_a, gpi_a) = ekf_and_gpi_depth(&mut a, 2.0);
+    let mut same = Simulator::new(cfg(1));
+    assert_eq!(ekf_and_gpi_depth(&mut same, 2.0), (lpn_a, gpi_a), "seeded");
+    assert!((lpn_a - a.ekf_offset()).abs() < 1e-3 && (gpi_a - a.gpi_offset()).abs() < 1e-3);
+    let offsets: Vec<f64> = (2..8)
+        .map(|s| Simulator::new(cfg(s)).ekf_offset())
+        .collect();
+    // SIM_OFS_GPI (-0.02) plus at most SIM_OFS_RND.
+    assert!(offsets.iter().all(|o| (o + 0.02).abs() <= 0.05));
+    assert!(
+        offsets.windows(2).any(|w| (w[0] - w[1]).abs() > 0.005),
+        "differ per seed: {offsets:?}"
+    );
+    // Arming sets home: relative_alt moves, the EKF frame does not.
+    let ekf = a.ekf_offset();
+    let gpi = a.gpi_offset();
+    arm(&mut a);
+    assert_eq!(a.ekf_offset(), ekf);
+    assert_ne!(a.gpi_offset(), gpi);
+    // A reboot draws a new EKF origin.
+    a.reboot();
+    assert_ne!(a.ekf_offset(), ekf);
+    // Off (the UVIC-I default): constant offsets only.
+    let plain = Simulator::new(quiet_config(1));
+    assert_eq!(plain.ekf_offset(), plain.gpi_offset());
+}
