@@ -720,8 +720,7 @@ impl Daemon {
         self.pilot_wall = Some(wall);
         if self.mode == Mode::Manual && !self.streaming_suppressed() {
             // Full control at once: pass the pilot's frame straight through.
-            let z = self.throttle_gain.pilot_z(self.pilot.z);
-            self.send_manual_control(wall, z, out);
+            self.send_manual_control(wall, self.pilot.z, out);
         }
     }
 
@@ -1128,7 +1127,7 @@ impl Daemon {
             && !self.streaming_suppressed()
         {
             self.last_pilot_vehicle_t = t;
-            let z = self.throttle_gain.pilot_z(self.pilot_sticks(wall).z);
+            let z = self.pilot_sticks(wall).z;
             self.send_manual_control(wall, z, out);
         }
     }
@@ -1171,7 +1170,7 @@ impl Daemon {
         {
             // Wall-clock keep-alive for when vehicle telemetry pauses (dropouts).
             let z = if self.mode == Mode::Manual {
-                self.throttle_gain.pilot_z(self.pilot_sticks(wall).z)
+                self.pilot_sticks(wall).z
             } else if self.failsafes.depth.is_active() || self.failsafes.vehicle.is_active() {
                 NEUTRAL_Z
             } else {

@@ -44,18 +44,6 @@ impl ThrottleGain {
     pub(crate) fn in_effect(&self) -> f64 {
         self.current.unwrap_or(1.0)
     }
-
-    /// MANUAL_CONTROL.z for the pilot's own `z`, so that a changed JS_THR_GAIN leaves the
-    /// pilot's vertical stick as it was on the vehicle.
-    pub(crate) fn pilot_z(&self, z: i16) -> i16 {
-        match (self.original, self.current) {
-            (Some(o), Some(c)) if (o - c).abs() > SAME && c > 0.0 => {
-                let scaled = 500.0 + f64::from(z - 500) * o / c;
-                scaled.round().clamp(0.0, 1000.0) as i16
-            }
-            _ => z,
-        }
-    }
 }
 
 /// The JS_THR_GAIN that makes z = 0..1000 span the full thrust at `pilot_gain`.
@@ -227,18 +215,5 @@ mod tests {
         assert_eq!(full_thrust_gain(0.5), 2.0);
         assert_eq!(full_thrust_gain(1.0), 1.0);
         assert_eq!(full_thrust_gain(0.1), 4.0);
-    }
-
-    #[test]
-    fn pilot_stick_keeps_its_feel() {
-        let tg = ThrottleGain {
-            original: Some(1.0),
-            current: Some(2.0),
-            ..ThrottleGain::default()
-        };
-        assert_eq!(tg.pilot_z(1000), 750);
-        assert_eq!(tg.pilot_z(0), 250);
-        assert_eq!(tg.pilot_z(500), 500);
-        assert_eq!(ThrottleGain::default().pilot_z(900), 900);
     }
 }
