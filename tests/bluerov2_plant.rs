@@ -13,10 +13,7 @@ use depthpilot::tlog::{read_tlog, Pressure, Series};
 use depthpilot::vehicle::DepthSource;
 use depthpilot_sim::link::{FrameEncoder, FrameParser, Parsed};
 use depthpilot_sim::{HeaveState, SimConfig, SimVehicle, Simulator};
-use mavlink::dialects::ardupilotmega::{
-    MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType, COMMAND_LONG_DATA,
-    HEARTBEAT_DATA, MANUAL_CONTROL_DATA,
-};
+use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MANUAL_CONTROL_DATA};
 
 /// The PRBS window of manual-prbs.tlog (vehicle time, s; its README).
 const PRBS: (f64, f64) = (56.277, 176.277);
@@ -78,33 +75,19 @@ fn replay(seed: u64) -> Replay {
     sim0 = Simulator::new(cfg);
     let mut sim = sim0;
     let mut enc = FrameEncoder::new(255, 190);
-    let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    });
+    let heartbeat = depthpilot::ground_station::heartbeat();
     send(&mut sim, &mut enc, &heartbeat);
-    let arm = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: 1.0,
-        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-        target_system: 1,
-        target_component: 1,
-        ..Default::default()
-    });
+    let arm =
+        depthpilot::ground_station::command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0);
     send(&mut sim, &mut enc, &arm);
     assert!(sim.armed());
     // LOCAL_POSITION_NED at 20 Hz, as in the log.
-    let rate = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: 32.0,
-        param2: 50_000.0,
-        command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-        target_system: 1,
-        target_component: 1,
-        ..Default::default()
-    });
+    let rate = depthpilot::ground_station::command(
+        1,
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        32.0,
+        50_000.0,
+    );
     send(&mut sim, &mut enc, &rate);
     let mut parser = FrameParser::new();
     let mut out = Replay {

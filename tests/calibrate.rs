@@ -9,7 +9,7 @@
 mod common;
 
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use common::{
     assert_refused, depthpilot, json_report, persisted_params, tempdir, wait_for_persisted,
@@ -18,9 +18,7 @@ use depthpilot::control::reference::{estimate_lag, LagOptions};
 use depthpilot::params::ParamId;
 use depthpilot::scenario::{self, Profile, Scenario};
 use depthpilot::tools::calibrate::{analyze, CalibrationPlan};
-use depthpilot_sim::link::{ByteLink, LinkAddress};
-use depthpilot_sim::serve::{serve, ServeConfig};
-use depthpilot_sim::{SimConfig, Simulator};
+use depthpilot_sim::SimConfig;
 
 const N_RANGE: std::ops::RangeInclusive<u64> = 45..=63;
 
@@ -157,26 +155,7 @@ fn the_estimate_agrees_with_true_depth_through_scenario_runner() {
 
 /// A simulator served on TCP as `depthpilot-sim` serves it; returns its address.
 fn served_sim(speedup: f64, seed: u64) -> String {
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        let runtime = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .unwrap();
-        runtime.block_on(async move {
-            let link = ByteLink::open(&"tcpin:127.0.0.1:0".parse::<LinkAddress>().unwrap())
-                .await
-                .unwrap();
-            tx.send(link.local_addr().unwrap()).unwrap();
-            let mut sim = Simulator::new(SimConfig::new(seed));
-            let config = ServeConfig {
-                speedup,
-                ..ServeConfig::default()
-            };
-            let _ = serve(&mut sim, link, &config, std::future::pending::<()>()).await;
-        });
-    });
-    let addr = rx.recv_timeout(Duration::from_secs(5)).unwrap();
+    let addr = common::served_sim(SimConfig::new(seed), speedup);
     format!("tcpout:{addr}")
 }
 

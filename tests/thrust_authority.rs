@@ -6,35 +6,7 @@ mod common;
 use std::process::Command;
 use std::time::Duration;
 
-use depthpilot_sim::link::{ByteLink, LinkAddress};
-use depthpilot_sim::serve::{serve, ServeConfig};
-use depthpilot_sim::{SimConfig, Simulator};
-
-/// A simulator served on tcpin (one client at a time, reconnects allowed); returns its address.
-fn served_sim(seed: u64) -> std::net::SocketAddr {
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        let runtime = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .unwrap();
-        runtime.block_on(async move {
-            let link = ByteLink::open(&"tcpin:127.0.0.1:0".parse::<LinkAddress>().unwrap())
-                .await
-                .unwrap();
-            tx.send(link.local_addr().unwrap()).unwrap();
-            let mut sim = Simulator::new(SimConfig::new(seed));
-            let _ = serve(
-                &mut sim,
-                link,
-                &ServeConfig::default(),
-                std::future::pending::<()>(),
-            )
-            .await;
-        });
-    });
-    rx.recv_timeout(Duration::from_secs(5)).unwrap()
-}
+use depthpilot_sim::SimConfig;
 
 fn js_thr_gain(addr: std::net::SocketAddr) -> f64 {
     let (ok, text) =
@@ -68,7 +40,7 @@ fn fly(addr: std::net::SocketAddr, extra: &[&str], clean: bool) {
 
 #[test]
 fn thr_full_sets_js_thr_gain_for_the_pilot_gain_and_restores_it_on_a_clean_exit() {
-    let addr = served_sim(5);
+    let addr = common::served_sim(SimConfig::new(5), 1.0);
     assert_eq!(js_thr_gain(addr), 1.0, "ArduSub's default");
     // THR_FULL 0: the vehicle's value is left alone.
     fly(addr, &["--param", "THR_FULL=0"], false);

@@ -192,3 +192,30 @@ pub fn run_python(script: &str, args: &[&str]) -> (bool, String) {
     );
     (out.status.success(), text)
 }
+
+/// A simulator served on tcpin as `depthpilot-sim` serves it (one client at a time, reconnects
+/// allowed), in a thread of this test process; returns the bound address.
+pub fn served_sim(config: depthpilot_sim::SimConfig, speedup: f64) -> std::net::SocketAddr {
+    use depthpilot_sim::link::{ByteLink, LinkAddress};
+    use depthpilot_sim::serve::{serve, ServeConfig};
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        runtime.block_on(async move {
+            let link = ByteLink::open(&"tcpin:127.0.0.1:0".parse::<LinkAddress>().unwrap())
+                .await
+                .unwrap();
+            tx.send(link.local_addr().unwrap()).unwrap();
+            let mut sim = depthpilot_sim::Simulator::new(config);
+            let config = ServeConfig {
+                speedup,
+                ..ServeConfig::default()
+            };
+            let _ = serve(&mut sim, link, &config, std::future::pending::<()>()).await;
+        });
+    });
+    rx.recv_timeout(std::time::Duration::from_secs(5)).unwrap()
+}
