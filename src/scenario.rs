@@ -378,13 +378,14 @@ fn depth_target(depth: f64) -> MavMessage {
     crate::ground_station::depth_target(1, depth)
 }
 
-/// Offset of the depth source `DEPTH_SOURCE` selects, as the simulator applies it.
+/// Offset of the depth source `DEPTH_SOURCE` selects, as the simulator applies it now (its
+/// random datums included: GLOBAL_POSITION_INT's moves at arming).
 fn source_offset(store: &ParamStore, sim: &Simulator) -> f64 {
-    let offset = |name: &str| sim.param(name).unwrap_or(0.0);
     match store.get("DEPTH_SOURCE").unwrap_or(0.0) as i64 {
-        1 => offset("SIM_OFS_VFR"),
+        1 => sim.vfr_offset(),
         2 => 0.0,
-        _ => offset("SIM_OFS_GPI"),
+        3 => sim.ekf_offset(),
+        _ => sim.gpi_offset(),
     }
 }
 
@@ -412,13 +413,13 @@ pub fn run(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
     if let Some(m) = mission.clone() {
         rig.daemon.load_mission(m);
     }
-    let offset = source_offset(&store, &rig.sim);
     fly(&mut rig, PRE_ARM_S);
     rig.gcs_send(&command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
     fly(&mut rig, ARM_S);
     if !rig.daemon.armed() {
         return Err(ScenarioError::Setup("the vehicle did not arm".to_string()));
     }
+    let offset = source_offset(&store, &rig.sim);
     if let Some(start) = case.profile.start_depth() {
         rig.gcs_send(&command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 4.0));
         if rig.daemon.mode() != Mode::Guided {
@@ -521,7 +522,8 @@ pub fn run_pid_baseline(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
         return Err(ScenarioError::Setup(format!("bad duration {duration}")));
     }
     let mut sim = Simulator::new(cfg);
-    let offset = sim.param("SIM_OFS_GPI").unwrap_or(0.0);
+    // ALT_HOLD holds the EKF frame.
+    let offset = sim.ekf_offset();
     let mut gcs = DirectGcs {
         encoder: FrameEncoder::new(255, 190),
         buf: Vec::new(),
