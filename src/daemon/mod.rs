@@ -11,6 +11,9 @@
 
 mod commands;
 mod telemetry;
+mod throttle_gain;
+
+pub(crate) use throttle_gain::NAME as JS_THR_GAIN;
 
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity, MavType};
 use mavlink::MavHeader;
@@ -177,6 +180,8 @@ pub struct Daemon {
     statustexts_sent: u64,
     text_id: u16,
     uid: u64,
+    /// The vehicle's JS_THR_GAIN: read at connect, set by THR_FULL, restored at exit.
+    throttle_gain: throttle_gain::ThrottleGain,
 }
 
 impl Daemon {
@@ -248,6 +253,7 @@ impl Daemon {
             statustexts_sent: 0,
             text_id: 0,
             uid: 0x6470_696c_6f74_0001,
+            throttle_gain: throttle_gain::ThrottleGain::default(),
             snapshot,
         };
         daemon.rebuild_controller_if_needed();
@@ -411,6 +417,7 @@ impl Daemon {
             full_force: self.snapshot.thr_fmax,
             pilot_gain: self.view.pilot_gain.unwrap_or(self.snapshot.thr_gain),
             deadband: self.snapshot.thr_deadband,
+            throttle_gain: self.throttle_gain.in_effect(),
         }
     }
 
@@ -631,6 +638,7 @@ impl Daemon {
         if reply.changed.is_some() {
             self.rebuild_controller_if_needed();
             self.missions.set_limits(mission_limits(&self.snapshot));
+            self.throttle_gain_update(wall, out);
         }
     }
 
@@ -822,6 +830,7 @@ impl Daemon {
         let was_armed = self.view.armed;
         let had_heartbeat = self.view.last_heartbeat;
         let gain_before = self.view.pilot_gain;
+        let limit_before = self.thrust_map().max_force();
         let pressure = PressureModel {
             surface_hpa: self.surface_pressure(message),
             density: self.snapshot.depth_rho,
@@ -839,6 +848,7 @@ impl Daemon {
                 self.vehicle_heartbeat(wall, had_heartbeat, was_armed, out);
             }
             MavMessage::COMMAND_ACK(ack) => self.relay_vehicle_ack(ack, out),
+            MavMessage::PARAM_VALUE(value) => self.throttle_gain_value(wall, value, out),
             MavMessage::STATUSTEXT(_)
             | MavMessage::ATTITUDE(_)
             | MavMessage::SCALED_PRESSURE2(_)
@@ -851,6 +861,10 @@ impl Daemon {
             _ => {}
         }
         if self.view.pilot_gain != gain_before {
+            // THR_FULL follows the pilot gain.
+            self.throttle_gain_update(wall, out);
+        }
+        if self.thrust_map().max_force() != limit_before {
             let (params, u_limit) = (self.snapshot, self.thrust_map().max_force());
             if let Some(c) = &mut self.controller {
                 let _ = c.set_limits(&params, u_limit);
@@ -934,6 +948,7 @@ impl Daemon {
         if reconnected || self.vehicle_streams_requested_at.is_none() {
             // (Re)connected: ask for the depth stream at the control rate.
             self.request_depth_stream(wall, out);
+            self.throttle_gain_connect(wall, out);
             out.push(Outgoing {
                 link: Link::Vehicle,
                 message: vehicle::gcs_heartbeat(),
@@ -1193,6 +1208,7 @@ impl Daemon {
         let reply = self.missions.poll(wall);
         self.mission_reply(wall, reply, out);
         self.check_failsafes(wall, out);
+        self.throttle_gain_tick(wall, out);
         if let Some(pending) = &self.pending_vehicle_command {
             if wall > pending.deadline {
                 let (command, (sysid, compid)) = (pending.command, pending.requester);
@@ -1500,6 +1516,7 @@ impl Daemon {
             MavSeverity::MAV_SEVERITY_WARNING,
             "depthpilot stopping: neutral thrust",
         );
+        self.throttle_gain_restore(wall, out);
     }
 
     /// Whether `depth` is a target depthpilot accepts (finite, 0..DP_MAX_DEPTH).

@@ -268,4 +268,7 @@ param_table! {
         "Dead time from command to thrust, incl. sensor delay (MPC_MODEL 1), rounded to control periods." }
     EST_DIST_NOISE => est_dist_noise: f64 { Real32, default 1.0, range 0.0, 1000.0, units "N/s^0.5", Estimator, rebuild false,
         "Kalman disturbance random walk: how fast the estimated disturbance force (buoyancy, tether) may change." }
+    // --- Thrust authority ---
+    THR_FULL => thr_full: bool { Int32, default 1, range 0, 1, units "", Thrust, rebuild false,
+        "1: set the vehicle's JS_THR_GAIN to 1/pilot gain at connect (and when the pilot gain changes) so z spans the full vertical thrust; the old value is restored at exit. 0: leave it." }
 }
