@@ -19,6 +19,10 @@ pub struct ThrustMap {
     pub deadband: f64,
     /// The vehicle's JS_THR_GAIN (throttle-only gain, ArduSub 0.5..4; 1 = none).
     pub throttle_gain: f64,
+    /// Shape of the thrust curve above the deadband, 0..1: 0 linear in |t| (from 0 at the
+    /// deadband edge), 1 quadratic `F_full t|t|` (ArduSub SITL's thrusters, and propellers in
+    /// general: thrust grows with the square of speed), as ArduPilot's MOT_THST_EXPO.
+    pub expo: f64,
 }
 
 /// MANUAL_CONTROL.z that means "no vertical thrust".
@@ -30,8 +34,29 @@ impl ThrustMap {
         if !self.is_valid() {
             return 0.0;
         }
-        let reach = self.scale().min(1.0);
-        (self.full_force * (reach - self.deadband) / (1.0 - self.deadband)).max(0.0)
+        self.full_force * self.curve(self.scale().min(1.0))
+    }
+
+    /// Force fraction of full at normalised thrust magnitude `x` (0..1).
+    fn curve(&self, x: f64) -> f64 {
+        if x <= self.deadband {
+            return 0.0;
+        }
+        let linear = (x - self.deadband) / (1.0 - self.deadband);
+        (1.0 - self.expo) * linear + self.expo * x * x
+    }
+
+    /// The normalised thrust magnitude whose force fraction is `f` (> 0), the inverse of
+    /// [`Self::curve`] above the deadband.
+    fn inverse(&self, f: f64) -> f64 {
+        let c = (1.0 - self.expo) / (1.0 - self.deadband);
+        if self.expo <= 0.0 {
+            return self.deadband + f / c;
+        }
+        // expo x^2 + c x - (c db + f) = 0, the positive root.
+        let x =
+            (-c + (c * c + 4.0 * self.expo * (c * self.deadband + f)).sqrt()) / (2.0 * self.expo);
+        x.max(self.deadband)
     }
 
     /// Normalised thrust per unit of (z - 500) / 500.
@@ -48,6 +73,7 @@ impl ThrustMap {
             && self.throttle_gain > 0.0
             && self.deadband.is_finite()
             && (0.0..1.0).contains(&self.deadband)
+            && (0.0..=1.0).contains(&self.expo)
     }
 
     /// MANUAL_CONTROL.z for a net downward force `u_down` [N], clamped to 0..1000.
@@ -57,7 +83,7 @@ impl ThrustMap {
             return NEUTRAL_Z;
         }
         let up = -u_down;
-        let magnitude = self.deadband + (1.0 - self.deadband) * up.abs() / self.full_force;
+        let magnitude = self.inverse(up.abs() / self.full_force);
         let thrust = magnitude.min(1.0).copysign(up);
         let z = 500.0 + 500.0 * thrust / self.scale();
         z.round().clamp(0.0, 1000.0) as i16
@@ -71,8 +97,7 @@ impl ThrustMap {
         // ArduSub's PWM clamp (1100..1900 us) is |t| <= 1.
         let thrust =
             (self.scale() * (f64::from(z.clamp(0, 1000)) - 500.0) / 500.0).clamp(-1.0, 1.0);
-        let magnitude = ((thrust.abs() - self.deadband) / (1.0 - self.deadband)).max(0.0);
-        -(self.full_force * magnitude).copysign(thrust)
+        -(self.full_force * self.curve(thrust.abs())).copysign(thrust)
     }
 }
 
@@ -86,6 +111,32 @@ mod tests {
             pilot_gain: 0.5,
             deadband: 0.062,
             throttle_gain: 1.0,
+            expo: 0.0,
+        }
+    }
+
+    #[test]
+    fn quadratic_curve_matches_ardusub_sitl_and_round_trips() {
+        // SITL: 2 x 51.48 N o|o| with o = (pwm - 1500) / 400, nothing for |o| <= 0.0625.
+        let m = ThrustMap {
+            full_force: 102.96,
+            deadband: 0.0625,
+            expo: 1.0,
+            ..map()
+        };
+        // z = 300 at pilot gain 0.5: o = 0.2, 4.12 N down.
+        assert!((m.force_for_z(300) - 102.96 * 0.04).abs() < 1e-9);
+        assert!((m.max_force() - 102.96 * 0.25).abs() < 1e-9);
+        for &u in &[0.5, 2.0, 4.12, -7.0, 20.0, -25.0] {
+            let back = m.force_for_z(m.z_for_force(u));
+            // One stick count is 1 us of PWM; at 4 N that is ~0.1 N.
+            assert!((back - u).abs() < 0.02 * u.abs() + 0.15, "{u} -> {back}");
+        }
+        // Mixed curve: continuous inverse.
+        let half = ThrustMap { expo: 0.5, ..m };
+        for &u in &[1.0, 5.0, -12.0] {
+            let back = half.force_for_z(half.z_for_force(u));
+            assert!((back - u).abs() < 0.02 * u.abs() + 0.15, "{u} -> {back}");
         }
     }
 

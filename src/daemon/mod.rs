@@ -418,6 +418,7 @@ impl Daemon {
             pilot_gain: self.view.pilot_gain.unwrap_or(self.snapshot.thr_gain),
             deadband: self.snapshot.thr_deadband,
             throttle_gain: self.throttle_gain.in_effect(),
+            expo: self.snapshot.thr_expo,
         }
     }
 

@@ -280,6 +280,7 @@ pub fn record_from_tlog(
         pilot_gain: gain,
         deadband: stick.deadband,
         throttle_gain: 1.0,
+        expo: 0.0,
     };
     // JS_THR_GAIN as the vehicle reported it at each stick sample (THR_FULL changes it).
     let throttle_gain = tlog.vehicle_param(crate::daemon::JS_THR_GAIN);
