@@ -54,8 +54,9 @@ impl Default for FitOptions {
             dt: None,
             half_width: 1.0,
             speed_half_width: 0.25,
-            max_delay: 0.4,
-            max_tau: 0.3,
+            // Wide enough for real ESCs and sensor pipelines.
+            max_delay: 0.5,
+            max_tau: 1.0,
             tau_step: 0.025,
             quadratic: true,
             offset: true,
@@ -247,92 +248,66 @@ fn midpoints(u: &[f64]) -> Vec<f64> {
         .collect()
 }
 
-/// Solves the normal equations `A x = b` (small, symmetric) by Gaussian elimination with
-/// partial pivoting; None if singular.
-#[allow(clippy::needless_range_loop)]
-fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
-    let n = b.len();
-    let scale = (0..n).map(|i| a[i][i].abs()).fold(0.0f64, f64::max);
-    for c in 0..n {
-        let p = (c..n).max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs()))?;
-        if a[p][c].abs() <= 1e-12 * scale.max(1e-300) {
-            return None;
-        }
-        a.swap(c, p);
-        b.swap(c, p);
-        for r in c + 1..n {
-            let f = a[r][c] / a[c][c];
-            for k in c..n {
-                a[r][k] -= f * a[c][k];
-            }
-            b[r] -= f * b[c];
-        }
-    }
-    let mut x = vec![0.0; n];
-    for c in (0..n).rev() {
-        let s: f64 = (c + 1..n).map(|k| a[c][k] * x[k]).sum();
-        x[c] = (b[c] - s) / a[c][c];
-    }
-    x.iter().all(|v| v.is_finite()).then_some(x)
-}
-
 struct Filtered {
     a: Vec<f64>,
     v: Vec<f64>,
     q: Vec<f64>,
 }
 
-/// Least squares of `target` on the regressors at `rows`; returns (coefficients, R^2).
-#[allow(clippy::needless_range_loop)]
-fn regress(
-    cols: &[&[f64]],
-    target: &[f64],
-    rows: std::ops::Range<usize>,
-    shift: usize,
-) -> Option<(Vec<f64>, f64)> {
-    let p = cols.len();
-    let mut ata = vec![vec![0.0; p]; p];
-    let mut atb = vec![0.0; p];
-    let (mut sy, mut syy, mut n) = (0.0, 0.0, 0.0);
-    for i in rows.clone() {
-        let y = target[i - shift];
-        for r in 0..p {
-            let xr = cols[r][i];
-            atb[r] += xr * y;
-            for c in r..p {
-                ata[r][c] += xr * cols[c][i];
-            }
-        }
-        sy += y;
-        syy += y * y;
-        n += 1.0;
-    }
-    for r in 0..p {
-        for c in 0..r {
-            ata[r][c] = ata[c][r];
-        }
-    }
-    let x = solve(ata.clone(), atb.clone())?;
-    // SS_res = y'y - 2 x'A'y + x'A'A x
-    let mut ss_res = syy;
-    for r in 0..p {
-        ss_res -= 2.0 * x[r] * atb[r];
-        for c in 0..p {
-            ss_res += x[r] * ata[r][c] * x[c];
-        }
-    }
-    let ss_tot = syy - sy * sy / n;
-    let r2 = if ss_tot > 0.0 {
+/// R^2 of a fit with residual sum of squares `ss_res` against `target` at `rows`.
+fn r_squared(ss_res: f64, target: &[f64], rows: std::ops::Range<usize>) -> f64 {
+    let n = rows.len() as f64;
+    let mean = rows.clone().map(|i| target[i]).sum::<f64>() / n;
+    let ss_tot: f64 = rows.map(|i| (target[i] - mean).powi(2)).sum();
+    if ss_tot > 0.0 {
         1.0 - ss_res.max(0.0) / ss_tot
     } else {
         f64::NAN
-    };
-    Some((x, r2))
+    }
 }
 
-/// Instrumental-variable least squares: solves `Z' X x = Z' y` with instruments `inst` (one per
-/// column of `cols`); R^2 of `y - X x`.
-#[allow(clippy::needless_range_loop)]
+/// Least squares on fixed regressors at fixed rows, by one thin QR factorisation (nalgebra) that
+/// every candidate target reuses: the (lag, dead time) search only changes the target.
+struct LeastSquares {
+    q: nalgebra::DMatrix<f64>,
+    r: nalgebra::DMatrix<f64>,
+    rows: std::ops::Range<usize>,
+}
+
+impl LeastSquares {
+    fn new(cols: &[&[f64]], rows: std::ops::Range<usize>) -> Option<LeastSquares> {
+        let a = nalgebra::DMatrix::from_fn(rows.len(), cols.len(), |i, j| cols[j][rows.start + i]);
+        if a.iter().any(|x| !x.is_finite()) {
+            return None;
+        }
+        let qr = a.qr();
+        let r = qr.r();
+        // Rank check on R's diagonal: no excitation of a column means no fit.
+        let scale = r.diagonal().iter().fold(0.0f64, |m, d| m.max(d.abs()));
+        if r.diagonal()
+            .iter()
+            .any(|d| d.abs() <= 1e-10 * scale.max(1e-300))
+        {
+            return None;
+        }
+        Some(LeastSquares { q: qr.q(), r, rows })
+    }
+
+    /// Coefficients and R^2 for `target` (indexed like the columns).
+    fn solve(&self, target: &[f64]) -> Option<(Vec<f64>, f64)> {
+        let y = nalgebra::DVector::from_fn(self.rows.len(), |i, _| target[self.rows.start + i]);
+        let qty = self.q.tr_mul(&y);
+        let x = self.r.solve_upper_triangular(&qty)?;
+        let ss_res = y.norm_squared() - qty.norm_squared();
+        let r2 = r_squared(ss_res, target, self.rows.clone());
+        x.iter()
+            .all(|v| v.is_finite())
+            .then(|| (x.iter().copied().collect(), r2))
+    }
+}
+
+/// Instrumental-variable estimate: solves the square system `Z' X x = Z' y` (instruments `inst`,
+/// one per column of `cols`) by QR; R^2 of `y - X x`.
 fn regress_iv(
     cols: &[&[f64]],
     inst: &[&[f64]],
@@ -340,34 +315,24 @@ fn regress_iv(
     rows: std::ops::Range<usize>,
 ) -> Option<(Vec<f64>, f64)> {
     let p = cols.len();
-    let mut zx = vec![vec![0.0; p]; p];
-    let mut zy = vec![0.0; p];
-    for i in rows.clone() {
-        for r in 0..p {
-            let zr = inst[r][i];
-            zy[r] += zr * target[i];
-            for c in 0..p {
-                zx[r][c] += zr * cols[c][i];
-            }
-        }
+    let zx = nalgebra::DMatrix::from_fn(p, p, |r, c| {
+        rows.clone().map(|i| inst[r][i] * cols[c][i]).sum::<f64>()
+    });
+    let zy = nalgebra::DVector::from_fn(p, |r, _| {
+        rows.clone().map(|i| inst[r][i] * target[i]).sum::<f64>()
+    });
+    let x = zx.qr().solve(&zy)?;
+    if x.iter().any(|v| !v.is_finite()) {
+        return None;
     }
-    let x = solve(zx, zy)?;
-    let (mut sy, mut syy, mut ss_res, mut n) = (0.0, 0.0, 0.0, 0.0);
-    for i in rows {
-        let y = target[i];
-        let fit: f64 = (0..p).map(|c| x[c] * cols[c][i]).sum();
-        ss_res += (y - fit).powi(2);
-        sy += y;
-        syy += y * y;
-        n += 1.0;
-    }
-    let ss_tot = syy - sy * sy / n;
-    let r2 = if ss_tot > 0.0 {
-        1.0 - ss_res / ss_tot
-    } else {
-        f64::NAN
-    };
-    Some((x, r2))
+    let ss_res: f64 = rows
+        .clone()
+        .map(|i| {
+            let fit: f64 = (0..p).map(|c| x[c] * cols[c][i]).sum();
+            (target[i] - fit).powi(2)
+        })
+        .sum();
+    Some((x.iter().copied().collect(), r_squared(ss_res, target, rows)))
 }
 
 /// Fits the model to `data`.
@@ -445,6 +410,7 @@ pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
     } else {
         vec![0.0]
     };
+    let ls = LeastSquares::new(&cols, rows.clone());
     // One candidate (lag, dead time): the filtered, lagged input shifted by a fractional number
     // of samples is the regression target.
     let eval = |tau: f64, delay: f64, u_f: &[f64]| -> Option<(Vec<f64>, f64)> {
@@ -455,12 +421,18 @@ pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
         if start >= rows.end || rows.end - start < need {
             return None;
         }
+        // The rows leave room for the longest dead time, so they are the factorised ones.
+        if start != rows.start {
+            return None;
+        }
         let mut target = vec![0.0; n];
         for i in start..rows.end {
             target[i] = (1.0 - w) * u_f[i - k] + w * u_f[i - k - 1];
         }
         let _ = tau;
-        regress(&cols, &target, start..rows.end, 0).filter(|(x, r2)| x[0] > 0.0 && r2.is_finite())
+        ls.as_ref()?
+            .solve(&target)
+            .filter(|(x, r2)| x[0] > 0.0 && r2.is_finite())
     };
     let filtered_input = |tau: f64| convolve(&midpoints(&lag(&data.u, tau, dt)), &g);
     let mut best: Option<(f64, f64, Vec<f64>, f64)> = None;
@@ -602,8 +574,13 @@ pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
     // The lag: per grid lag, the best dead time refined once by instrumental variables; the lag
     // whose IV fit explains the data best wins (plain least squares is pulled by noise toward
     // lags that trade against the mass).
+    // A lag and the body's own time constant m_z/f are nearly interchangeable in a linear model
+    // (two first-order stages in series), so a wide lag range holds a mirror optimum: the
+    // smallest lag whose residual is within twice the best one is taken, the body keeping the
+    // dynamics that the data do not assign to the thruster (on the bundled simulator the
+    // mirror of its 0.2 s lag fits with 0.6 times the residual of the truth).
     let (tau0, delay0, start_fit) = if per_tau.len() > 1 {
-        let mut pick: Option<(f64, HeaveFit)> = None;
+        let mut scored: Vec<(f64, HeaveFit)> = Vec::new();
         for (tau, delay, x, r2) in &per_tau {
             let init = HeaveFit {
                 m_z: x[0],
@@ -616,11 +593,16 @@ pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
                 ..start_fit.clone()
             };
             if let Some(fit) = refine(&init, 1) {
-                if pick.as_ref().is_none_or(|p| fit.r2 > p.0) {
-                    pick = Some((fit.r2, init));
+                if fit.r2.is_finite() {
+                    scored.push((fit.r2, init));
                 }
             }
         }
+        let best = scored.iter().fold(f64::NEG_INFINITY, |m, p| m.max(p.0));
+        let pick = scored
+            .into_iter()
+            .filter(|p| 1.0 - p.0 <= 2.0 * (1.0 - best) + 1e-12)
+            .min_by(|a, b| a.1.tau.total_cmp(&b.1.tau));
         match pick {
             Some((_, init)) => (init.tau, init.delay, init),
             None => (tau0, delay0, start_fit),
@@ -632,7 +614,7 @@ pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
     let mut chosen: Option<(f64, HeaveFit)> = None;
     for j in -2i32..=2 {
         let tau = tau0 + f64::from(j) * tau_step / 2.0;
-        if tau < 0.0 || (tau_step == 0.0 && j != 0) {
+        if tau < 0.0 || tau > opts.max_tau + 1e-9 || (tau_step == 0.0 && j != 0) {
             continue;
         }
         for q in -2i32..=2 {
@@ -737,6 +719,70 @@ pub fn agreement(measured: &[f64], model: &[f64]) -> (f64, f64) {
         f64::NAN
     };
     (r2, (ss_res / n).sqrt())
+}
+
+/// The speed range the data set flies [m/s]: the 99th percentile of |speed|, the speed being the
+/// depth filtered by the derivative of a kernel of half-width `half_width`.
+pub fn speed_flown(data: &Dataset, half_width: f64) -> f64 {
+    let h = half_width.max(2.0 * data.dt);
+    let (_, g1, _) = kernel(h, data.dt);
+    let mut v: Vec<f64> = convolve(&data.depth, &g1)
+        .into_iter()
+        .filter(|v| v.is_finite())
+        .map(f64::abs)
+        .collect();
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[(v.len() - 1) * 99 / 100]
+}
+
+/// White noise of a depth record [m] from its raw samples: the median absolute second difference
+/// (robust to steps and outliers; a smooth motion adds almost nothing to it) scaled to a standard
+/// deviation, `sigma = 1.4826 MAD / sqrt(6)`. Quantisation counts as noise.
+pub fn sensor_noise(depth: &[f64]) -> f64 {
+    let mut d2: Vec<f64> = depth
+        .windows(3)
+        .map(|w| (w[2] - 2.0 * w[1] + w[0]).abs())
+        .filter(|d| d.is_finite())
+        .collect();
+    if d2.is_empty() {
+        return f64::NAN;
+    }
+    d2.sort_by(f64::total_cmp);
+    let median = d2[d2.len() / 2];
+    1.4826 * median / 6f64.sqrt()
+}
+
+/// What makes `fit` unphysical, or sits where the search cannot tell (empty = physical): mass or
+/// damping not positive over the speeds flown (`0..=speed`), lag or dead time at the upper end of
+/// the range searched.
+pub fn problems(fit: &HeaveFit, speed: f64, opts: &FitOptions) -> Vec<String> {
+    let mut out = Vec::new();
+    if fit.m_z.is_nan() || fit.m_z <= 0.0 {
+        out.push(format!("mass m_z {:.3} is not positive", fit.m_z));
+    }
+    let damping_low = fit.f;
+    let damping_high = fit.f - fit.f_q * speed;
+    if !(damping_low > 0.0 && damping_high > 0.0) {
+        out.push(format!(
+            "damping f - f_q|v| is not positive over the speeds flown (0..{speed:.2} m/s: {damping_low:.3} .. {damping_high:.3})"
+        ));
+    }
+    if opts.max_tau > 0.0 && fit.tau >= opts.max_tau - 0.5 * opts.tau_step.max(1e-9) {
+        out.push(format!(
+            "thruster lag {:.3} s is at the end of the range searched (max-lag {} s)",
+            fit.tau, opts.max_tau
+        ));
+    }
+    if opts.max_delay > 0.0 && fit.delay >= opts.max_delay - 0.5 * fit.dt {
+        out.push(format!(
+            "dead time {:.3} s is at the end of the range searched (max-delay {} s)",
+            fit.delay, opts.max_delay
+        ));
+    }
+    out
 }
 
 #[cfg(test)]

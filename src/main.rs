@@ -25,7 +25,7 @@ enum Command {
     /// Measure the look-ahead N on a vehicle (paper section 4.2).
     Calibrate(calibrate::CalibrateArgs),
     /// Fit the heave model m_z, f, f_q from a log or an excitation run.
-    Identify(identify::IdentifyArgs),
+    Identify(Box<identify::IdentifyArgs>),
     /// Sweep e1, e2, N and alpha in the lockstep simulator.
     Tune(tune::TuneArgs),
     /// The paper's metrics and a plot for a CSV log or tlog.
@@ -49,7 +49,7 @@ fn main() {
         Some(Command::Run(args)) => run_command(*args),
         Some(Command::Experiment(args)) => experiment::run(args),
         Some(Command::Calibrate(args)) => calibrate::run(args),
-        Some(Command::Identify(args)) => identify::run(args),
+        Some(Command::Identify(args)) => identify::run(*args),
         Some(Command::Tune(args)) => tune::run(args),
         Some(Command::Analyze(args)) => analyze::run(args),
         Some(Command::Stability(args)) => stability::run(args),

@@ -159,10 +159,18 @@ fn frame_len(bytes: &[u8]) -> Option<usize> {
 
 /// Reads and decodes a tlog file.
 pub fn read_tlog(path: &Path) -> Result<Tlog, TlogError> {
-    let bytes = std::fs::read(path).map_err(|e| TlogError::Read {
+    let read_error = |e: std::io::Error| TlogError::Read {
         path: path.display().to_string(),
         message: e.to_string(),
-    })?;
+    };
+    let mut bytes = std::fs::read(path).map_err(read_error)?;
+    // A gzipped tlog (by its magic bytes, whatever the name) is read as the tlog inside.
+    if bytes.starts_with(&[0x1f, 0x8b]) {
+        let mut plain = Vec::new();
+        std::io::Read::read_to_end(&mut flate2::read::GzDecoder::new(&bytes[..]), &mut plain)
+            .map_err(read_error)?;
+        bytes = plain;
+    }
     let tlog = parse_tlog(&bytes);
     if tlog.records.is_empty() {
         return Err(TlogError::Empty {
@@ -391,6 +399,24 @@ impl Tlog {
             .into_iter()
             .rev()
             .find(|g| *g > 0.0 && *g <= 1.0)
+    }
+
+    /// The vehicle's HEARTBEAT custom_mode (flight mode) in vehicle time.
+    pub fn vehicle_modes(&self) -> Series {
+        let sysid = self.vehicle_sysid();
+        let map = self.wall_to_vehicle();
+        let pairs = self
+            .records
+            .iter()
+            .filter(|r| self.is_from_vehicle(r, sysid))
+            .filter_map(|r| match &r.message {
+                MavMessage::HEARTBEAT(hb) if hb.mavtype != MavType::MAV_TYPE_GCS => map
+                    .vehicle_time(r.wall)
+                    .map(|t| (t, f64::from(hb.custom_mode))),
+                _ => None,
+            })
+            .collect();
+        Series::sorted(pairs)
     }
 
     /// Intervals of vehicle time [start, end] during which the vehicle's HEARTBEAT said armed.

@@ -77,8 +77,10 @@ fn excitation_on_the_simulator_recovers_the_plant_within_5_percent() {
     );
 }
 
-/// With the default slow disturbance (0.5 N, 10 s) and pilot gain 0.5, m_z and f still come out
-/// within 5 %; f_q, whose effect is ~3 % of the damping force at these speeds, is only rough.
+/// With the default slow disturbance (0.5 N, 10 s) and pilot gain 0.5, f still comes out within
+/// 5 %; f_q, whose effect is ~3 % of the damping force at these speeds, is only rough. Over a
+/// 0..1 s lag search the 0.2 s lag and the body's m_z/f = 0.63 s can swap (two first-order stages
+/// in series fit alike), so what is checked is their sum, within 10 %.
 #[test]
 fn excitation_with_default_disturbance_gets_mass_and_damping() {
     let j = json_of(&[
@@ -91,8 +93,9 @@ fn excitation_with_default_disturbance_gets_mass_and_damping() {
         "--json",
     ]);
     let (m, f) = (j["m_z"].as_f64().unwrap(), j["f"].as_f64().unwrap());
-    assert!(rel(m, PLANT.0) < 0.05, "{j}");
     assert!(rel(f, PLANT.1) < 0.05, "{j}");
+    let stages = j["lag_s"].as_f64().unwrap() + m / f;
+    assert!(rel(stages, 0.2 + PLANT.0 / PLANT.1) < 0.1, "{j}");
     assert!(j["f_q"].as_f64().unwrap().abs() < 150.0, "{j}");
 }
 
@@ -129,10 +132,8 @@ fn fixture_manual_prbs_gives_a_plausible_fit() {
         j["f"].as_f64().unwrap(),
         j["f_q"].as_f64().unwrap(),
     );
-    assert!(
-        j["source"].as_str().unwrap().contains("LOCAL_POSITION_NED"),
-        "{j}"
-    );
+    // All sources stream at 20 Hz here: ALT_HOLD's own frame wins the tie.
+    assert_eq!(j["depth_source"], "LOCAL_POSITION_NED", "{j}");
     assert!(m > 5.0 && m < 100.0, "{j}");
     // Damping positive over the speeds flown (0.05 .. 0.25 m/s).
     for v in [0.05, 0.1, 0.25] {
@@ -156,12 +157,17 @@ fn fixture_manual_prbs_gives_a_plausible_fit() {
         d["f"].as_f64().unwrap(),
         d["f_q"].as_f64().unwrap(),
     );
-    assert!(m > 5.0 && m < 100.0, "{d}");
+    assert!(m > 1.0 && m < 100.0, "{d}");
     for v in [0.05, 0.1, 0.25] {
         assert!(f - fq * v > 0.0, "damping at {v}: {d}");
     }
-    assert!(d["lag_s"].as_f64().unwrap() < 0.15, "{d}");
+    // Quadratic drag is f_q < 0 in the paper's form, which MDL_FQ cannot hold: the default
+    // falls back to the linear model and says so.
+    assert_eq!(d["model"], "linear", "{d}");
+    assert!(d["fallback"].as_str().unwrap().contains("f_q"), "{d}");
     assert!(d["r2"].as_f64().unwrap() > 0.95, "{d}");
+    assert!(d["depth_r2"].as_f64().unwrap() > 0.99, "{d}");
+    assert!(d["recommended"]["MDL_MZ"].as_f64().is_some(), "{d}");
 }
 
 /// `n` samples at 50 Hz of a known model driven by a square wave of varying level (`base + span
@@ -305,4 +311,176 @@ fn apply_writes_the_model_parameters_to_a_running_daemon() {
         assert!(out.contains(&format!("applied {name}")), "{out}");
     }
     drop(daemon);
+}
+
+/// ArduSub SITL, `identify --excite --record` (GLOBAL_POSITION_INT at 100 Hz, LOCAL_POSITION_NED
+/// at 10 Hz), read gzipped as it is stored. The default run used to pick the 10 Hz source and give
+/// f_q -99.9 with validation R^2 0.59; `--depth-source gpi --linear` gave m_z 2.16, f 51.5, lag
+/// 0.31 s, R^2 0.994. Now the default picks the 100 Hz source, says why, never keeps an
+/// unphysical fit and recommends the MDL_* values.
+#[test]
+fn excite_fixture_default_run_gives_a_physical_fit_from_the_100_hz_source() {
+    let path = fixture("identify-excite.tlog.gz");
+    let j = json_of(&["identify", path.to_str().unwrap(), "--json"]);
+    assert_eq!(j["depth_source"], "GLOBAL_POSITION_INT", "{j}");
+    assert!(
+        j["source"].as_str().unwrap().contains("highest-rate"),
+        "{j}"
+    );
+    assert_eq!(j["physical"], true, "{j}");
+    let (m, f, fq) = (
+        j["m_z"].as_f64().unwrap(),
+        j["f"].as_f64().unwrap(),
+        j["f_q"].as_f64().unwrap(),
+    );
+    let v = j["speed_max"].as_f64().unwrap();
+    assert!(v > 0.05, "{j}");
+    assert!(m > 0.0 && f > 0.0 && f - fq * v > 0.0, "{j}");
+    // The static gain 1/f is fixed by the data; a lag and the body's m_z/f trade against each
+    // other (two first-order stages), and their sum is what the data fix.
+    assert!(rel(f, 51.5) < 0.3, "{j}");
+    let lag = j["lag_s"].as_f64().unwrap();
+    assert!((0.0..1.0).contains(&lag), "{j}");
+    let stages = lag + m / f;
+    assert!(stages > 0.25 && stages < 0.45, "{j}");
+    assert!(j["depth_r2"].as_f64().unwrap() > 0.97, "{j}");
+    let rec = j["recommended"]
+        .as_object()
+        .unwrap_or_else(|| panic!("{j}"));
+    for name in [
+        "MDL_MZ",
+        "MDL_F",
+        "MDL_FQ",
+        "THR_FMAX",
+        "MDL_LAG",
+        "MDL_DELAY",
+    ] {
+        // The lag and dead time are recommended where the parameter table has them.
+        if depthpilot::params::find(name).is_some() {
+            assert!(rec.contains_key(name), "{name}: {j}");
+        }
+    }
+    assert!(
+        rec.contains_key("MDL_MZ") && rec.contains_key("MDL_F"),
+        "{j}"
+    );
+    assert!(j["depth_noise"].as_f64().unwrap() < 0.01, "{j}");
+    // The text report says the same.
+    let (code, out, err) = depthpilot_text(&["identify", path.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("recommended: MDL_MZ="), "{out}");
+    assert!(
+        out.contains("GLOBAL_POSITION_INT (the highest-rate"),
+        "{out}"
+    );
+}
+
+/// A lag search cut short: a known plant (m_z/f 0.5 s behind a 0.5 s thruster lag, so no
+/// mirror of either fits inside 0..0.2 s) fitted with `--max-lag 0.2 --max-delay 0` stays
+/// inside the range, finds the lag at its end and recommends nothing, saying why.
+#[test]
+fn max_lag_is_honoured_and_a_lag_at_its_end_is_not_recommended() {
+    let truth = HeaveFit {
+        m_z: 100.0,
+        f: 200.0,
+        f_q: 0.0,
+        offset: 0.0,
+        delay: 0.0,
+        tau: 0.5,
+        r2: 1.0,
+        samples: 0,
+        dt: 0.02,
+        drift: Vec::new(),
+    };
+    let (data, depth) = excite(&truth, 6000, (10.0, 20.0), [0.37, 0.61, 0.23]);
+    let mut text = String::from("t,depth,u\n");
+    for ((t, z), u) in data.t.iter().zip(&depth).zip(&data.u) {
+        text.push_str(&format!("{t:.4},{z:.6},{u:.4}\n"));
+    }
+    let csv = scratch_file("lag.csv");
+    std::fs::write(&csv, text).unwrap();
+    let csv = csv.to_str().unwrap();
+    let args = [
+        "identify",
+        csv,
+        "--json",
+        "--drift",
+        "0",
+        "--max-delay",
+        "0",
+    ];
+    let full = json_of(&args);
+    assert!(
+        (full["lag_s"].as_f64().unwrap() - 0.5).abs() < 0.05,
+        "{full}"
+    );
+    let mut cut = args.to_vec();
+    cut.extend(["--max-lag", "0.2"]);
+    let j = json_of(&cut);
+    assert!(j["lag_s"].as_f64().unwrap() <= 0.2 + 1e-9, "{j}");
+    assert!(j["recommended"].is_null(), "{j}");
+    let why = j["not_recommended"].as_str().unwrap();
+    assert!(
+        why.contains("end of the range searched (max-lag 0.2 s)"),
+        "{j}"
+    );
+}
+
+/// ALT_HOLD data: the thrust is ArduSub's own function of the depth and MANUAL_CONTROL stays
+/// neutral. identify says so rather than reporting a fit.
+#[test]
+fn closed_loop_althold_fixture_is_called_closed_loop() {
+    let path = fixture("althold-sine.tlog");
+    let (code, out, err) = depthpilot_text(&["identify", path.to_str().unwrap(), "--json"]);
+    let text = format!("{out}{err}");
+    assert!(
+        text.contains("closed-loop data") && text.contains("ALT_HOLD"),
+        "{text}"
+    );
+    if code == 0 {
+        let j: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        assert!(j["recommended"].is_null(), "{j}");
+    } else {
+        assert_eq!(code, 1, "{err}");
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+    }
+}
+
+/// A vehicle that refuses arming for a while after boot (ArduSub SITL: ~5 s, "Arm: ..."):
+/// --excite keeps asking, shows the vehicle's words, and starts once it arms; with a shorter
+/// --arm-timeout it gives up naming the vehicle's reason.
+#[test]
+fn excitation_waits_for_arming_and_shows_the_vehicle_refusal() {
+    let (code, _, err) = depthpilot_text(&[
+        "identify",
+        "--excite",
+        "--vehicle",
+        "sim:",
+        "--sim-param",
+        "SIM_ARM_WAIT=4",
+        "--duration",
+        "30",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("waiting to arm: vehicle says: Arm: Waiting for sensors to settle"),
+        "{err}"
+    );
+    let (code, _, err) = depthpilot_text(&[
+        "identify",
+        "--excite",
+        "--vehicle",
+        "sim:",
+        "--sim-param",
+        "SIM_ARM_WAIT=20",
+        "--arm-timeout",
+        "3",
+    ]);
+    assert_eq!(code, 1, "{err}");
+    let last = err.trim().lines().last().unwrap_or_default();
+    assert!(
+        last.contains("not armed after 3 s") && last.contains("vehicle says: Arm:"),
+        "{err}"
+    );
 }

@@ -150,10 +150,100 @@ fn bad_arguments_exit_2_with_one_line() {
         vec!["--apply", "sim:"],
         vec!["--param", "NOPE=1"],
         vec!["--config", "/nonexistent/tuned.toml"],
+        vec!["--model", "/nonexistent/model.json"],
+        vec!["--model", "Cargo.toml"],
         vec!["--objective", "speed"],
     ] {
         let mut all = vec!["tune", "--quiet"];
         all.extend(&args);
         assert_refused(&all);
     }
+}
+
+/// The sinusoid MAE on `plant` with the daemon defaults plus `params`, flown closed loop in the
+/// simulator (independently of tune's own rows).
+fn sinusoid_mae(plant: &depthpilot::tools::tune::Plant, params: &[(ParamId, f64)]) -> f64 {
+    use depthpilot::scenario::{run, Profile, Scenario};
+    let mut case = Scenario::new(Profile::Sinusoid { duration: 200.0 })
+        .seed(1)
+        .param("MPC_E1", ParamId::MPC_E1.def().min);
+    for &(name, v) in &plant.sim {
+        case = case.sim_param(name, v);
+    }
+    for &(id, v) in params {
+        case = case.param(id.name(), v);
+    }
+    let r = run(&case).expect("scenario runs");
+    r.error_stats(0.0, r.duration).expect("samples").mae
+}
+
+/// `tune --model` flies the vehicle identify found on ArduSub SITL (m_z ~2, f ~50, lag ~0.3 s,
+/// far from UVIC-I), over a mismatch set: its choice differs from the one tuned on UVIC-I and
+/// tracks that vehicle better than the defaults do, checked by flying both again.
+#[test]
+fn tune_on_an_identified_vehicle_differs_from_uvic_and_beats_the_defaults_there() {
+    let dir = tempdir("model");
+    let model = dir.join("model.json");
+    let tuned = dir.join("tuned.toml");
+    let fixture = common::fixture("identify-excite.tlog.gz");
+    let out = depthpilot(&[
+        "identify",
+        fixture.to_str().unwrap(),
+        "--write-model",
+        model.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{out:?}");
+    let report = json_report(&depthpilot(&[
+        "tune",
+        "--quick",
+        "--json",
+        "--model",
+        model.to_str().unwrap(),
+        "--write",
+        tuned.to_str().unwrap(),
+    ]));
+    let plants = report["plants"].as_array().unwrap();
+    assert!(plants.len() >= 2, "{report}");
+    let tracking = report["tracking"].as_array().unwrap();
+    let worst = |t: &serde_json::Value| t["worst_mae"].as_f64().unwrap();
+    assert!(tracking.windows(2).all(|w| worst(&w[0]) <= worst(&w[1])));
+    let default = tracking.iter().find(|t| t["is_default"] == true).unwrap();
+    assert!(worst(&tracking[0]) < worst(default), "{report}");
+    for t in tracking {
+        assert!(worst(t) >= t["mae"].as_f64().unwrap(), "{t}");
+    }
+    let on_model = chosen(&report);
+    let uvic = chosen(&json_report(&depthpilot(&["tune", "--quick", "--json"])));
+    let knobs = [
+        ParamId::MPC_TC,
+        ParamId::MPC_ALPHA,
+        ParamId::MPC_ALPHA_MODE,
+        ParamId::REF_LOOKAHEAD_N,
+    ];
+    let value = |set: &[(ParamId, f64)], id: ParamId| {
+        set.iter()
+            .find(|(i, _)| *i == id)
+            .map_or(id.def().default, |(_, v)| *v)
+    };
+    assert!(
+        knobs
+            .iter()
+            .any(|&id| (value(&on_model, id) - value(&uvic, id)).abs() > 1e-9),
+        "{on_model:?} vs {uvic:?}"
+    );
+    // Flown again: the identified vehicle with the written config against the same vehicle with
+    // the defaults (and the identified MDL_* values).
+    let plant = depthpilot::tools::tune::load_model(&model, true)
+        .unwrap()
+        .plants
+        .remove(0);
+    let config = load_config(&tuned, &[]).expect("config parses");
+    let model_params = depthpilot::tools::tune::load_model(&model, true)
+        .unwrap()
+        .params;
+    let tuned_mae = sinusoid_mae(&plant, &config.params);
+    let default_mae = sinusoid_mae(&plant, &model_params);
+    eprintln!("tuned {tuned_mae:.4} m, defaults {default_mae:.4} m");
+    assert!(tuned_mae < default_mae, "{tuned_mae} vs {default_mae}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

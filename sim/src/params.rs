@@ -162,6 +162,8 @@ param_table! {
         "ALT_HOLD: integral gain on velocity error (normalised thrust per metre)"),
     SIM_AH_VEL_IMAX => ("SIM_AH_VEL_IMAX", Real32, "", 0.5, 0.0, 1.0,
         "ALT_HOLD: integrator limit (normalised thrust)"),
+    SIM_ARM_WAIT => ("SIM_ARM_WAIT", Real32, "s", 0.0, 0.0, 600.0,
+        "Arming is refused (COMMAND_ACK FAILED, STATUSTEXT \"Arm: ...\") until this sim time, as ArduSub does for seconds after boot"),
     // --- faults -----------------------------------------------------------------------------------
     SIM_DROP_T => ("SIM_DROP_T", Real32, "s", 0.0, 0.0, 1.0e6,
         "Telemetry dropout start: no frames leave the vehicle in [T, T+LEN)"),

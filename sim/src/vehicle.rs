@@ -941,7 +941,14 @@ impl Simulator {
         let result = match command as u32 {
             // MAV_CMD_COMPONENT_ARM_DISARM
             400 => {
-                if p[0] == 1.0 {
+                let settling = self.t_us < (self.params.get(ParamId::SIM_ARM_WAIT) * 1e6) as u64;
+                if p[0] == 1.0 && !self.armed && settling {
+                    self.status_text(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "Arm: Waiting for sensors to settle",
+                    );
+                    MavResult::MAV_RESULT_FAILED
+                } else if p[0] == 1.0 {
                     self.set_armed(true);
                     MavResult::MAV_RESULT_ACCEPTED
                 } else if p[0] == 0.0 {

@@ -29,7 +29,9 @@ use serde_json::json;
 
 use crate::cli::{bad, Exit};
 use crate::figures::{time_series_svg, Panel, Series as FigSeries};
-use crate::identify::{agreement, fit, resample, simulate, Dataset, FitOptions, HeaveFit};
+use crate::identify::{
+    agreement, fit, resample, sensor_noise, simulate, speed_flown, Dataset, FitOptions, HeaveFit,
+};
 use crate::thrust::ThrustMap;
 use crate::tlog::{read_tlog, Pressure, Series, Tlog, TlogRecord};
 use crate::vehicle::{
@@ -56,7 +58,8 @@ pub struct IdentifyArgs {
     #[arg(long, value_name = "S")]
     pub to: Option<f64>,
     /// Depth source of a tlog: gpi (GLOBAL_POSITION_INT), local (LOCAL_POSITION_NED), vfr
-    /// (VFR_HUD), press2 (SCALED_PRESSURE2) [default: DP_Z, else local if present, else gpi].
+    /// (VFR_HUD), press2 (SCALED_PRESSURE2) [default: DP_Z, else the highest-rate of local,
+    /// gpi and vfr in the fit window].
     #[arg(long, value_name = "SRC")]
     pub depth_source: Option<String>,
     /// Water density for press2 [kg/m^3].
@@ -88,10 +91,11 @@ pub struct IdentifyArgs {
     #[arg(long, value_name = "S")]
     pub dt: Option<f64>,
     /// Largest input dead time searched [s].
-    #[arg(long, value_name = "S", default_value_t = 0.4)]
+    #[arg(long, value_name = "S", default_value_t = 0.5)]
     pub max_delay: f64,
-    /// Largest first-order thruster lag searched [s] (T200-class thrusters: 0.1..0.2 s).
-    #[arg(long, value_name = "S", default_value_t = 0.3)]
+    /// Largest first-order thruster lag searched [s] (T200-class thrusters: 0.1..0.2 s; ESCs
+    /// with slew limits up to ~1 s).
+    #[arg(long, value_name = "S", default_value_t = 1.0)]
     pub max_lag: f64,
     /// Write the validation plot (measured vs simulated depth, and u) to this SVG.
     #[arg(long, value_name = "FILE")]
@@ -99,7 +103,11 @@ pub struct IdentifyArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
-    /// Write MDL_MZ, MDL_F, MDL_FQ to the depthpilot at this GCS address (or --gcs).
+    /// Write the result (the JSON that --json prints) to this file, for `tune --model FILE`.
+    #[arg(long, value_name = "FILE")]
+    pub write_model: Option<PathBuf>,
+    /// Write the recommended parameters (MDL_*, and THR_* for a stick-force fit) to the
+    /// depthpilot at this GCS address (or --gcs); refused when the fit is not recommended.
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "")]
     pub apply: Option<String>,
     /// The depthpilot GCS address for a bare --apply.
@@ -132,6 +140,10 @@ pub struct IdentifyArgs {
     /// --excite: do not arm the vehicle; refuse to start unless it is armed already.
     #[arg(long)]
     pub no_arm: bool,
+    /// --excite: how long to keep asking a vehicle that refuses to arm (ArduSub refuses for
+    /// seconds after boot; its reasons are shown) [s].
+    #[arg(long, value_name = "S", default_value_t = 30.0)]
+    pub arm_timeout: f64,
     /// --excite: also write the recorded run as a tlog.
     #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
@@ -190,6 +202,12 @@ pub struct Record {
     pub description: String,
     /// True when u is a real force (daemon log), false when it is assumed from the stick.
     pub force_is_newtons: bool,
+    /// The vehicle depth source (None for DP_Z or a CSV).
+    pub source: Option<DepthSource>,
+    /// The thrust map that turned the stick into force (None when u is a logged force).
+    pub thrust: Option<StickForce>,
+    /// Why the data are closed loop (thrust a function of depth), if they are.
+    pub closed_loop: Option<String>,
 }
 
 /// Reads a CSV with columns t, depth, u.
@@ -220,6 +238,9 @@ pub fn record_from_csv(path: &Path) -> Result<Record, Exit> {
         window,
         description: format!("{} (CSV t, depth, u)", path.display()),
         force_is_newtons: true,
+        source: None,
+        thrust: None,
+        closed_loop: None,
     })
 }
 
@@ -252,21 +273,10 @@ pub fn record_from_tlog(
             window,
             description: format!("{name}: depthpilot DP_Z and DP_U (force in N)"),
             force_is_newtons: true,
+            source: None,
+            thrust: None,
+            closed_loop: None,
         });
-    }
-    let source = match source {
-        Some(s) => s,
-        None if !tlog
-            .depth(DepthSource::LocalPositionNed, pressure)
-            .is_empty() =>
-        {
-            DepthSource::LocalPositionNed
-        }
-        None => DepthSource::GlobalPositionInt,
-    };
-    let depth = tlog.depth(source, pressure);
-    if depth.len() < 10 {
-        return Err(bad(format!("{name}: no {} depth telemetry", source.name())));
     }
     let z = tlog.manual_control_z();
     if z.len() < 10 {
@@ -290,11 +300,24 @@ pub fn record_from_tlog(
     // Default window: the longest armed stretch, from the first non-neutral stick on, and from
     // where the vehicle is clear of the surface.
     let armed = tlog.armed_intervals();
+    let any_depth = [
+        DepthSource::LocalPositionNed,
+        DepthSource::GlobalPositionInt,
+        DepthSource::VfrHud,
+    ]
+    .iter()
+    .map(|&s| tlog.depth(s, pressure))
+    .find(|d| d.len() >= 10)
+    .unwrap_or_else(|| tlog.depth(DepthSource::ScaledPressure2, pressure));
+    let span = match (any_depth.t.first(), any_depth.t.last()) {
+        (Some(&a), Some(&b)) => (a, b),
+        _ => (z.t[0], z.t[z.len() - 1]),
+    };
     let (a0, a1) = armed
         .iter()
         .copied()
         .max_by(|a, b| (a.1 - a.0).total_cmp(&(b.1 - b.0)))
-        .unwrap_or((depth.t[0], depth.t[depth.len() - 1]));
+        .unwrap_or(span);
     let active: Vec<f64> =
         z.t.iter()
             .zip(&z.v)
@@ -305,6 +328,14 @@ pub fn record_from_tlog(
         (Some(&s), Some(&e)) => (s, (e + 1.0).min(a1)),
         _ => (a0, a1),
     };
+    let (source, source_note) = match source {
+        Some(s) => (s, "as asked".to_string()),
+        None => pick_depth_source(tlog, pressure, (w0, w1)),
+    };
+    let depth = tlog.depth(source, pressure);
+    if depth.len() < 10 {
+        return Err(bad(format!("{name}: no {} depth telemetry", source.name())));
+    }
     if let Some(i) = depth
         .t
         .iter()
@@ -313,18 +344,119 @@ pub fn record_from_tlog(
     {
         w0 = depth.t[i];
     }
+    let closed_loop = closed_loop_reason(tlog, (w0, w1));
     Ok(Record {
         depth,
         u,
         window: (w0, w1),
         description: format!(
-            "{name}: depth {} , u from MANUAL_CONTROL.z with THR_FMAX {} N (assumed), gain {gain}, deadband {}",
+            "{name}: depth {} ({source_note}), u from MANUAL_CONTROL.z with THR_FMAX {} N (assumed), gain {gain}, deadband {}",
             source.name(),
             stick.fmax,
             stick.deadband
         ),
         force_is_newtons: false,
+        source: Some(source),
+        thrust: Some(StickForce {
+            gain: Some(gain),
+            ..stick
+        }),
+        closed_loop,
     })
+}
+
+/// Depth sources a tlog may carry, in the order of preference at equal rate: ALT_HOLD's own
+/// frame first. SCALED_PRESSURE2 is never picked by itself (its noise is ~10 cm on ArduSub).
+const AUTO_SOURCES: [DepthSource; 3] = [
+    DepthSource::LocalPositionNed,
+    DepthSource::GlobalPositionInt,
+    DepthSource::VfrHud,
+];
+
+/// The highest-rate depth source inside `window` (the data the excitation flew on) and why.
+fn pick_depth_source(tlog: &Tlog, pressure: Pressure, window: (f64, f64)) -> (DepthSource, String) {
+    let span = (window.1 - window.0).max(1e-9);
+    let rates: Vec<(DepthSource, f64)> = AUTO_SOURCES
+        .iter()
+        .map(|&s| {
+            let d = tlog.depth(s, pressure);
+            let mut count = 0usize;
+            let mut last = f64::NEG_INFINITY;
+            for &t in &d.t {
+                // Repeated time stamps are one sample.
+                if t >= window.0 && t <= window.1 && t > last {
+                    count += 1;
+                    last = t;
+                }
+            }
+            (s, count as f64 / span)
+        })
+        .collect();
+    let top = rates.iter().fold(0.0f64, |m, r| m.max(r.1));
+    // Within 10 % of the top rate counts as equal, so sampling jitter does not flip the choice.
+    let chosen = rates
+        .iter()
+        .find(|r| r.1 >= 0.9 * top && r.1 > 0.0)
+        .map_or(DepthSource::GlobalPositionInt, |r| r.0);
+    let list = rates
+        .iter()
+        .map(|(s, r)| format!("{} {r:.0} Hz", s.name()))
+        .collect::<Vec<_>>()
+        .join(", ");
+    (
+        chosen,
+        format!("the highest-rate source in the window: {list}"),
+    )
+}
+
+/// ArduSub modes in which the pilot's throttle reaches the thrusters directly (MANUAL,
+/// STABILIZE, ACRO); in every other mode the autopilot closes a depth loop.
+const OPEN_LOOP_MODES: [u32; 3] = [19, 0, 1];
+
+fn ardusub_mode_name(mode: &u32) -> String {
+    match mode {
+        2 => "ALT_HOLD".into(),
+        3 => "AUTO".into(),
+        4 => "GUIDED".into(),
+        7 => "CIRCLE".into(),
+        9 => "SURFACE".into(),
+        16 => "POSHOLD".into(),
+        m => format!("mode {m}"),
+    }
+}
+
+/// Why the data in `window` are closed loop, if they are: the vehicle spent most of it in a mode
+/// where the thrust is the autopilot's function of depth (ALT_HOLD, GUIDED, ...).
+fn closed_loop_reason(tlog: &Tlog, window: (f64, f64)) -> Option<String> {
+    let modes = tlog.vehicle_modes();
+    let inside: Vec<u32> = modes
+        .t
+        .iter()
+        .zip(&modes.v)
+        .filter(|(t, _)| **t >= window.0 && **t <= window.1)
+        .map(|(_, m)| *m as u32)
+        .collect();
+    if inside.is_empty() {
+        return None;
+    }
+    let closed = inside
+        .iter()
+        .filter(|m| !OPEN_LOOP_MODES.contains(m))
+        .count();
+    if 2 * closed < inside.len() {
+        return None;
+    }
+    let mut names: Vec<String> = inside
+        .iter()
+        .filter(|m| !OPEN_LOOP_MODES.contains(m))
+        .map(ardusub_mode_name)
+        .collect();
+    names.dedup();
+    Some(format!(
+        "closed-loop data: the vehicle was in {} for {:.0} % of the window, so the thrust is the autopilot's function of the depth, not an excitation; fly MANUAL (identify --excite) to identify",
+        names.join("/"),
+        100.0 * closed as f64 / inside.len() as f64
+    ))
 }
 
 /// A fit with its data and validation.
@@ -340,9 +472,34 @@ pub struct Identified {
     pub depth_r2: f64,
     /// RMSE of simulated vs measured depth [m].
     pub depth_rmse: f64,
+    /// Whether the chosen fit has the quadratic damping term.
+    pub quadratic: bool,
+    /// Why the chosen fit is not the one asked for (the fallback), if it is not.
+    pub fallback: Option<String>,
+    /// What is unphysical about the chosen fit (empty = physical).
+    pub problems: Vec<String>,
+    /// The speed range flown [m/s] (99th percentile of |v|).
+    pub speed: f64,
+    /// Depth sensor noise measured in the window [m].
+    pub depth_noise: f64,
 }
 
-/// Fits a record in `window` and validates it by simulation.
+/// Validation R^2 of the simulated depth below which a fit is not recommended.
+const MIN_DEPTH_R2: f64 = 0.95;
+
+fn fit_and_check(
+    data: &Dataset,
+    opts: &FitOptions,
+    speed: f64,
+) -> Result<(HeaveFit, Vec<String>), Exit> {
+    let f = fit(data, opts).map_err(|e| failure(format!("identify: {e}")))?;
+    let problems = crate::identify::problems(&f, speed, opts);
+    Ok((f, problems))
+}
+
+/// Fits a record in `window` and validates it by simulation. The quadratic fit (when asked for)
+/// is kept only when it is physical and its f_q fits MDL_FQ (>= 0); otherwise the linear fit is
+/// used and the reason recorded.
 pub fn identify_record(
     record: &Record,
     window: (f64, f64),
@@ -357,16 +514,120 @@ pub fn identify_record(
         opts.dt,
     )
     .map_err(|e| failure(format!("identify: {e}")))?;
-    let fit = fit(&data, opts).map_err(|e| failure(format!("identify: {e}")))?;
+    let speed = speed_flown(&data, opts.speed_half_width);
+    let linear_opts = FitOptions {
+        quadratic: false,
+        ..*opts
+    };
+    let (fit, problems, fallback) = if opts.quadratic {
+        let quadratic = fit_and_check(&data, opts, speed);
+        let why = match &quadratic {
+            Err(e) => Some(format!("the quadratic fit failed ({})", e.message)),
+            Ok((_, p)) if !p.is_empty() => {
+                Some(format!("the quadratic fit is unphysical: {}", p.join("; ")))
+            }
+            Ok((f, _)) if f.f_q < 0.0 => Some(format!(
+                "the quadratic fit has f_q {:.3} < 0 (damping growing with speed), which MDL_FQ cannot hold",
+                f.f_q
+            )),
+            Ok(_) => None,
+        };
+        match (why, quadratic) {
+            (None, Ok((f, p))) => (f, p, None),
+            (Some(why), quadratic) => match fit_and_check(&data, &linear_opts, speed) {
+                Ok((f, p)) if p.is_empty() => (f, p, Some(format!("linear model: {why}"))),
+                // Neither is physical: keep the one with fewer problems, recommend nothing.
+                linear => match (quadratic, linear) {
+                    (Ok((fq, pq)), Ok((_, pl))) if pq.len() < pl.len() => (fq, pq, None),
+                    (_, Ok((fl, pl))) => (fl, pl, Some(format!("linear model: {why}"))),
+                    (Ok((fq, pq)), Err(_)) => (fq, pq, None),
+                    (Err(e), Err(_)) => return Err(e),
+                },
+            },
+            (None, Err(e)) => return Err(e),
+        }
+    } else {
+        let (f, p) = fit_and_check(&data, opts, speed)?;
+        (f, p, None)
+    };
     let simulated = simulate(&fit, &data);
     let (depth_r2, depth_rmse) = agreement(&data.depth, &simulated);
+    let raw: Vec<f64> = record
+        .depth
+        .t
+        .iter()
+        .zip(&record.depth.v)
+        .filter(|(t, _)| **t >= window.0 && **t <= window.1)
+        .map(|(_, v)| *v)
+        .collect();
     Ok(Identified {
+        quadratic: opts.quadratic && fallback.is_none(),
         fit,
         data,
         simulated,
         depth_r2,
         depth_rmse,
+        fallback,
+        problems,
+        speed,
+        depth_noise: sensor_noise(&raw),
     })
+}
+
+/// Why nothing is recommended (None = the fit is recommended).
+fn not_recommended(record: &Record, r: &Identified) -> Option<String> {
+    if let Some(why) = &record.closed_loop {
+        return Some(why.clone());
+    }
+    if !r.problems.is_empty() {
+        return Some(format!("unphysical fit: {}", r.problems.join("; ")));
+    }
+    if r.depth_r2.is_nan() || r.depth_r2 < MIN_DEPTH_R2 {
+        return Some(format!(
+            "the fitted model reproduces the depth poorly (validation R^2 {:.3} < {MIN_DEPTH_R2})",
+            r.depth_r2
+        ));
+    }
+    None
+}
+
+/// The daemon parameters that carry the fit (names the parameter table knows, each within its
+/// range), or why there are none.
+pub fn recommendation(record: &Record, r: &Identified) -> Result<Vec<(&'static str, f64)>, String> {
+    if let Some(why) = not_recommended(record, r) {
+        return Err(why);
+    }
+    let f = &r.fit;
+    let mut out: Vec<(&'static str, f64)> = vec![
+        ("MDL_MZ", f.m_z),
+        ("MDL_F", f.f),
+        ("MDL_FQ", f.f_q.max(0.0)),
+        ("MDL_LAG", f.tau),
+        ("MDL_DELAY", f.delay),
+    ];
+    if f.tau > 0.0 || f.delay > 0.0 {
+        // The lag and dead time act only in the augmented prediction model.
+        out.push(("MPC_MODEL", 1.0));
+    }
+    if let Some(t) = &record.thrust {
+        // The fit's force unit is the assumed THR_FMAX at this gain and deadband.
+        out.push(("THR_FMAX", t.fmax));
+        out.push(("THR_GAIN", t.gain.unwrap_or(0.5)));
+        out.push(("THR_DEADBAND", t.deadband));
+    }
+    out.retain(|(name, _)| crate::params::find(name).is_some());
+    for &(name, v) in &out {
+        if let Some(id) = crate::params::find(name) {
+            let def = id.def();
+            if !(v >= def.min && v <= def.max) {
+                return Err(format!(
+                    "{name} {v:.4} is outside its range [{}, {}] (a different --fmax changes the force unit)",
+                    def.min, def.max
+                ));
+            }
+        }
+    }
+    Ok(out)
 }
 
 fn fit_options(args: &IdentifyArgs) -> Result<FitOptions, Exit> {
@@ -468,10 +729,15 @@ pub fn run(args: IdentifyArgs) -> Result<(), Exit> {
             if let Some(path) = &args.record {
                 write_tlog(path, &tlog).map_err(|e| failure(format!("{}: {e}", path.display())))?;
             }
+            let source = args
+                .depth_source
+                .as_deref()
+                .map(parse_depth_source)
+                .transpose()?;
             let mut record = record_from_tlog(
                 &tlog,
                 &format!("excitation on {vehicle}"),
-                Some(DepthSource::GlobalPositionInt),
+                source,
                 Pressure::default(),
                 stick_force(&args)?,
             )?;
@@ -483,8 +749,25 @@ pub fn run(args: IdentifyArgs) -> Result<(), Exit> {
         args.from.unwrap_or(record.window.0),
         args.to.unwrap_or(record.window.1),
     );
-    let result = identify_record(&record, window, &opts)?;
-    report(&args, &record, window, &result)?;
+    let result = match identify_record(&record, window, &opts) {
+        // Closed-loop data often cannot be fitted at all: say why.
+        Err(e) => match &record.closed_loop {
+            Some(why) => return Err(failure(format!("{}; {why}", e.message))),
+            None => return Err(e),
+        },
+        Ok(r) => r,
+    };
+    let recommended = recommendation(&record, &result);
+    let out = report_json(&record, window, &result, &recommended);
+    if args.json {
+        println!("{out}");
+    } else {
+        report_text(&record, window, &result, &recommended);
+    }
+    if let Some(path) = &args.write_model {
+        std::fs::write(path, format!("{out:#}\n"))
+            .map_err(|e| failure(format!("--write-model {}: {e}", path.display())))?;
+    }
     if let Some(path) = &args.svg {
         validation_svg(path, &result).map_err(|e| failure(e.to_string()))?;
     }
@@ -498,17 +781,12 @@ pub fn run(args: IdentifyArgs) -> Result<(), Exit> {
                 .parse::<LinkAddress>()
                 .map_err(|e| bad(format!("--apply {target}: {e}")))?
         };
-        let f = &result.fit;
-        if !(f.m_z >= 1.0 && f.f >= 0.1 && f.f_q >= 0.0) {
-            return Err(failure(format!(
-                "identify --apply: refusing to write an unphysical fit (m_z {:.3}, f {:.3}, f_q {:.3})",
-                f.m_z, f.f, f.f_q
-            )));
-        }
-        let echoes = apply_params(
-            &address,
-            &[("MDL_MZ", f.m_z), ("MDL_F", f.f), ("MDL_FQ", f.f_q)],
-        )?;
+        let params = recommended.map_err(|why| {
+            failure(format!(
+                "identify --apply: refusing to write this fit: {why}"
+            ))
+        })?;
+        let echoes = apply_params(&address, &params)?;
         if !args.json {
             for (name, value) in echoes {
                 println!("  applied {name} = {value} (echo checked)");
@@ -518,47 +796,78 @@ pub fn run(args: IdentifyArgs) -> Result<(), Exit> {
     Ok(())
 }
 
-fn report(
-    args: &IdentifyArgs,
+fn report_json(
     record: &Record,
     window: (f64, f64),
     r: &Identified,
-) -> Result<(), Exit> {
+    recommended: &Result<Vec<(&'static str, f64)>, String>,
+) -> serde_json::Value {
+    let f = &r.fit;
+    let thrust = record
+        .thrust
+        .map(|t| json!({"fmax": t.fmax, "gain": t.gain.unwrap_or(0.5), "deadband": t.deadband}));
+    json!({
+        "source": record.description,
+        "depth_source": record.source.map(|s| s.name()),
+        "force_in_newtons": record.force_is_newtons,
+        "thrust": thrust,
+        "window": [window.0, window.1],
+        "samples": f.samples,
+        "dt": f.dt,
+        "model": if r.quadratic { "quadratic" } else { "linear" },
+        "fallback": r.fallback,
+        "problems": r.problems,
+        "physical": r.problems.is_empty(),
+        "closed_loop": record.closed_loop,
+        "m_z": f.m_z,
+        "f": f.f,
+        "f_q": f.f_q,
+        "offset_force": f.offset,
+        "delay_s": f.delay,
+        "lag_s": f.tau,
+        "r2": f.r2,
+        "depth_r2": r.depth_r2,
+        "depth_rmse": r.depth_rmse,
+        "depth_noise": r.depth_noise,
+        "speed_max": r.speed,
+        "recommended": recommended.as_ref().ok().map(|p| {
+            p.iter().map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>()
+        }),
+        "not_recommended": recommended.as_ref().err(),
+    })
+}
+
+fn report_text(
+    record: &Record,
+    window: (f64, f64),
+    r: &Identified,
+    recommended: &Result<Vec<(&'static str, f64)>, String>,
+) {
     let f = &r.fit;
     let units = if record.force_is_newtons {
         "N"
     } else {
         "units of the assumed THR_FMAX"
     };
-    if args.json {
-        let out = json!({
-            "source": record.description,
-            "force_in_newtons": record.force_is_newtons,
-            "window": [window.0, window.1],
-            "samples": f.samples,
-            "dt": f.dt,
-            "m_z": f.m_z,
-            "f": f.f,
-            "f_q": f.f_q,
-            "offset_force": f.offset,
-            "delay_s": f.delay,
-            "lag_s": f.tau,
-            "r2": f.r2,
-            "depth_r2": r.depth_r2,
-            "depth_rmse": r.depth_rmse,
-        });
-        println!("{out}");
-        return Ok(());
-    }
     println!("identify: {}", record.description);
     println!(
-        "  window {:.2}..{:.2} s, {} samples at {:.0} Hz",
+        "  window {:.2}..{:.2} s, {} samples at {:.0} Hz; speeds up to {:.2} m/s, depth noise {:.4} m",
         window.0,
         window.1,
         f.samples,
-        1.0 / f.dt
+        1.0 / f.dt,
+        r.speed,
+        r.depth_noise
     );
-    println!("  model  m_z a + (f - f_q|v|) v = u + b   (force in {units})");
+    let model = if r.quadratic {
+        "m_z a + (f - f_q|v|) v = u + b"
+    } else {
+        "m_z a + f v = u + b (linear)"
+    };
+    println!("  model  {model}   (force in {units})");
+    if let Some(why) = &r.fallback {
+        println!("  {why}");
+    }
     println!(
         "  m_z = {:.3}   f = {:.3}   f_q = {:.3}   b = {:.3} (+ down)",
         f.m_z, f.f, f.f_q, f.offset
@@ -571,7 +880,22 @@ fn report(
         "  R^2 = {:.4} (force equation); validation: simulated depth R^2 = {:.4}, RMSE = {:.4} m",
         f.r2, r.depth_r2, r.depth_rmse
     );
-    Ok(())
+    match recommended {
+        Ok(params) => println!(
+            "  recommended: {}",
+            params
+                .iter()
+                .map(|(k, v)| format!("{k}={}", tidy(*v)))
+                .collect::<Vec<_>>()
+                .join(" ")
+        ),
+        Err(why) => println!("  warning: nothing recommended: {why}"),
+    }
+}
+
+/// A value rounded to 4 significant digits for display.
+fn tidy(v: f64) -> String {
+    format!("{}", format!("{v:.4e}").parse::<f64>().unwrap_or(v))
 }
 
 /// The validation figure: measured and simulated depth, and u.
@@ -640,6 +964,8 @@ pub struct ExciteConfig {
     pub seed: u64,
     /// Arm the vehicle (else require it armed).
     pub arm: bool,
+    /// How long to keep asking a refusing vehicle to arm [s].
+    pub arm_timeout: f64,
 }
 
 fn excite_config(args: &IdentifyArgs) -> Result<ExciteConfig, Exit> {
@@ -664,6 +990,9 @@ fn excite_config(args: &IdentifyArgs) -> Result<ExciteConfig, Exit> {
     if !(args.duration.is_finite() && args.duration >= 10.0 && args.duration <= 7200.0) {
         return Err(bad(format!("--duration {}: 10..7200 s", args.duration)));
     }
+    if !(args.arm_timeout.is_finite() && args.arm_timeout >= 1.0 && args.arm_timeout <= 600.0) {
+        return Err(bad(format!("--arm-timeout {}: 1..600 s", args.arm_timeout)));
+    }
     if !(args.abort_margin.is_finite() && args.abort_margin > 0.0) {
         return Err(bad("--abort-margin: must be > 0"));
     }
@@ -676,6 +1005,7 @@ fn excite_config(args: &IdentifyArgs) -> Result<ExciteConfig, Exit> {
         hold,
         seed: args.seed,
         arm: !args.no_arm,
+        arm_timeout: args.arm_timeout,
     })
 }
 
@@ -725,6 +1055,10 @@ pub struct Exciter {
     failure: Option<String>,
     we_armed: bool,
     sequence: u8,
+    /// The vehicle's STATUSTEXT and refused arm commands while we wait to arm, not yet shown.
+    notices: Vec<String>,
+    /// The latest of them, for the failure message.
+    last_refusal: Option<String>,
 }
 
 const GCS_SYSID: u8 = 255;
@@ -753,6 +1087,8 @@ impl Exciter {
             failure: None,
             we_armed: false,
             sequence: 0,
+            notices: Vec::new(),
+            last_refusal: None,
         }
     }
 
@@ -784,6 +1120,35 @@ impl Exciter {
                     self.mode = Some(hb.custom_mode);
                 }
             }
+            // While we wait to arm, the vehicle's own words say why it refuses (ArduSub:
+            // "Arm: ..." / "PreArm: ..." for seconds after boot).
+            MavMessage::STATUSTEXT(m)
+                if Some(header.system_id as u8) == self.sysid
+                    && matches!(self.phase, Phase::Start { .. })
+                    && self.cfg.arm
+                    && !self.armed
+                    // Refusals are warnings or worse; "Arming motors" (info) is not one.
+                    && (m.severity as u8) <= 4 =>
+            {
+                let text = String::from_utf8_lossy(m.text.as_ref())
+                    .trim_end_matches('\0')
+                    .trim()
+                    .to_string();
+                if !text.is_empty() {
+                    self.notices.push(format!("vehicle says: {text}"));
+                    self.last_refusal = Some(text);
+                }
+            }
+            MavMessage::COMMAND_ACK(m)
+                if Some(header.system_id as u8) == self.sysid
+                    && m.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
+                    && m.result
+                        != mavlink::dialects::ardupilotmega::MavResult::MAV_RESULT_ACCEPTED
+                    && !self.armed =>
+            {
+                self.notices
+                    .push(format!("arm command refused ({:?})", m.result));
+            }
             MavMessage::GLOBAL_POSITION_INT(m) if Some(header.system_id as u8) == self.sysid => {
                 self.depth = Some((
                     wall,
@@ -793,6 +1158,11 @@ impl Exciter {
             }
             _ => {}
         }
+    }
+
+    /// What the vehicle said while we waited to arm, since the last call (for the user).
+    pub fn take_notices(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.notices)
     }
 
     /// Why the run failed, once it has.
@@ -875,15 +1245,30 @@ impl Exciter {
                         self.we_armed = true;
                     }
                 }
+                // A vehicle may refuse arming for a while after boot: keep asking (once a
+                // second) for up to --arm-timeout, showing what it says.
+                let timeout = if self.cfg.arm && !self.armed {
+                    self.cfg.arm_timeout
+                } else {
+                    5.0
+                };
                 if self.armed && self.mode == Some(19) && fresh_depth.is_some() {
                     self.phase = Phase::Approach { since: now };
-                } else if now - since > 5.0 {
+                } else if now - since > timeout {
                     let why = if !self.armed {
-                        "vehicle is not armed"
+                        let mut why = if self.cfg.arm {
+                            format!("vehicle is not armed after {timeout:.0} s of arm requests")
+                        } else {
+                            "vehicle is not armed".to_string()
+                        };
+                        if let Some(text) = &self.last_refusal {
+                            why.push_str(&format!(" (vehicle says: {text})"));
+                        }
+                        why
                     } else if self.mode != Some(19) {
-                        "vehicle is not in MANUAL"
+                        "vehicle is not in MANUAL".to_string()
                     } else {
-                        "depth is unknown (no GLOBAL_POSITION_INT)"
+                        "depth is unknown (no GLOBAL_POSITION_INT)".to_string()
                     };
                     self.fail(now, format!("identify --excite: refusing to start: {why}"));
                 }
@@ -1017,6 +1402,9 @@ pub fn excite_sim(mut sim: Simulator, cfg: &ExciteConfig) -> Result<(Tlog, (f64,
         while let Some(frame) = parser.next_frame() {
             pilot.on_message(now, &frame.header, &frame.message);
         }
+        for notice in pilot.take_notices() {
+            eprintln!("identify --excite: waiting to arm: {notice}");
+        }
         for message in pilot.poll(now) {
             bytes.clear();
             encoder.encode(&message, &mut bytes);
@@ -1060,6 +1448,9 @@ pub fn excite_link(address: &LinkAddress, cfg: &ExciteConfig) -> Result<(Tlog, (
                 _ = &mut ctrl_c => {
                     pilot.fail(unix_now(), "identify --excite: interrupted; neutral thrust sent".into());
                 }
+            }
+            for notice in pilot.take_notices() {
+                eprintln!("identify --excite: waiting to arm: {notice}");
             }
             for message in pilot.poll(unix_now()) {
                 let _ = link.send(&message).await;

@@ -132,6 +132,14 @@ pub struct TuneArgs {
     /// Print one JSON object instead of the tables.
     #[arg(long)]
     pub json: bool,
+    /// Fly the vehicle `depthpilot identify --write-model FILE` identified instead of the
+    /// bundled UVIC-I plant: the simulator takes its mass, damping, lag, dead time, deadband,
+    /// thrust scale, buoyancy and depth noise, the controller its recommended MDL_* / THR_*
+    /// values; every setting flies a mismatch set around it (mass and damping +-30 %, lag
+    /// +-50 %, deadband) and is scored by its worst MAE there; the control period MPC_TC (with
+    /// the horizon MPC_HORIZON kept in seconds) and the look-ahead in seconds are swept too.
+    #[arg(long, value_name = "FILE")]
+    pub model: Option<PathBuf>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -199,12 +207,17 @@ pub struct TrackResult {
     pub weight: Weight,
     /// REF_LOOKAHEAD_N.
     pub n: usize,
-    /// Sinusoid MAE [m].
+    /// MPC_TC [s].
+    pub tc: f64,
+    /// Sinusoid MAE [m] (on the nominal plant).
     pub sinusoid_mae: f64,
-    /// Triangle MAE [m].
+    /// Triangle MAE [m] (on the nominal plant).
     pub triangle_mae: f64,
-    /// Mean of the two [m].
+    /// Mean of the two [m] (on the nominal plant).
     pub mae: f64,
+    /// The largest such mean over the plants flown (the mismatch set; = mae with one plant):
+    /// the score the table is sorted by [m].
+    pub worst_mae: f64,
     /// Whether this is the base configuration.
     pub is_default: bool,
 }
@@ -224,6 +237,8 @@ pub struct TuneReport {
     pub wall_seconds: f64,
     /// Worker threads.
     pub threads: usize,
+    /// The plants flown (the first is the nominal one).
+    pub plants: Vec<String>,
 }
 
 impl TuneReport {
@@ -244,14 +259,139 @@ pub struct Grid {
     pub weights: Vec<Weight>,
     /// Look-ahead values.
     pub n: Vec<usize>,
+    /// The tracking settings flown: (weight index, REF_LOOKAHEAD_N, MPC_TC).
+    pub settings: Vec<(usize, usize, f64)>,
+    /// MPC_HORIZON [s] set with every MPC_TC of a model sweep (None: left to the base).
+    pub horizon_s: Option<f64>,
+    /// The plants every tracking setting flies; the first is the nominal one.
+    pub plants: Vec<Plant>,
     /// The base configuration's weight and N.
     pub base: (Weight, usize),
+    /// The base MPC_TC [s].
+    pub base_tc: f64,
     /// Base overrides (config + --param), applied before the swept values.
     pub base_params: Vec<(ParamId, f64)>,
     /// Sinusoid duration [s] (400 = the paper's two periods).
     pub sinusoid_s: f64,
     /// Seed.
     pub seed: u64,
+}
+
+/// A simulated vehicle: simulator parameters on top of the bundled plant.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plant {
+    /// What it is (e.g. "nominal", "m_z +30 %, f -30 %, lag +50 %").
+    pub label: String,
+    /// Simulator parameters.
+    pub sim: Vec<(&'static str, f64)>,
+}
+
+/// The vehicle `identify` wrote (`--write-model`): the nominal plant, the controller parameters
+/// it recommends, and the mismatch set around it.
+#[derive(Debug, Clone)]
+pub struct Model {
+    /// Controller parameters (MDL_*, MPC_MODEL, THR_*).
+    pub params: Vec<(ParamId, f64)>,
+    /// Nominal plant first, then the mismatch set.
+    pub plants: Vec<Plant>,
+    /// A horizon [s] long enough for the model's slowest dynamics.
+    pub horizon_s: f64,
+    /// The model's own loop delay (lag + dead time + m/f) [s], which sets the look-ahead grid.
+    pub loop_delay_s: f64,
+}
+
+/// Reads identify's JSON model file.
+pub fn load_model(path: &std::path::Path, quick: bool) -> Result<Model, Exit> {
+    let name = path.display();
+    let text = std::fs::read_to_string(path).map_err(|e| bad(format!("--model {name}: {e}")))?;
+    let j: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| bad(format!("--model {name}: not identify's JSON ({e})")))?;
+    let num = |k: &str| -> Result<f64, Exit> {
+        j[k].as_f64()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| bad(format!("--model {name}: no number \"{k}\"")))
+    };
+    let recommended = j["recommended"].as_object().ok_or_else(|| {
+        bad(format!(
+            "--model {name}: identify recommended nothing ({})",
+            j["not_recommended"]
+                .as_str()
+                .unwrap_or("no \"recommended\" object")
+        ))
+    })?;
+    let mut params = Vec::new();
+    for (k, v) in recommended {
+        let id = crate::params::find(k)
+            .ok_or_else(|| bad(format!("--model {name}: unknown parameter {k}")))?;
+        let v = v
+            .as_f64()
+            .ok_or_else(|| bad(format!("--model {name}: {k} is not a number")))?;
+        params.push((id, v));
+    }
+    let (m, f, fq) = (num("m_z")?, num("f")?, num("f_q")?.max(0.0));
+    let (lag, delay) = (num("lag_s")?, num("delay_s")?);
+    let (buoy, noise) = (num("offset_force")?, num("depth_noise").unwrap_or(0.003));
+    if !(m > 0.0 && f > 0.0 && lag >= 0.0 && delay >= 0.0) {
+        return Err(bad(format!("--model {name}: unphysical model")));
+    }
+    // A force in the assumed THR_FMAX unit: the simulated thrusters have that full force at the
+    // same pilot gain and deadband.
+    let mut thrust = Vec::new();
+    let deadband = j["thrust"]["deadband"].as_f64();
+    if let (Some(fmax), Some(gain)) = (j["thrust"]["fmax"].as_f64(), j["thrust"]["gain"].as_f64()) {
+        thrust.push(("SIM_THR_MAX", fmax));
+        thrust.push(("JS_GAIN", gain));
+    }
+    let db = deadband.unwrap_or(ParamId::THR_DEADBAND.def().default);
+    let plant = |label: String, km: f64, kf: f64, kl: f64, kd: f64| {
+        let mut sim = vec![
+            ("SIM_MZ", m * km),
+            ("SIM_F", f * kf),
+            ("SIM_FQ", fq * kf),
+            ("SIM_THR_TAU", (lag * kl).min(2.0)),
+            ("SIM_THR_DB", (db * kd).min(0.5)),
+            ("SIM_BUOY", buoy.clamp(-200.0, 200.0)),
+            ("SIM_DEPTH_NOISE", noise.clamp(0.0, 1.0)),
+            // The dead time, sensor or command side, is loop delay either way.
+            ("SIM_DEPTH_DELAY", delay.min(1.0)),
+        ];
+        sim.extend(thrust.iter().copied());
+        Plant { label, sim }
+    };
+    let mut plants = vec![plant("nominal".into(), 1.0, 1.0, 1.0, 1.0)];
+    let corners: &[(f64, f64, f64, f64)] = if quick {
+        &[(1.3, 0.7, 1.5, 1.5)]
+    } else {
+        &[
+            (1.3, 0.7, 1.5, 1.0),
+            (0.7, 1.3, 0.5, 1.0),
+            (1.3, 1.3, 1.5, 1.5),
+            (0.7, 0.7, 0.5, 0.5),
+        ]
+    };
+    for &(km, kf, kl, kd) in corners {
+        let pct = |k: f64| format!("{:+.0} %", (k - 1.0) * 100.0);
+        plants.push(plant(
+            format!(
+                "m_z {}, f {}, lag {}, deadband {}",
+                pct(km),
+                pct(kf),
+                pct(kl),
+                pct(kd)
+            ),
+            km,
+            kf,
+            kl,
+            kd,
+        ));
+    }
+    let loop_delay_s = lag + delay + m / f;
+    Ok(Model {
+        params,
+        plants,
+        horizon_s: (10.0 * loop_delay_s).clamp(2.0, 15.0),
+        loop_delay_s,
+    })
 }
 
 /// A REAL32 parameter's value as its shortest decimal (0.05, not 0.05000000074505806).
@@ -289,6 +429,16 @@ impl Grid {
             }
             None => Vec::new(),
         };
+        let model = match &args.model {
+            Some(path) => Some(load_model(path, args.quick)?),
+            None => None,
+        };
+        if let Some(m) = &model {
+            // The model first, so --config and --param still override it.
+            let mut all = m.params.clone();
+            all.append(&mut base_params);
+            base_params = all;
+        }
         for arg in &args.params {
             base_params.push(parse_param_arg(arg).map_err(|e| bad(e.to_string()))?);
         }
@@ -304,7 +454,16 @@ impl Grid {
             e2: tidy(p.mpc_e2),
         };
         let base_n = p.ref_lookahead_n;
-        let (mut e1, mut e2, mut alpha, mut n, modes) = if args.quick {
+        let base_tc = tidy(p.mpc_tc);
+        let (mut e1, mut e2, mut alpha, mut n, modes) = if model.is_some() {
+            // A fast vehicle wants a small, fixed weight; the look-ahead is set per rate below.
+            let alpha = if args.quick {
+                vec![0.1]
+            } else {
+                vec![0.03, 0.1, 0.3]
+            };
+            (vec![], vec![], alpha, vec![], Modes::Fixed)
+        } else if args.quick {
             (vec![0.1], vec![0.5], vec![], vec![25, 50], Modes::Scheduled)
         } else {
             (
@@ -321,7 +480,7 @@ impl Grid {
         if let Some(&bad_n) = n.iter().find(|&&v| v > 200) {
             return Err(bad(format!("--n {bad_n}: must be in [0, 200]")));
         }
-        if n.is_empty() && !args.quick {
+        if n.is_empty() && !args.quick && model.is_none() {
             return Err(bad("--n: give at least one value"));
         }
         let want_sched = matches!(modes, Modes::Scheduled | Modes::Both);
@@ -368,27 +527,83 @@ impl Grid {
         }
         push_unique(&mut n, base_n);
         n.sort_unstable();
+        let mut settings = Vec::new();
+        let (plants, horizon_s) = match &model {
+            None => {
+                for w in 0..weights.len() {
+                    for &k in &n {
+                        settings.push((w, k, base_tc));
+                    }
+                }
+                (
+                    vec![Plant {
+                        label: "bundled UVIC-I".into(),
+                        sim: Vec::new(),
+                    }],
+                    None,
+                )
+            }
+            Some(m) => {
+                // Rates from 20 Hz to the base; look-ahead in multiples of the model's loop
+                // delay, as steps of each rate.
+                let tcs: &[f64] = if args.quick {
+                    &[0.05, base_tc]
+                } else {
+                    &[0.05, 0.1, base_tc]
+                };
+                let lookahead: &[f64] = if args.quick {
+                    &[0.0, 1.0]
+                } else {
+                    &[0.0, 1.0, 2.0]
+                };
+                for w in 0..weights.len() {
+                    for &tc in tcs {
+                        for &k in lookahead {
+                            let steps = ((k * m.loop_delay_s / tc).round() as usize).min(200);
+                            push_unique(&mut settings, (w, steps, tidy(tc)));
+                        }
+                    }
+                }
+                // The base row, as it would fly this vehicle.
+                push_unique(&mut settings, (0, base_n, base_tc));
+                (m.plants.clone(), Some(m.horizon_s))
+            }
+        };
         Ok(Grid {
             weights,
             n,
+            settings,
+            horizon_s,
+            plants,
             base: (base_weight, base_n),
+            base_tc,
             base_params,
-            sinusoid_s: if args.quick { 200.0 } else { 400.0 },
+            sinusoid_s: if args.quick || model.is_some() {
+                200.0
+            } else {
+                400.0
+            },
             seed: args.seed,
         })
     }
 
     /// Cases the sweep flies.
     pub fn cases(&self) -> usize {
-        self.weights.len() * (1 + 2 * self.n.len())
+        self.weights.len() + 2 * self.settings.len() * self.plants.len()
     }
 }
 
 /// One case to fly.
 #[derive(Debug, Clone, Copy)]
 enum Job {
-    Step { w: usize },
-    Track { w: usize, n: usize, triangle: bool },
+    Step {
+        w: usize,
+    },
+    Track {
+        setting: usize,
+        plant: usize,
+        triangle: bool,
+    },
 }
 
 /// What a case gave and its simulated seconds, or why it failed.
@@ -399,7 +614,13 @@ enum Outcome {
     Track(f64),
 }
 
-fn scenario_for(grid: &Grid, profile: Profile, weight: &Weight, n: usize) -> Scenario {
+fn scenario_for(
+    grid: &Grid,
+    profile: Profile,
+    weight: &Weight,
+    n: usize,
+    (tc, plant): (f64, &Plant),
+) -> Scenario {
     // Scenario applies parameters one by one, so pair rules must hold after each: E1 goes to its
     // floor first, E2 precedes E1 and MPC_M precedes MPC_P.
     let mut case = Scenario::new(profile)
@@ -418,7 +639,13 @@ fn scenario_for(grid: &Grid, profile: Profile, weight: &Weight, n: usize) -> Sce
     for (id, v) in weight.params() {
         case = case.param(id.name(), v);
     }
-    case.param("REF_LOOKAHEAD_N", n as f64)
+    for &(name, v) in &plant.sim {
+        case = case.sim_param(name, v);
+    }
+    if let (Some(h), Some(id)) = (grid.horizon_s, crate::params::find("MPC_HORIZON")) {
+        case = case.param(id.name(), h);
+    }
+    case.param("MPC_TC", tc).param("REF_LOOKAHEAD_N", n as f64)
 }
 
 fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
@@ -426,8 +653,9 @@ fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
         Job::Step { w } => {
             // The conventional reference: preview or look-ahead would only move a known step
             // earlier in time, and the anticipation would count as not settled.
-            let case =
-                scenario_for(grid, Profile::Step, &grid.weights[w], 0).param("REF_PREVIEW", 0.0);
+            let nominal = (grid.base_tc, &grid.plants[0]);
+            let case = scenario_for(grid, Profile::Step, &grid.weights[w], 0, nominal)
+                .param("REF_PREVIEW", 0.0);
             let run = scenario::run(&case).map_err(|e| e.to_string())?;
             let steps = [
                 (0.0, 100.0, 0.0, 1.0),
@@ -440,7 +668,12 @@ fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
                 .collect();
             Ok((Outcome::Step(settling), run.sim_seconds))
         }
-        Job::Track { w, n, triangle } => {
+        Job::Track {
+            setting,
+            plant,
+            triangle,
+        } => {
+            let (w, n, tc) = grid.settings[setting];
             let profile = if triangle {
                 Profile::Triangle
             } else {
@@ -448,7 +681,13 @@ fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
                     duration: grid.sinusoid_s,
                 }
             };
-            let case = scenario_for(grid, profile, &grid.weights[w], grid.n[n]);
+            let case = scenario_for(
+                grid,
+                profile,
+                &grid.weights[w],
+                n,
+                (tc, &grid.plants[plant]),
+            );
             let run = scenario::run(&case).map_err(|e| e.to_string())?;
             let stats = run
                 .error_stats(0.0, run.duration)
@@ -464,17 +703,16 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
     let mut jobs = Vec::new();
     for w in 0..grid.weights.len() {
         jobs.push(Job::Step { w });
-        for n in 0..grid.n.len() {
-            jobs.push(Job::Track {
-                w,
-                n,
-                triangle: false,
-            });
-            jobs.push(Job::Track {
-                w,
-                n,
-                triangle: true,
-            });
+    }
+    for setting in 0..grid.settings.len() {
+        for plant in 0..grid.plants.len() {
+            for triangle in [false, true] {
+                jobs.push(Job::Track {
+                    setting,
+                    plant,
+                    triangle,
+                });
+            }
         }
     }
     progress.set_length(jobs.len() as u64);
@@ -500,7 +738,8 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
         .into_inner()
         .map_err(|_| failed("a worker panicked"))?;
     let mut settling: Vec<Option<Vec<Option<f64>>>> = vec![None; grid.weights.len()];
-    let mut track = vec![[f64::NAN; 2]; grid.weights.len() * grid.n.len()];
+    let plants = grid.plants.len();
+    let mut track = vec![[f64::NAN; 2]; grid.settings.len() * plants];
     let mut sim_seconds = 0.0;
     for (job, r) in jobs.iter().zip(results) {
         let (outcome, sim) = r
@@ -509,8 +748,15 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
         sim_seconds += sim;
         match (job, outcome) {
             (Job::Step { w }, Outcome::Step(s)) => settling[*w] = Some(s),
-            (Job::Track { w, n, triangle }, Outcome::Track(mae)) => {
-                track[w * grid.n.len() + n][usize::from(*triangle)] = mae;
+            (
+                Job::Track {
+                    setting,
+                    plant,
+                    triangle,
+                },
+                Outcome::Track(mae),
+            ) => {
+                track[setting * plants + plant][usize::from(*triangle)] = mae;
             }
             _ => return Err(failed("internal: outcome of the wrong kind")),
         }
@@ -540,20 +786,26 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
             .total_cmp(&b.average.unwrap_or(f64::INFINITY))
     });
     let mut tracking = Vec::new();
-    for (wi, w) in grid.weights.iter().enumerate() {
-        for (ni, &n) in grid.n.iter().enumerate() {
-            let [s, t] = track[wi * grid.n.len() + ni];
-            tracking.push(TrackResult {
-                weight: *w,
-                n,
-                sinusoid_mae: s,
-                triangle_mae: t,
-                mae: 0.5 * (s + t),
-                is_default: *w == grid.base.0 && n == grid.base.1,
-            });
-        }
+    for (si, &(w, n, tc)) in grid.settings.iter().enumerate() {
+        let per_plant = &track[si * plants..(si + 1) * plants];
+        let [s, t] = per_plant[0];
+        let worst = per_plant
+            .iter()
+            .map(|[s, t]| 0.5 * (s + t))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let weight = grid.weights[w];
+        tracking.push(TrackResult {
+            weight,
+            n,
+            tc,
+            sinusoid_mae: s,
+            triangle_mae: t,
+            mae: 0.5 * (s + t),
+            worst_mae: worst,
+            is_default: weight == grid.base.0 && n == grid.base.1 && tc == grid.base_tc,
+        });
     }
-    tracking.sort_by(|a, b| a.mae.total_cmp(&b.mae));
+    tracking.sort_by(|a, b| a.worst_mae.total_cmp(&b.worst_mae));
     Ok(TuneReport {
         steps,
         tracking,
@@ -561,6 +813,7 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
         sim_seconds,
         wall_seconds: started.elapsed().as_secs_f64(),
         threads,
+        plants: grid.plants.iter().map(|p| p.label.clone()).collect(),
     })
 }
 
@@ -570,15 +823,16 @@ pub fn chosen_params(
     report: &TuneReport,
     objective: Objective,
 ) -> Vec<(ParamId, f64)> {
-    let (weight, n) = match objective {
+    let base = (grid.base.0, grid.base.1, grid.base_tc);
+    let (weight, n, tc) = match objective {
         Objective::Mae => report
             .tracking
             .first()
-            .map_or(grid.base, |t| (t.weight, t.n)),
+            .map_or(base, |t| (t.weight, t.n, t.tc)),
         Objective::Settling => report
             .steps
             .first()
-            .map_or(grid.base, |s| (s.weight, grid.base.1)),
+            .map_or(base, |s| (s.weight, grid.base.1, grid.base_tc)),
     };
     let mut out: Vec<(ParamId, f64)> = Vec::new();
     let mut set = |id: ParamId, v: f64| {
@@ -593,6 +847,14 @@ pub fn chosen_params(
     }
     for (id, v) in weight.params() {
         set(id, v);
+    }
+    if let Some(h) = grid.horizon_s {
+        if let Some(id) = crate::params::find("MPC_HORIZON") {
+            set(id, tidy(h));
+        }
+    }
+    if tc != grid.base_tc {
+        set(ParamId::MPC_TC, tc);
     }
     set(ParamId::REF_LOOKAHEAD_N, n as f64);
     out
@@ -638,10 +900,18 @@ fn print_tables(report: &TuneReport, top: usize) {
             if s.is_default { "  (defaults)" } else { "" }
         );
     }
-    println!("Best by MAE (mean of sinusoid and triangle):");
+    if report.plants.len() > 1 {
+        println!(
+            "Best by worst MAE over {} plants ({}):",
+            report.plants.len(),
+            report.plants.join("; ")
+        );
+    } else {
+        println!("Best by MAE (mean of sinusoid and triangle):");
+    }
     println!(
-        "  {:<34} {:>4} {:>10} {:>10} {:>10}",
-        "weight", "N", "sin [m]", "tri [m]", "mean [m]"
+        "  {:<34} {:>4} {:>6} {:>10} {:>10} {:>10} {:>10}",
+        "weight", "N", "Tc [s]", "sin [m]", "tri [m]", "mean [m]", "worst [m]"
     );
     let default = report.tracking.iter().position(|t| t.is_default);
     for (i, t) in report.tracking.iter().enumerate() {
@@ -649,12 +919,14 @@ fn print_tables(report: &TuneReport, top: usize) {
             continue;
         }
         println!(
-            "  {:<34} {:>4} {:>10.5} {:>10.5} {:>10.5}{}",
+            "  {:<34} {:>4} {:>6.3} {:>10.5} {:>10.5} {:>10.5} {:>10.5}{}",
             t.weight.label(),
             t.n,
+            t.tc,
             t.sinusoid_mae,
             t.triangle_mae,
             t.mae,
+            t.worst_mae,
             if t.is_default { "  (defaults)" } else { "" }
         );
     }
@@ -686,9 +958,10 @@ pub fn run(args: TuneArgs) -> Result<(), Exit> {
     };
     if !args.json {
         eprintln!(
-            "tune: {} weights x {} N values, {} cases on {threads} threads",
+            "tune: {} weights, {} tracking settings x {} plants, {} cases on {threads} threads",
             grid.weights.len(),
-            grid.n.len(),
+            grid.settings.len(),
+            grid.plants.len(),
             grid.cases()
         );
     }
@@ -720,6 +993,7 @@ pub fn run(args: TuneArgs) -> Result<(), Exit> {
             "sim_seconds": report.sim_seconds,
             "wall_seconds": report.wall_seconds,
             "threads": report.threads,
+            "plants": report.plants,
             "objective": args.objective,
             "chosen": chosen.iter().map(|(id, v)| (id.name(), *v)).collect::<std::collections::BTreeMap<_, _>>(),
             "written": written,
