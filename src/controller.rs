@@ -310,6 +310,11 @@ impl DepthController {
         self.u
     }
 
+    /// The reference the last step handed to the MPC, one value per control period [m].
+    pub fn reference(&self) -> &[f64] {
+        &self.reference
+    }
+
     /// Records that the vehicle is being driven by something else (pilot, neutral) with thrust
     /// `u`, so the estimator's model input stays right and the next entry is bumpless.
     pub fn track_external(&mut self, t: f64, u: f64) {

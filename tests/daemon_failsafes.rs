@@ -746,6 +746,52 @@ fn steps_and_a_sinusoid_raise_no_force_warning() {
 }
 
 #[test]
+fn steps_on_a_plant_unlike_the_model_raise_no_force_warning_but_buoyancy_changes_do() {
+    // Thrusters at half the force THR_FMAX promises (ArduSub at pilot gain 0.5 looks like this
+    // to a model fitted at full gain): every 1 m step moves the disturbance estimate by 10-15 N.
+    // The watch pauses while the target moves and until the depth settles.
+    let mut f = Flight::new(&[], &[("SIM_THR_MAX", 40.0)]);
+    f.settle_at(1.0);
+    for depth in [2.0, 1.0, 2.0, 1.0, 2.0] {
+        f.send(&depth_target(depth));
+        f.fly(40.0);
+    }
+    assert!(
+        f.text_after(0.0, "vertical force").is_none(),
+        "{:?}",
+        f.texts
+    );
+    // A buoyancy change while holding is still seen ...
+    let t1 = f.t();
+    f.rig
+        .sim
+        .inject(Fault::BuoyancyStep { newtons: 8.0 })
+        .unwrap();
+    f.fly(90.0);
+    let warned = f.expect_text(t1, "Failsafe: vertical force +");
+    eprintln!("+8 N while holding: warned after {:.1} s", warned - t1);
+    assert!(warned - t1 < 5.0);
+    let cleared = f.expect_text(warned, "Failsafe cleared: vertical force steady");
+    f.fly(30.0);
+    // ... and so is one during a step, once the depth has settled.
+    let t2 = f.t();
+    f.send(&depth_target(1.0));
+    f.fly(1.0);
+    f.rig
+        .sim
+        .inject(Fault::BuoyancyStep { newtons: -8.0 })
+        .unwrap();
+    f.fly(60.0);
+    let warned = f.expect_text(t2, "Failsafe: vertical force -");
+    eprintln!(
+        "+8 N cleared after {:.1} s; -8 N during a step: warned {:.1} s after the step",
+        cleared - t1,
+        warned - t2
+    );
+    assert!(warned - t2 < 45.0);
+}
+
+#[test]
 fn max_depth_envelope_holds_and_a_breach_surfaces() {
     let max = 3.0;
     let mut f = Flight::new(&[("DP_MAX_DEPTH", max)], &[]);

@@ -15,6 +15,7 @@ mod telemetry;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity, MavType};
 use mavlink::MavHeader;
 
+use crate::autopilot::force::Step as ForceStep;
 use crate::autopilot::{force_anomaly, ForceMonitor, Latch, LatchEvent, Mode, TargetRamp};
 use crate::control::reference::DepthProfile;
 use crate::controller::{ControllerError, DepthController, StepOutcome};
@@ -1017,7 +1018,7 @@ impl Daemon {
         if !self.streaming_suppressed() {
             self.send_manual_control(wall, z, out);
         }
-        let holding = outcome.is_some();
+        let holding = outcome.map(|s| (s.estimate.depth, s.z_d));
         self.publish_step(t, outcome, out);
         self.check_max_depth(wall, out);
         self.check_force(wall, t, holding, out);
@@ -1025,21 +1026,42 @@ impl Daemon {
 
     /// Vertical-force watch (FS_FORCE_DEV): while the MPC holds depth below the surface layer, a
     /// disturbance estimate that leaves its trim is reported; the MPC keeps holding, and the
-    /// warning clears once the force is steady again. Only the Kalman estimator has the estimate.
-    fn check_force(&mut self, wall: f64, t: f64, holding: bool, out: &mut Vec<Outgoing>) {
-        let disturbance = self
-            .controller
-            .as_ref()
-            .and_then(|c| c.estimate())
-            .filter(|e| holding && e.depth > FORCE_WATCH_MIN_DEPTH)
-            .and_then(|e| e.disturbance);
-        let deviation = match disturbance {
-            Some(d) => self.force_monitor.update(t, d),
+    /// warning clears once the force is steady again. Paused during manoeuvres (see
+    /// [`ForceMonitor`]). Only the Kalman estimator has the estimate. `holding`: the estimated
+    /// depth and the desired depth of this step, if the MPC flew it.
+    fn check_force(
+        &mut self,
+        wall: f64,
+        t: f64,
+        holding: Option<(f64, f64)>,
+        out: &mut Vec<Outgoing>,
+    ) {
+        let tc = self.snapshot.mpc_tc;
+        let step = self.controller.as_ref().and_then(|c| {
+            let (depth, z_d) = holding?;
+            Some(ForceStep {
+                t,
+                disturbance: c.estimate()?.disturbance?,
+                depth,
+                z_d,
+                reference: c.reference(),
+                tc,
+            })
+        });
+        let deviation = match step {
+            Some(step) if step.depth > FORCE_WATCH_MIN_DEPTH => self.force_monitor.update(step),
+            Some(step) => {
+                self.force_monitor.unwatched(step);
+                None
+            }
             None => {
                 self.force_monitor.reset();
                 None
             }
         };
+        if self.force_monitor.paused() {
+            return;
+        }
         let threshold = self.snapshot.fs_force_dev;
         let anomaly = force_anomaly(deviation, threshold, self.failsafes.force.is_active());
         let text = match self.failsafes.force.update(anomaly, wall) {
