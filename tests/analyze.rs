@@ -64,6 +64,85 @@ fn step_csv_gives_settling_time_per_step_and_error_stats() {
     );
 }
 
+/// A daemon run as `depthpilot run` logs it: MANUAL at the surface (alpha NaN, the depth logged
+/// as desired), the step mission 0 -> 1 -> 2 -> 1 m at 100 (AUTO), 200, 300 s flown with full
+/// preview (the depth starts toward the later steps 10 s early, first-order 5 s), then SURFACE: a 0.2 m/s
+/// ramp to 0 m and, once surfaced, neutral thrust (alpha NaN again).
+fn daemon_run_csv(path: &Path, header: &str, alpha_column: bool) {
+    let steps = [(100.0, 0.0, 1.0), (200.0, 1.0, 2.0), (300.0, 2.0, 1.0)];
+    let leads = [0.0, 10.0, 10.0];
+    let mut text = format!("{header}\n");
+    for i in 0..2700 {
+        let t = i as f64 / 6.0;
+        let (mut depth, mut z_d, mut alpha) = (0.0, 0.0, f64::NAN);
+        if (100.0..400.0).contains(&t) {
+            alpha = 1.0;
+            z_d = steps.iter().rfind(|s| t >= s.0).unwrap().2;
+        }
+        for (&(ts, from, to), lead) in steps.iter().zip(leads) {
+            let lead = t - (ts - lead);
+            if lead >= 0.0 {
+                depth = to + (from - to) * (-lead / 5.0).exp();
+            }
+        }
+        if t >= 400.0 {
+            z_d = (1.0 - 0.2 * (t - 400.0)).max(0.0);
+            depth = z_d + 0.01;
+            alpha = 1.0;
+            if z_d == 0.0 {
+                (alpha, z_d, depth) = (f64::NAN, 0.14, 0.14);
+            }
+        }
+        let mode = if t < 100.0 {
+            "MANUAL"
+        } else if t < 400.0 {
+            "AUTO"
+        } else {
+            "SURFACE"
+        };
+        if alpha_column {
+            text.push_str(&format!(
+                "{t:.4},{depth:.5},0.0,{z_d:.5},{z_d:.5},1.0,{alpha},30,10.0,{mode}\n"
+            ));
+        } else {
+            text.push_str(&format!(
+                "{t:.3},{depth:.5},{depth:.5},{depth:.5},{z_d:.5},{z_d:.5},0.0,1.0,{alpha},0,{mode}\n"
+            ));
+        }
+    }
+    std::fs::write(path, text).unwrap();
+}
+
+#[test]
+fn a_daemon_step_mission_with_preview_and_surface_gives_three_settled_steps() {
+    let daemon = scratch_file("daemon-run.csv");
+    daemon_run_csv(&daemon, depthpilot::log::STEP_CSV_HEADER, true);
+    // experiment's per-case CSV: no `depth` column; it scores depth_tracked.
+    let experiment = scratch_file("experiment-case.csv");
+    daemon_run_csv(
+        &experiment,
+        "t,depth_true,depth_tracked,depth_est,z_d,z_ref,error,u,alpha,n,mode",
+        false,
+    );
+    for csv in [&daemon, &experiment] {
+        let (code, out, err) = depthpilot_text(&["analyze", csv.to_str().unwrap(), "--json"]);
+        assert_eq!(code, 0, "{err}");
+        let j: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        let steps = j["steps"].as_array().unwrap();
+        // Not the anticipation of the next step as overshoot, not the surfacing as a step.
+        assert_eq!(steps.len(), 3, "{j}");
+        for (s, lead) in steps.iter().zip([0.0, 10.0, 10.0]) {
+            let ts = s["settling_time"].as_f64().unwrap_or(f64::NAN);
+            // Within 5 % of 1 m 5 ln 20 = 14.98 s after the depth starts.
+            assert!((ts - (14.98 - lead)).abs() < 0.3, "{s}");
+            assert!(s["overshoot_percent"].as_f64().unwrap() < 1.0, "{s}");
+        }
+        // MANUAL and surfaced samples are not tracking: 300 s of AUTO + 5 s of ramp.
+        let samples = j["samples"].as_u64().unwrap();
+        assert!((1820..=1840).contains(&samples), "{samples}");
+    }
+}
+
 #[test]
 fn althold_sine_fixture_tracks_within_the_readme_numbers() {
     let run = run_from_tlog(&fixture("althold-sine.tlog"), None).unwrap();
@@ -73,7 +152,7 @@ fn althold_sine_fixture_tracks_within_the_readme_numbers() {
         run.description
     );
     // The sine window (README: 54875 .. 255075 ms).
-    let a = analyze(&run, 54.875, 255.075, 0.05, 0.05).unwrap();
+    let a = analyze(&run, 54.875, 255.075, 0.05, 0.05, 0.0).unwrap();
     // README, against the analytic reference: MAE 4.9 mm, std 5.7 mm, max 13.8 mm.
     assert!(a.mae > 0.002 && a.mae < 0.006, "{a:?}");
     assert!(a.std > 0.002 && a.std < 0.007, "{a:?}");
@@ -86,10 +165,10 @@ fn althold_sine_fixture_tracks_within_the_readme_numbers() {
         Some(DepthSource::GlobalPositionInt),
     )
     .unwrap();
-    let b = analyze(&gpi, 54.875, 255.075, 0.05, 0.05).unwrap();
+    let b = analyze(&gpi, 54.875, 255.075, 0.05, 0.05, 0.0).unwrap();
     assert!((b.mae - 0.04).abs() < 0.01, "{b:?}");
     // The whole log: the descent from the surface to 1.5 m is a step that settles.
-    let all = analyze(&run, f64::NEG_INFINITY, f64::INFINITY, 0.05, 0.05).unwrap();
+    let all = analyze(&run, f64::NEG_INFINITY, f64::INFINITY, 0.05, 0.05, 0.0).unwrap();
     assert_eq!(all.steps.len(), 1, "{all:?}");
     assert!(all.steps[0].settling_time.is_some());
 }

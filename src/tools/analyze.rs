@@ -3,17 +3,24 @@
 //! error, all from [`crate::metrics`].
 //!
 //! Logs:
-//! - the daemon's step CSV (columns `t`, `depth`, `z_d`; `u` plotted when present);
+//! - the daemon's step CSV (columns `t`, `depth`, `z_d`; `u` plotted when present), or
+//!   `experiment`'s per-case CSV (`depth_tracked`, the depth it scores, for `depth`);
 //! - a tlog with the daemon's NAMED_VALUE_FLOATs (`DP_Z` depth, `DP_ZD` desired, `DP_U`);
 //! - a plain ArduSub tlog: desired depth from the SET_POSITION_TARGET_GLOBAL_INT messages the GCS
 //!   sent (held between messages, mapped onto vehicle time), depth from `--depth-source`
 //!   (default LOCAL_POSITION_NED when present, the frame ArduSub's depth targets live in, else
 //!   GLOBAL_POSITION_INT).
 //!
-//! A step is a jump of the desired depth larger than `--step-min` between two samples (and the
-//! start, if the depth is further than that from the first desired depth); it is judged until
-//! the next step, the end of the log, or until the desired depth moves away from the step's
-//! value by more than the settling band (a step into a sinusoid).
+//! Only samples the MPC flew count when the log says (the `alpha` column or DP_ALPHA, NaN in
+//! MANUAL, disarmed and surfaced, where the daemon logs the depth itself as desired); logs
+//! without any alpha (the simulator's PID baseline, ArduSub) count whole.
+//!
+//! A step is a jump of the desired depth larger than `--step-min` between two samples that then
+//! holds (a ramp, e.g. SURFACE's, is tracking, not a sequence of steps), and the start, if the
+//! depth is further than that from the first desired depth. It is judged until the next step,
+//! the end of the log, or until the desired depth moves away from the step's value by more than
+//! the settling band (a step into a sinusoid), less `--ahead` seconds before that: an MPC with
+//! preview moves toward the next change that early, which is anticipation, not overshoot.
 
 use std::path::{Path, PathBuf};
 
@@ -48,6 +55,11 @@ pub struct AnalyzeArgs {
     /// Settling band as a fraction of the step.
     #[arg(long, default_value_t = 0.05)]
     pub band: f64,
+    /// How far ahead the controller sees the desired depth [s]: each step is judged until this
+    /// long before the next change [default: the daemon's horizon MPC_P x MPC_TC for logs of
+    /// its MPC, else 0].
+    #[arg(long, value_name = "S")]
+    pub ahead: Option<f64>,
     /// Write a plot (depth vs desired, error, u) to this SVG.
     #[arg(long, value_name = "FILE")]
     pub svg: Option<PathBuf>,
@@ -69,6 +81,8 @@ pub struct Run {
     pub u: Vec<f64>,
     /// Where the columns came from.
     pub description: String,
+    /// The samples are the MPC's (the log has its weight alpha).
+    pub mpc: bool,
 }
 
 /// One step of the desired profile.
@@ -103,17 +117,54 @@ pub struct Analysis {
     pub steps: Vec<StepMetrics>,
 }
 
-/// Reads the daemon's step CSV.
+/// Reads the daemon's step CSV or `experiment`'s per-case CSV.
 pub fn run_from_csv(path: &Path) -> Result<Run, Exit> {
-    let mut columns = super::read_csv_columns(path, &["t", "depth", "z_d"], &["u"])?.into_iter();
+    // experiment's CSV has no `depth`; it scores `depth_tracked`.
+    let has_column = |name: &str| {
+        csv::Reader::from_path(path)
+            .ok()
+            .and_then(|mut r| r.headers().ok().cloned())
+            .is_some_and(|h| h.iter().any(|c| c.trim() == name))
+    };
+    let depth = if !has_column("depth") && has_column("depth_tracked") {
+        "depth_tracked"
+    } else {
+        "depth"
+    };
+    let mut columns =
+        super::read_csv_columns(path, &["t", depth, "z_d"], &["u", "alpha"])?.into_iter();
     let mut next = || columns.next().unwrap_or_default();
-    Ok(Run {
-        description: format!("{} (CSV t, depth, z_d)", path.display()),
+    let mut run = Run {
+        description: format!("{} (CSV t, {depth}, z_d)", path.display()),
         t: next(),
         depth: next(),
         desired: next(),
         u: next(),
-    })
+        mpc: false,
+    };
+    run.keep_mpc_steps(&next());
+    Ok(run)
+}
+
+impl Run {
+    /// Keeps only the samples with a finite `alpha` (the MPC flew them) when any has one.
+    fn keep_mpc_steps(&mut self, alpha: &[f64]) {
+        if !alpha.iter().any(|a| a.is_finite()) {
+            return;
+        }
+        self.mpc = true;
+        let keep: Vec<bool> = (0..self.t.len())
+            .map(|i| alpha.get(i).is_some_and(|a| a.is_finite()))
+            .collect();
+        let dropped = keep.iter().filter(|k| !**k).count();
+        for column in [&mut self.t, &mut self.depth, &mut self.desired, &mut self.u] {
+            let mut k = keep.iter();
+            column.retain(|_| k.next().copied().unwrap_or(false));
+        }
+        if dropped > 0 {
+            self.description += &format!(", {dropped} samples without an MPC step left out");
+        }
+    }
 }
 
 /// Reads a tlog: DP_Z / DP_ZD, else depth telemetry and SET_POSITION_TARGET_GLOBAL_INT.
@@ -124,8 +175,13 @@ pub fn run_from_tlog(path: &Path, source: Option<DepthSource>) -> Result<Run, Ex
     let dp_zd = tlog.named_value("DP_ZD");
     if source.is_none() && !dp_z.is_empty() && !dp_zd.is_empty() {
         let dp_u = tlog.named_value("DP_U");
+        let dp_alpha = tlog.named_value("DP_ALPHA");
         let t = dp_z.t.clone();
-        return Ok(Run {
+        let alpha: Vec<f64> = t
+            .iter()
+            .map(|&t| dp_alpha.hold(t).unwrap_or(f64::NAN))
+            .collect();
+        let mut run = Run {
             desired: t
                 .iter()
                 .map(|&t| dp_zd.interpolate(t).unwrap_or(f64::NAN))
@@ -142,7 +198,10 @@ pub fn run_from_tlog(path: &Path, source: Option<DepthSource>) -> Result<Run, Ex
             depth: dp_z.v,
             t,
             description: format!("{name}: depthpilot DP_Z and DP_ZD"),
-        });
+            mpc: false,
+        };
+        run.keep_mpc_steps(&alpha);
+        return Ok(run);
     }
     let targets = tlog.position_targets();
     if targets.is_empty() {
@@ -187,8 +246,15 @@ pub fn run_from_tlog(path: &Path, source: Option<DepthSource>) -> Result<Run, Ex
     Ok(run)
 }
 
-/// The metrics of `run` within `[from, to]`.
-pub fn analyze(run: &Run, from: f64, to: f64, step_min: f64, band: f64) -> Option<Analysis> {
+/// The metrics of `run` within `[from, to]`; `ahead`: how far ahead the controller sees [s].
+pub fn analyze(
+    run: &Run,
+    from: f64,
+    to: f64,
+    step_min: f64,
+    band: f64,
+    ahead: f64,
+) -> Option<Analysis> {
     let stats = error_stats(&run.t, &run.depth, &run.desired, from, to)?;
     let idx: Vec<usize> = (0..run.t.len())
         .filter(|&i| run.t[i] >= from && run.t[i] <= to)
@@ -201,9 +267,14 @@ pub fn analyze(run: &Run, from: f64, to: f64, step_min: f64, band: f64) -> Optio
             step_at.push((i0, run.depth[i0], run.desired[i0]));
         }
     }
-    for w in idx.windows(2) {
+    for (k, w) in idx.windows(2).enumerate() {
         let (a, b) = (w[0], w[1]);
-        if (run.desired[b] - run.desired[a]).abs() > step_min {
+        let jump = run.desired[b] - run.desired[a];
+        // A step holds after the jump; a ramp keeps moving.
+        let held = idx
+            .get(k + 2)
+            .is_none_or(|&c| (run.desired[c] - run.desired[b]).abs() <= band * jump.abs());
+        if jump.abs() > step_min && held {
             step_at.push((b, run.desired[a], run.desired[b]));
         }
     }
@@ -217,12 +288,19 @@ pub fn analyze(run: &Run, from: f64, to: f64, step_min: f64, band: f64) -> Optio
             // Judged while the desired depth holds the new value (within the settling band):
             // a step into a moving profile ends where the profile moves away.
             let tolerance = band * (b - a).abs();
-            let t_end = idx
+            let change = idx
                 .iter()
                 .map(|&j| (run.t[j], run.desired[j]))
                 .find(|&(t, zd)| t > t_step && t <= next && (zd - b).abs() > tolerance)
                 .map(|(t, _)| t - 1e-9)
                 .unwrap_or(next);
+            // Before the next change by what the controller sees ahead (the log's end is no
+            // change).
+            let t_end = if change < end && change - ahead > t_step {
+                change - ahead
+            } else {
+                change
+            };
             let r = step_response(&run.t, &run.depth, t_step, t_end, a, b, band);
             StepMetrics {
                 t: t_step,
@@ -251,6 +329,13 @@ pub fn run(args: AnalyzeArgs) -> Result<(), Exit> {
     if !(args.band.is_finite() && args.band > 0.0 && args.band < 1.0) {
         return Err(bad(format!("--band {}: must be in (0, 1)", args.band)));
     }
+    let ahead = match args.ahead {
+        Some(s) if !(s.is_finite() && s >= 0.0) => {
+            return Err(bad(format!("--ahead {s}: must be >= 0 s")))
+        }
+        Some(s) => s,
+        None => -1.0,
+    };
     let source = args
         .depth_source
         .as_deref()
@@ -265,9 +350,17 @@ pub fn run(args: AnalyzeArgs) -> Result<(), Exit> {
     } else {
         run_from_tlog(&args.log, source)?
     };
+    let ahead = if ahead >= 0.0 {
+        ahead
+    } else if run.mpc {
+        let p = crate::params::ParamStore::new().snapshot();
+        p.mpc_p as f64 * p.mpc_tc
+    } else {
+        0.0
+    };
     let from = args.from.unwrap_or(f64::NEG_INFINITY);
     let to = args.to.unwrap_or(f64::INFINITY);
-    let analysis = analyze(&run, from, to, args.step_min, args.band).ok_or_else(|| {
+    let analysis = analyze(&run, from, to, args.step_min, args.band, ahead).ok_or_else(|| {
         bad(format!(
             "{}: no usable samples of depth and desired depth in the window",
             args.log.display()
