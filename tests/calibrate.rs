@@ -74,10 +74,18 @@ fn sim_calibration_measures_the_lag_deterministically_and_applies_n() {
     }
     // Written to the embedded daemon, echoed, and persisted where `depthpilot run` reads it.
     assert_eq!(state_n(&dir), Some(n as f64));
+    // N is the conventional reference's lag: applied with REF_PREVIEW 0, never on top of the
+    // default full preview.
+    let preview = persisted_params(&dir).map(|store| store.value(ParamId::REF_PREVIEW));
+    assert_eq!(preview, Some(0.0));
     assert!(first["applied"]
         .as_str()
         .unwrap()
         .contains("REF_LOOKAHEAD_N"));
+    assert!(first["applied"]
+        .as_str()
+        .unwrap()
+        .contains("REF_PREVIEW = 0"));
     // Same seed, same figures.
     let again = json_report(&depthpilot(&[
         "calibrate",
@@ -266,7 +274,9 @@ fn apply_writes_n_to_a_running_daemon() {
         .unwrap()
         .contains(&format!("REF_LOOKAHEAD_N = {n}")));
     // The daemon persists GCS-set parameters; wait for it.
-    wait_for_persisted(&dir, |store| store.value(ParamId::REF_LOOKAHEAD_N) == n);
+    wait_for_persisted(&dir, |store| {
+        store.value(ParamId::REF_LOOKAHEAD_N) == n && store.value(ParamId::REF_PREVIEW) == 0.0
+    });
     drop(daemon);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -112,6 +112,26 @@ fn quick_sweep_beats_or_matches_the_defaults_and_writes_a_loadable_config() {
 }
 
 #[test]
+fn quick_uses_the_grid_values_given_with_it() {
+    let report = json_report(&depthpilot(&[
+        "tune", "--quick", "--json", "--n", "7", "--modes", "fixed", "--alpha", "0.3",
+    ]));
+    let tracking = report["tracking"].as_array().unwrap();
+    let mut n: Vec<u64> = tracking.iter().map(|t| t["n"].as_u64().unwrap()).collect();
+    n.sort_unstable();
+    n.dedup();
+    // The given N and the base's (0); fixed alpha 0.3 besides the base weight.
+    assert_eq!(n, vec![0, 7], "{report}");
+    assert!(
+        tracking
+            .iter()
+            .any(|t| t["weight"]["scheduled"] == false && t["weight"]["alpha"] == 0.3),
+        "{report}"
+    );
+    assert_eq!(report["cases"].as_u64(), Some(10));
+}
+
+#[test]
 fn apply_writes_the_best_setting_to_a_running_daemon() {
     let dir = tempdir("apply");
     let dir_s = dir.to_str().unwrap().to_string();

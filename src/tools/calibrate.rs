@@ -18,7 +18,9 @@
 //! commands: GUIDED hold, then the profile as an AUTO mission. So no `depthpilot run` may hold the
 //! vehicle link at the same time.
 //!
-//! `--apply` writes `REF_LOOKAHEAD_N` with PARAM_SET and checks the PARAM_VALUE echo: to a running
+//! `--apply` writes `REF_LOOKAHEAD_N` and `REF_PREVIEW` 0 (N compensates the lag of the
+//! conventional reference; on top of full preview it makes the MPC lead the profile) with
+//! PARAM_SET and checks the PARAM_VALUE echoes: to a running
 //! depthpilot at `--gcs ADDR` (its GCS link, seen from a client: `udpout:` to a daemon's `udpin:`,
 //! `tcpout:` to its `tcpin:`, `udpin:` for its `udpout:`), or without `--gcs` to the embedded
 //! daemon, whose state directory (the one `depthpilot run` uses) then persists it.
@@ -46,7 +48,7 @@ use crate::mission::item::{SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT};
 use crate::mission::{Mission, MissionItem, MissionLimits};
 use crate::params::file::{load_config, parse_param_arg, startup_store};
 use crate::params::service::{decode_param_id, encode_value, mav_param_type};
-use crate::params::{find, validate, ParamId, ParamStore};
+use crate::params::{validate, ParamId, ParamStore};
 use crate::persist::{Persistence, PARAMS_FILE};
 
 /// Spacing of the sinusoid's waypoints [s] (interpolation error <= 1 mm for a 100 s period).
@@ -67,8 +69,9 @@ station in-process. With --vehicle sim: the core flies the bundled simulator in 
 deterministic with --seed); with any other address it flies the real vehicle over that link in \
 real time (do not run `depthpilot run` on the same vehicle link meanwhile). A real vehicle must \
 be armed (or pass --arm) and report depth; depth outside --min-depth..--max-depth aborts to \
-neutral thrust.\n\n--apply writes REF_LOOKAHEAD_N with PARAM_SET and checks the PARAM_VALUE \
-echo: to a running depthpilot at --gcs ADDR (its GCS link as a client sees it, e.g. udpout: to \
+neutral thrust.\n\n--apply writes REF_LOOKAHEAD_N and REF_PREVIEW 0 (N compensates the lag \
+of the conventional reference; on top of full preview the MPC would lead the profile by N Tc) \
+with PARAM_SET and checks the PARAM_VALUE echoes: to a running depthpilot at --gcs ADDR (its GCS link as a client sees it, e.g. udpout: to \
 its udpin:), or without --gcs to the embedded daemon, whose state directory (the one \
 `depthpilot run` uses) persists it.";
 
@@ -82,7 +85,7 @@ pub struct CalibrateArgs {
     /// The vehicle link.
     #[arg(long, value_name = "ADDR", default_value = "sim:")]
     pub vehicle: LinkAddress,
-    /// Write the measured REF_LOOKAHEAD_N over MAVLink.
+    /// Write the measured REF_LOOKAHEAD_N, with REF_PREVIEW 0, over MAVLink.
     #[arg(long)]
     pub apply: bool,
     /// A running depthpilot's GCS link to write REF_LOOKAHEAD_N to (with --apply).
@@ -1076,34 +1079,56 @@ pub fn run(args: CalibrateArgs) -> Result<(), Exit> {
     };
     let mut applied = None;
     if args.apply {
-        let id = find("REF_LOOKAHEAD_N").ok_or_else(|| failed("REF_LOOKAHEAD_N missing"))?;
+        // N is the lag of the conventional reference; full preview already anticipates it, and
+        // both together lead the profile by N Tc (11x the tracking error on the simulator). So N
+        // goes in with REF_PREVIEW 0, the combination it was measured for.
+        let writes = [
+            (ParamId::REF_LOOKAHEAD_N, report.n as f64),
+            (ParamId::REF_PREVIEW, 0.0),
+        ];
+        let what = |echo: &[(ParamId, f64)]| {
+            let values: Vec<String> = echo
+                .iter()
+                .map(|(id, v)| format!("{} = {v}", id.name()))
+                .collect();
+            format!(
+                "{} (the look-ahead replaces full preview; they do not add up)",
+                values.join(", ")
+            )
+        };
         match &args.gcs {
             Some(addr) => {
                 rig.shutdown();
-                let echo =
-                    apply_over_mavlink(addr, &[(id, report.n as f64)], Duration::from_secs(10))?;
-                applied = Some(format!("{addr}: REF_LOOKAHEAD_N = {}", echo[0].1));
+                let echo = apply_over_mavlink(addr, &writes, Duration::from_secs(10))?;
+                applied = Some(format!("{addr}: {}", what(&echo)));
             }
             None => {
                 let sysid = rig.daemon().system_id();
                 let mut persistence = Persistence::new(state_dir.clone(), rig.daemon());
-                rig.take_gcs_messages();
-                rig.send(&param_set(sysid, id, report.n as f64));
-                let seen = rig.take_gcs_messages();
-                let echo = echo_of(&seen, id).ok_or_else(|| failed("no PARAM_VALUE echo"))?;
-                if !echo_matches(id, report.n as f64, echo) {
-                    return Err(failed(format!(
-                        "REF_LOOKAHEAD_N refused: the echo says {echo}"
-                    )));
+                let mut echoes = Vec::new();
+                for (id, value) in writes {
+                    rig.take_gcs_messages();
+                    rig.send(&param_set(sysid, id, value));
+                    let seen = rig.take_gcs_messages();
+                    let echo = echo_of(&seen, id)
+                        .ok_or_else(|| failed(format!("no PARAM_VALUE echo for {}", id.name())))?;
+                    if !echo_matches(id, value, echo) {
+                        return Err(failed(format!(
+                            "{} refused: the echo says {echo}",
+                            id.name()
+                        )));
+                    }
+                    echoes.push((id, echo));
                 }
                 persistence.save_if_changed(rig.daemon());
                 rig.shutdown();
                 applied = Some(match &state_dir {
                     Some(d) => format!(
-                        "REF_LOOKAHEAD_N = {echo} saved in {}",
+                        "{} saved in {}",
+                        what(&echoes),
                         d.join(PARAMS_FILE).display()
                     ),
-                    None => format!("REF_LOOKAHEAD_N = {echo} (--no-state: not persisted)"),
+                    None => format!("{} (--no-state: not persisted)", what(&echoes)),
                 });
             }
         }

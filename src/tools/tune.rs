@@ -67,42 +67,24 @@ Prints the best settings by settling time and by MAE; --write FILE writes a conf
 #[derive(Debug, Clone, Args)]
 #[command(after_long_help = TUNE_HELP)]
 pub struct TuneArgs {
-    /// MPC_E1 values [m] for the scheduled weight (pairs with e1 >= e2 are skipped).
-    #[arg(
-        long,
-        value_name = "M,..",
-        value_delimiter = ',',
-        default_value = "0.02,0.05,0.1"
-    )]
-    pub e1: Vec<f64>,
-    /// MPC_E2 values [m] for the scheduled weight.
-    #[arg(
-        long,
-        value_name = "M,..",
-        value_delimiter = ',',
-        default_value = "0.2,0.5,1.0"
-    )]
-    pub e2: Vec<f64>,
-    /// MPC_ALPHA values for the fixed weight.
-    #[arg(
-        long,
-        value_name = "A,..",
-        value_delimiter = ',',
-        default_value = "0.1,0.3,1,3"
-    )]
-    pub alpha: Vec<f64>,
-    /// REF_LOOKAHEAD_N values [steps].
-    #[arg(
-        long,
-        value_name = "N,..",
-        value_delimiter = ',',
-        default_value = "0,5,10,20,30,40,50,60"
-    )]
-    pub n: Vec<usize>,
-    /// Weight modes to sweep.
-    #[arg(long, value_enum, default_value_t = Modes::Both)]
-    pub modes: Modes,
-    /// A small grid and short profiles (tests, a first look).
+    /// MPC_E1 values [m] for the scheduled weight (pairs with e1 >= e2 are skipped)
+    /// [default: 0.02,0.05,0.1; --quick: 0.1].
+    #[arg(long, value_name = "M,..", value_delimiter = ',')]
+    pub e1: Option<Vec<f64>>,
+    /// MPC_E2 values [m] for the scheduled weight [default: 0.2,0.5,1.0; --quick: 0.5].
+    #[arg(long, value_name = "M,..", value_delimiter = ',')]
+    pub e2: Option<Vec<f64>>,
+    /// MPC_ALPHA values for the fixed weight [default: 0.1,0.3,1,3; --quick: 0.1].
+    #[arg(long, value_name = "A,..", value_delimiter = ',')]
+    pub alpha: Option<Vec<f64>>,
+    /// REF_LOOKAHEAD_N values [steps] [default: 0,5,10,20,30,40,50,60; --quick: 25,50].
+    #[arg(long, value_name = "N,..", value_delimiter = ',')]
+    pub n: Option<Vec<usize>>,
+    /// Weight modes to sweep [default: both; --quick: scheduled].
+    #[arg(long, value_enum)]
+    pub modes: Option<Modes>,
+    /// A small grid and short profiles (tests, a first look); --e1, --e2, --alpha, --n and
+    /// --modes given with it replace its small grid's values.
     #[arg(long)]
     pub quick: bool,
     /// Setting written by --write / --apply.
@@ -304,24 +286,34 @@ impl Grid {
             e2: tidy(p.mpc_e2),
         };
         let base_n = p.ref_lookahead_n;
-        let (mut e1, mut e2, mut alpha, mut n, modes) = if args.quick {
-            (vec![0.1], vec![0.5], vec![], vec![25, 50], Modes::Scheduled)
-        } else {
-            (
-                args.e1.clone(),
-                args.e2.clone(),
-                args.alpha.clone(),
-                args.n.clone(),
-                args.modes,
-            )
+        // --quick only changes what is not given.
+        let pick = |given: &Option<Vec<f64>>, full: &[f64], quick: &[f64]| {
+            given
+                .clone()
+                .unwrap_or_else(|| if args.quick { quick } else { full }.to_vec())
         };
+        let mut e1 = pick(&args.e1, &[0.02, 0.05, 0.1], &[0.1]);
+        let mut e2 = pick(&args.e2, &[0.2, 0.5, 1.0], &[0.5]);
+        let mut alpha = pick(&args.alpha, &[0.1, 0.3, 1.0, 3.0], &[0.1]);
+        let mut n = args.n.clone().unwrap_or_else(|| {
+            if args.quick {
+                vec![25, 50]
+            } else {
+                vec![0, 5, 10, 20, 30, 40, 50, 60]
+            }
+        });
+        let modes = args.modes.unwrap_or(if args.quick {
+            Modes::Scheduled
+        } else {
+            Modes::Both
+        });
         check_values("e1", &e1, ParamId::MPC_E1)?;
         check_values("e2", &e2, ParamId::MPC_E2)?;
         check_values("alpha", &alpha, ParamId::MPC_ALPHA)?;
         if let Some(&bad_n) = n.iter().find(|&&v| v > 200) {
             return Err(bad(format!("--n {bad_n}: must be in [0, 200]")));
         }
-        if n.is_empty() && !args.quick {
+        if n.is_empty() {
             return Err(bad("--n: give at least one value"));
         }
         let want_sched = matches!(modes, Modes::Scheduled | Modes::Both);
@@ -329,7 +321,7 @@ impl Grid {
         if want_sched && (e1.is_empty() || e2.is_empty()) {
             return Err(bad("--e1/--e2: give at least one value each"));
         }
-        if want_fixed && alpha.is_empty() && !args.quick {
+        if want_fixed && alpha.is_empty() {
             return Err(bad("--alpha: give at least one value"));
         }
         let mut weights = vec![base_weight];
