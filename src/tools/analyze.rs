@@ -179,7 +179,13 @@ pub fn run_from_tlog(path: &Path, source: Option<DepthSource>) -> Result<Run, Ex
         let t = dp_z.t.clone();
         let alpha: Vec<f64> = t
             .iter()
-            .map(|&t| dp_alpha.hold(t).unwrap_or(f64::NAN))
+            // The reader drops the NaN alpha of steps the MPC did not fly: those have none.
+            .map(|&t| {
+                dp_alpha
+                    .t
+                    .binary_search_by(|x| x.total_cmp(&t))
+                    .map_or(f64::NAN, |i| dp_alpha.v[i])
+            })
             .collect();
         let mut run = Run {
             desired: t
