@@ -27,8 +27,19 @@ pub fn capabilities() -> MavProtocolCapability {
         | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 }
 
+/// HEARTBEAT.system_status: CRITICAL while a failsafe is latched, UNINIT until the vehicle's
+/// first heartbeat (its state is unknown), else ACTIVE when armed, STANDBY when not.
+pub fn system_state(failsafe: bool, armed: bool, vehicle_heard: bool) -> MavState {
+    match (failsafe, vehicle_heard, armed) {
+        (true, _, _) => MavState::MAV_STATE_CRITICAL,
+        (false, false, _) => MavState::MAV_STATE_UNINIT,
+        (false, true, true) => MavState::MAV_STATE_ACTIVE,
+        (false, true, false) => MavState::MAV_STATE_STANDBY,
+    }
+}
+
 /// The vehicle heartbeat: SUBMARINE, ARDUPILOTMEGA, ArduSub base_mode bits and custom mode.
-pub fn heartbeat(mode: Mode, armed: bool, failsafe: bool) -> MavMessage {
+pub fn heartbeat(mode: Mode, armed: bool, system_status: MavState) -> MavMessage {
     let mut base_mode = MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
         | MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
@@ -38,11 +49,6 @@ pub fn heartbeat(mode: Mode, armed: bool, failsafe: bool) -> MavMessage {
     if armed {
         base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
     }
-    let system_status = match (failsafe, armed) {
-        (true, _) => MavState::MAV_STATE_CRITICAL,
-        (false, true) => MavState::MAV_STATE_ACTIVE,
-        (false, false) => MavState::MAV_STATE_STANDBY,
-    };
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
         custom_mode: mode.custom_mode(),
         mavtype: MavType::MAV_TYPE_SUBMARINE,
@@ -101,15 +107,45 @@ pub fn command_ack(command: MavCmd, result: MavResult, to_sysid: u8, to_compid: 
     })
 }
 
-/// STATUSTEXT, cut to the 50 characters one frame carries.
-pub fn status_text(severity: MavSeverity, text: &str) -> MavMessage {
-    let cut: String = text.chars().filter(char::is_ascii).take(50).collect();
-    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-        severity,
-        text: cut.as_str().into(),
-        id: 0,
-        chunk_seq: 0,
-    })
+/// Characters one STATUSTEXT frame carries.
+pub const STATUSTEXT_LEN: usize = 50;
+/// Longest text sent, in chunks of [`STATUSTEXT_LEN`]; anything longer is cut.
+pub const STATUSTEXT_MAX_CHUNKS: usize = 4;
+
+/// STATUSTEXT frames for `text` (non-ASCII characters dropped). A text that fits one frame goes
+/// as one with `id` 0. A longer one goes as MAVLink 2 chunks of 50 characters sharing the
+/// non-zero `id`, `chunk_seq` 0, 1, ...: a chunk shorter than 50 (NUL-terminated) ends the text,
+/// so one that fills its last chunk gets an empty final chunk. QGC and MAVProxy reassemble them.
+pub fn status_texts(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage> {
+    let ascii: Vec<u8> = text
+        .chars()
+        .filter(char::is_ascii)
+        .take(STATUSTEXT_LEN * STATUSTEXT_MAX_CHUNKS)
+        .map(|c| c as u8)
+        .collect();
+    let frame = |chunk: &[u8], id: u16, chunk_seq: u8| {
+        let mut text = [0u8; STATUSTEXT_LEN];
+        text[..chunk.len()].copy_from_slice(chunk);
+        MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: text.into(),
+            id,
+            chunk_seq,
+        })
+    };
+    if ascii.len() <= STATUSTEXT_LEN {
+        return vec![frame(&ascii, 0, 0)];
+    }
+    let id = id.max(1);
+    let mut chunks: Vec<&[u8]> = ascii.chunks(STATUSTEXT_LEN).collect();
+    if ascii.len().is_multiple_of(STATUSTEXT_LEN) && chunks.len() < STATUSTEXT_MAX_CHUNKS {
+        chunks.push(&[]);
+    }
+    chunks
+        .iter()
+        .enumerate()
+        .map(|(seq, chunk)| frame(chunk, id, seq as u8))
+        .collect()
 }
 
 /// CURRENT_MODE for `mode`.
@@ -201,21 +237,47 @@ pub fn named_value(time_boot_ms: u32, name: &str, value: f64) -> MavMessage {
     })
 }
 
-/// SYS_STATUS: the depth sensor present, enabled and healthy unless its failsafe is latched.
-pub fn sys_status(depth_healthy: bool, drop_rate_comm: u16) -> MavMessage {
-    let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL;
-    // ArduPilot reports the geofence healthy when there is no breach; without it MAVProxy and QGC
-    // announce a fence breach. depthpilot's depth envelope never "breaches" as a fence would.
-    let fence = MavSysStatusSensor::MAV_SYS_STATUS_GEOFENCE;
+/// What SYS_STATUS reports healthy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Health {
+    /// Depth samples are arriving and good (the vehicle's pressure sensor).
+    pub depth_sensor: bool,
+    /// The MPC can hold depth: controller built, depth sensor and vehicle link good.
+    pub depth_control: bool,
+    /// The vehicle link is up: its thrusters take our commands.
+    pub vehicle_link: bool,
+}
+
+/// SYS_STATUS: the depth sensor (ABSOLUTE_PRESSURE), depth control (Z_ALTITUDE_CONTROL) and the
+/// vehicle's thrusters behind the link (MOTOR_OUTPUTS), present and enabled, healthy as `health`
+/// says. No GEOFENCE: depthpilot has no fence, and a fence bit makes ground stations announce one.
+pub fn sys_status(health: Health, drop_rate_comm: u16) -> MavMessage {
+    let present = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS;
+    let mut healthy = MavSysStatusSensor::empty();
+    for (ok, bit) in [
+        (
+            health.depth_sensor,
+            MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
+        ),
+        (
+            health.depth_control,
+            MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL,
+        ),
+        (
+            health.vehicle_link,
+            MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS,
+        ),
+    ] {
+        if ok {
+            healthy |= bit;
+        }
+    }
     MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-        onboard_control_sensors_present: sensors | fence,
-        onboard_control_sensors_enabled: sensors | fence,
-        onboard_control_sensors_health: if depth_healthy {
-            sensors | fence
-        } else {
-            fence
-        },
+        onboard_control_sensors_present: present,
+        onboard_control_sensors_enabled: present,
+        onboard_control_sensors_health: healthy,
         voltage_battery: u16::MAX,
         current_battery: -1,
         battery_remaining: -1,
@@ -290,16 +352,19 @@ mod tests {
 
     #[test]
     fn heartbeat_matches_ardusub_bits() {
-        let MavMessage::HEARTBEAT(hb) = heartbeat(Mode::Manual, false, false) else {
+        let standby = system_state(false, false, true);
+        let MavMessage::HEARTBEAT(hb) = heartbeat(Mode::Manual, false, standby) else {
             unreachable!()
         };
         assert_eq!(hb.base_mode.bits(), 0x51);
         assert_eq!(hb.custom_mode, 19);
-        let MavMessage::HEARTBEAT(hb) = heartbeat(Mode::Manual, true, false) else {
+        assert_eq!(hb.system_status, MavState::MAV_STATE_STANDBY);
+        let MavMessage::HEARTBEAT(hb) = heartbeat(Mode::Manual, true, standby) else {
             unreachable!()
         };
         assert_eq!(hb.base_mode.bits(), 0xD1);
-        let MavMessage::HEARTBEAT(hb) = heartbeat(Mode::Auto, true, true) else {
+        let critical = system_state(true, true, true);
+        let MavMessage::HEARTBEAT(hb) = heartbeat(Mode::Auto, true, critical) else {
             unreachable!()
         };
         assert_eq!(hb.base_mode.bits(), 0xD9);
@@ -363,13 +428,47 @@ mod tests {
         assert_eq!((reply.target_system, reply.target_component), (255, 190));
     }
 
+    fn chunks(text: &str, id: u16) -> Vec<(String, u16, u8)> {
+        status_texts(MavSeverity::MAV_SEVERITY_INFO, text, id)
+            .into_iter()
+            .map(|m| {
+                let MavMessage::STATUSTEXT(s) = m else {
+                    unreachable!()
+                };
+                let bytes = &s.text[..];
+                let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
+                (
+                    String::from_utf8(bytes[..end].to_vec()).unwrap(),
+                    s.id,
+                    s.chunk_seq,
+                )
+            })
+            .collect()
+    }
+
     #[test]
-    fn status_text_is_cut_to_fifty_chars() {
-        let MavMessage::STATUSTEXT(s) =
-            status_text(MavSeverity::MAV_SEVERITY_INFO, &"x".repeat(80))
-        else {
-            unreachable!()
-        };
-        assert_eq!(s.text.to_str().unwrap().trim_end_matches('\0').len(), 50);
+    fn status_texts_fit_one_frame_or_go_in_numbered_chunks() {
+        assert_eq!(chunks("Mode GUIDED", 7), [("Mode GUIDED".into(), 0, 0)]);
+        assert_eq!(chunks(&"x".repeat(50), 7), [("x".repeat(50), 0, 0)]);
+        let long = format!("{}{}", "a".repeat(50), "b".repeat(30));
+        assert_eq!(
+            chunks(&long, 7),
+            [("a".repeat(50), 7, 0), ("b".repeat(30), 7, 1)]
+        );
+        // A text that fills its chunks ends with an empty one, so receivers know it is whole.
+        assert_eq!(
+            chunks(&"c".repeat(100), 9),
+            [
+                ("c".repeat(50), 9, 0),
+                ("c".repeat(50), 9, 1),
+                (String::new(), 9, 2)
+            ]
+        );
+        // id 0 means "not chunked": a chunked text never uses it.
+        assert!(chunks(&"d".repeat(60), 0).iter().all(|c| c.1 == 1));
+        let cut = chunks(&"e".repeat(1000), 3);
+        assert_eq!(cut.len(), STATUSTEXT_MAX_CHUNKS);
+        assert_eq!(cut.iter().map(|c| c.0.len()).sum::<usize>(), 200);
+        assert_eq!(chunks("d\u{e9}pth", 1)[0].0, "dpth");
     }
 }

@@ -28,9 +28,30 @@ use std::fmt;
 use thiserror::Error;
 
 pub use table::{
-    DepthSource, EstimatorKind, FromParamValue, GcsFailsafeAction, ParamId, Params, PARAM_COUNT,
-    TABLE,
+    DepthSource, EstimatorKind, FromParamValue, GcsFailsafeAction, ParamId, Params, PredictionKind,
+    PARAM_COUNT, TABLE,
 };
+
+/// Longest prediction horizon in control periods (the range of MPC_P).
+pub const MAX_PREDICTION_STEPS: usize = 400;
+
+impl Params {
+    /// The prediction horizon p in control periods: MPC_HORIZON seconds at MPC_TC when set (so a
+    /// faster rate does not shrink the horizon in time), else MPC_P; never below MPC_M.
+    pub fn prediction_steps(&self) -> usize {
+        let p = if self.mpc_horizon > 0.0 {
+            (self.mpc_horizon / self.mpc_tc).round() as usize
+        } else {
+            self.mpc_p
+        };
+        p.clamp(self.mpc_m.max(1), MAX_PREDICTION_STEPS)
+    }
+
+    /// The control horizon m, never beyond the prediction horizon.
+    pub fn control_steps(&self) -> usize {
+        self.mpc_m.min(self.prediction_steps())
+    }
+}
 
 /// How a parameter travels in MAVLink (`MAV_PARAM_TYPE`); integers use C-cast encoding.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -152,7 +173,7 @@ pub enum ParamError {
         value: f64,
     },
     /// An INT32 parameter given a fractional value.
-    #[error("{name} = {value}: must be an integer")]
+    #[error("{name} = {}: must be an integer", shortest(*.value))]
     NotInteger {
         /// Parameter.
         name: &'static str,
@@ -160,7 +181,7 @@ pub enum ParamError {
         value: f64,
     },
     /// Outside `min..=max`.
-    #[error("{name} = {value}: out of range {min}..{max}{}", units_suffix(.units))]
+    #[error("{name} = {}: out of range {min}..{max}{}", shortest(*.value), units_suffix(.units))]
     OutOfRange {
         /// Parameter.
         name: &'static str,
@@ -174,7 +195,7 @@ pub enum ParamError {
         units: &'static str,
     },
     /// Valid alone, but breaks a rule between parameters (e.g. `MPC_M <= MPC_P`).
-    #[error("{name} = {value}: {rule}")]
+    #[error("{name} = {}: {rule}", shortest(*.value))]
     Inconsistent {
         /// Parameter being written.
         name: &'static str,
@@ -183,6 +204,17 @@ pub enum ParamError {
         /// The rule, in words.
         rule: &'static str,
     },
+}
+
+/// A value as its sender wrote it: a MAVLink REAL32 (0.6 arrives as 0.6000000238418579) is
+/// shown as the shortest decimal that gives the same f32.
+fn shortest(value: f64) -> String {
+    let single = value as f32;
+    if f64::from(single) == value {
+        single.to_string()
+    } else {
+        value.to_string()
+    }
 }
 
 fn suggestion_suffix(s: Option<&'static str>) -> String {
@@ -279,6 +311,13 @@ const RULES: &[PairRule] = &[
         upper: ParamId::MPC_E2,
         strict: true,
         text: "needs MPC_E1 < MPC_E2",
+    },
+    // The augmented model holds the Kalman filter's disturbance estimate over the horizon.
+    PairRule {
+        lower: ParamId::MPC_MODEL,
+        upper: ParamId::EST_MODE,
+        strict: false,
+        text: "MPC_MODEL 1 needs EST_MODE 1 (Kalman)",
     },
 ];
 
