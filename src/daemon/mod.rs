@@ -1550,7 +1550,12 @@ impl Daemon {
     /// Retargets the depth modes at vehicle time now; the ramp speed is REF_VSPEED.
     pub(crate) fn retarget(&mut self, depth: f64) {
         let t = self.vehicle_time();
-        self.target.retarget(depth, t, self.snapshot.ref_vspeed);
+        if self.snapshot.ref_stream {
+            self.target
+                .retarget_streamed(depth, t, self.snapshot.ref_vspeed);
+        } else {
+            self.target.retarget(depth, t, self.snapshot.ref_vspeed);
+        }
     }
 }
 

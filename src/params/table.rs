@@ -273,4 +273,6 @@ param_table! {
         "1: set the vehicle's JS_THR_GAIN to 1/pilot gain at connect (and when the pilot gain changes) so z spans the full vertical thrust; the old value is restored at exit. 0: leave it." }
     THR_EXPO => thr_expo: f64 { Real32, default 0.0, range 0.0, 1.0, units "", Thrust, rebuild false,
         "Thrust curve above the deadband: 0 linear, 1 quadratic F = THR_FMAX t|t| (ArduSub SITL: THR_EXPO 1, THR_FMAX 103, THR_DEADBAND 0.0625)." }
+    REF_STREAM => ref_stream: bool { Int32, default 1, range 0, 1, units "", Reference, rebuild false,
+        "1: setpoints streamed along a line (GUIDED/ALT_HOLD, a few Hz) are continued along it for 1 s, so preview sees where the stream goes; 0: each setpoint is a step." }
 }

@@ -1,0 +1,51 @@
+//! MPC_MODEL 1 (thruster lag, dead time and the disturbance in the prediction) against the
+//! paper's model, flown through the daemon core and the bundled simulator in lockstep. The
+//! simulator's thrusters lag (SIM_THR_TAU 0.2 s) and its depth arrives late (SIM_DEPTH_DELAY
+//! 0.1 s): the model that knows them tracks better, at the same weight and rate.
+
+use depthpilot::scenario::{run, Profile, Scenario};
+
+fn mean_mae(augmented: bool) -> f64 {
+    let seeds = 1..=3u64;
+    let n = seeds.clone().count() as f64;
+    seeds
+        .map(|seed| {
+            let mut case = Scenario::new(Profile::Sinusoid { duration: 200.0 })
+                .seed(seed)
+                .param("MPC_ALPHA_MODE", 0.0)
+                .param("MPC_ALPHA", 0.03)
+                .param("MPC_TC", 0.05)
+                .param("MPC_HORIZON", 10.0);
+            if augmented {
+                case = case
+                    .param("MPC_MODEL", 1.0)
+                    .param("MDL_LAG", 0.2)
+                    .param("MDL_DELAY", 0.1);
+            }
+            let flown = run(&case).expect("case flies");
+            assert_eq!(flown.non_optimal_steps, 0);
+            flown.error_stats(5.0, flown.duration).unwrap().mae
+        })
+        .sum::<f64>()
+        / n
+}
+
+#[test]
+fn the_model_with_lag_and_dead_time_tracks_better_than_the_papers() {
+    let paper = mean_mae(false);
+    let augmented = mean_mae(true);
+    println!("sinusoid MAE over 3 seeds: paper model {paper:.5} m, augmented {augmented:.5} m");
+    assert!(
+        augmented < 0.85 * paper,
+        "augmented {augmented:.5} m vs paper {paper:.5} m"
+    );
+}
+
+#[test]
+fn the_augmented_model_needs_the_kalman_filter() {
+    let refused = run(&Scenario::new(Profile::Sinusoid { duration: 10.0 })
+        .param("EST_MODE", 0.0)
+        .param("MPC_MODEL", 1.0));
+    let err = refused.expect_err("MPC_MODEL 1 with differencing is refused").to_string();
+    assert!(err.contains("EST_MODE"), "{err}");
+}
