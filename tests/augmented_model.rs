@@ -46,6 +46,8 @@ fn the_augmented_model_needs_the_kalman_filter() {
     let refused = run(&Scenario::new(Profile::Sinusoid { duration: 10.0 })
         .param("EST_MODE", 0.0)
         .param("MPC_MODEL", 1.0));
-    let err = refused.expect_err("MPC_MODEL 1 with differencing is refused").to_string();
+    let err = refused
+        .expect_err("MPC_MODEL 1 with differencing is refused")
+        .to_string();
     assert!(err.contains("EST_MODE"), "{err}");
 }
