@@ -24,14 +24,18 @@ use std::sync::atomic::{AtomicU16, Ordering};
 use std::time::{Duration, Instant};
 
 use depthpilot_sim::link::{FramedLink, LinkAddress};
-use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavModeFlag, MavResult, MavType};
+use mavlink::dialects::ardupilotmega::{
+    MavCmd, MavMessage, MavMissionResult, MavMissionType, MavModeFlag, MavResult, MavType,
+    MISSION_COUNT_DATA,
+};
 use serde_json::{json, Value};
 
 use crate::cli::{bad, failed, Exit};
 use crate::figures::{time_series_svg, Panel, Series};
 use crate::ground_station;
 use crate::metrics;
-use crate::mission::paper;
+use crate::mission::item::{SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT};
+use crate::mission::{paper, Mission, MissionItem, MissionLimits};
 use crate::params::file::{parse_param_arg, startup_store};
 use crate::tlog::time_boot_ms;
 use crate::vehicle::{self, PilotSticks, VEHICLE_MANUAL_MODE};
@@ -45,6 +49,7 @@ const SETPOINT_HZ: f64 = 6.0;
 /// ArduSub custom modes.
 const ALT_HOLD: u32 = 2;
 const GUIDED: u32 = 4;
+const AUTO: u32 = 3;
 /// LOCAL_POSITION_NED's message id and the rate the observer asks for.
 const LOCAL_POSITION_NED_ID: u32 = 32;
 const OBSERVER_INTERVAL_US: f32 = 50_000.0;
@@ -120,6 +125,30 @@ impl ProfileKind {
     }
 }
 
+/// The profile as a mission for AUTO, t = 0 at its start, matching [`ProfileKind::depth`] over
+/// `duration` s (the triangle's mission is its full 400 s; the analytic profile holds after it).
+fn profile_mission(profile: ProfileKind, duration: f64) -> Result<Mission, String> {
+    let mission = match profile {
+        ProfileKind::Step => {
+            // Speeds 0: each waypoint is a step; 1 m held for the first half, then 2 m.
+            let half = step_time(duration);
+            Mission::new(
+                vec![
+                    MissionItem::home(),
+                    MissionItem::change_speed(1, SPEED_TYPE_CLIMB, 0.0),
+                    MissionItem::change_speed(2, SPEED_TYPE_DESCENT, 0.0),
+                    MissionItem::waypoint(3, 1.0, half),
+                    MissionItem::waypoint(4, 2.0, duration - half),
+                ],
+                &MissionLimits::default(),
+            )
+        }
+        ProfileKind::Sinusoid => paper::sinusoid_mission(duration, paper::SINUSOID_SPACING_S),
+        ProfileKind::Triangle => paper::triangle_mission(),
+    };
+    mission.map_err(|e| format!("the {} mission: {e}", profile.key()))
+}
+
 /// When the step profile steps from 1 to 2 m.
 fn step_time(duration: f64) -> f64 {
     duration / 2.0
@@ -164,6 +193,24 @@ impl Controller {
     }
 }
 
+/// How depthpilot is given the profile.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DepthpilotMode {
+    /// GUIDED: setpoints streamed at 6 Hz, so the MPC sees only the current target.
+    Guided,
+    /// AUTO: the profile uploaded as a mission, so the MPC previews it.
+    Auto,
+}
+
+impl DepthpilotMode {
+    fn key(self) -> &'static str {
+        match self {
+            DepthpilotMode::Guided => "guided",
+            DepthpilotMode::Auto => "auto",
+        }
+    }
+}
+
 /// What `experiment ardusub` runs, validated.
 #[derive(Debug, Clone)]
 pub struct ArdusubOptions {
@@ -183,6 +230,8 @@ pub struct ArdusubOptions {
     pub out: PathBuf,
     /// JSON instead of a table.
     pub json: bool,
+    /// How depthpilot flies the profile.
+    pub depthpilot_mode: DepthpilotMode,
 }
 
 impl ArdusubOptions {
@@ -197,6 +246,7 @@ impl ArdusubOptions {
         duration: Option<f64>,
         out: PathBuf,
         json: bool,
+        depthpilot_mode: Option<&str>,
     ) -> Result<ArdusubOptions, Exit> {
         let sitl = match sitl {
             Some(path) => path,
@@ -215,6 +265,15 @@ impl ArdusubOptions {
                 sitl.display()
             )));
         }
+        let depthpilot_mode = match depthpilot_mode.map(str::trim) {
+            None | Some("guided") => DepthpilotMode::Guided,
+            Some("auto") => DepthpilotMode::Auto,
+            Some(other) => {
+                return Err(bad(format!(
+                    "experiment ardusub: --depthpilot-mode {other}: must be guided or auto"
+                )))
+            }
+        };
         let speedup = speedup.unwrap_or(DEFAULT_SPEEDUP);
         if !(speedup.is_finite() && (1.0..=20.0).contains(&speedup)) {
             return Err(bad(format!(
@@ -256,6 +315,7 @@ impl ArdusubOptions {
             duration,
             out,
             json,
+            depthpilot_mode,
         })
     }
 }
@@ -292,6 +352,8 @@ pub struct Flight {
     pub profile: ProfileKind,
     /// Who flew it.
     pub controller: Controller,
+    /// How it was flown: "althold", "guided" or "auto".
+    pub mode: &'static str,
     /// Profile length [s].
     pub duration: f64,
     /// LOCAL_POSITION_NED samples from 10 s before profile start to its end: (t from profile
@@ -435,9 +497,20 @@ fn tail(path: &Path) -> String {
 enum Phase {
     Arming,
     Origin,
-    Mode { since: f64 },
-    Settle { since: f64 },
-    Profile { t0: f64 },
+    Mode {
+        since: f64,
+    },
+    Settle {
+        since: f64,
+    },
+    /// AUTO: MISSION_START sent at `sent` (repeated until the daemon reports AUTO).
+    Start {
+        since: f64,
+        sent: f64,
+    },
+    Profile {
+        t0: f64,
+    },
     Done,
 }
 
@@ -479,6 +552,13 @@ struct Pilot {
     next_setpoint: f64,
     failure: Option<String>,
     notes: Vec<String>,
+    /// AUTO: the mission to upload; None flies GUIDED setpoints.
+    mission: Option<Mission>,
+    /// AUTO: the daemon acknowledged the upload.
+    uploaded: bool,
+    next_count: f64,
+    /// Answers to the daemon's mission requests, sent at the next poll.
+    replies: Vec<MavMessage>,
 }
 
 impl Pilot {
@@ -512,6 +592,47 @@ impl Pilot {
             next_setpoint: 0.0,
             failure: None,
             notes: Vec::new(),
+            mission: None,
+            uploaded: false,
+            next_count: 0.0,
+            replies: Vec::new(),
+        }
+    }
+
+    /// Flies `mission` in AUTO instead of streaming setpoints.
+    fn with_mission(mut self, mission: Mission) -> Pilot {
+        self.mission = Some(mission);
+        self
+    }
+
+    /// The daemon's side of the upload: item requests and the final MISSION_ACK.
+    fn on_mission(&mut self, sysid: u8, message: &MavMessage) {
+        let Some(mission) = &self.mission else {
+            return;
+        };
+        match message {
+            MavMessage::MISSION_REQUEST_INT(r) => {
+                if let Some(item) = mission.items().get(usize::from(r.seq)) {
+                    self.replies.push(MavMessage::MISSION_ITEM_INT(
+                        item.to_mavlink_int((sysid, 1), MavMissionType::MAV_MISSION_TYPE_MISSION),
+                    ));
+                }
+                // Requests mean the count arrived: stop repeating it.
+                self.next_count = f64::INFINITY;
+            }
+            MavMessage::MISSION_ACK(a) if !self.uploaded => {
+                if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED {
+                    self.uploaded = true;
+                    self.notes.push(format!(
+                        "mission of {} items uploaded at {:.1} s",
+                        mission.len(),
+                        self.now
+                    ));
+                } else {
+                    self.fail(format!("the daemon refused the mission ({:?})", a.mavtype));
+                }
+            }
+            _ => {}
         }
     }
 
@@ -551,6 +672,7 @@ impl Pilot {
                 self.control_mode = Some(h.custom_mode);
             }
         }
+        self.on_mission(sysid, message);
     }
 
     /// A message from the observer link (ArduSub's SERIAL1).
@@ -591,7 +713,9 @@ impl Pilot {
 
     fn target_depth(&self) -> f64 {
         match self.phase {
-            Phase::Profile { t0 } => self.profile.depth(self.now - t0, self.duration),
+            Phase::Profile { t0 } | Phase::Start { sent: t0, .. } => {
+                self.profile.depth(self.now - t0, self.duration)
+            }
             _ => self.profile.depth(0.0, self.duration),
         }
     }
@@ -635,6 +759,7 @@ impl Pilot {
         let Some(target) = self.target else {
             return s;
         };
+        s.control.append(&mut self.replies);
         if self.controller == Controller::AltHold && now >= self.next_manual {
             s.control
                 .push(vehicle::manual_control(target, PilotSticks::NEUTRAL, 500));
@@ -706,7 +831,25 @@ impl Pilot {
                 }
             }
             Phase::Settle { since } => {
-                if self.settled() {
+                // AUTO: the mission is uploaded while the vehicle settles, and must be in first.
+                if let Some(mission) = self.mission.as_ref().filter(|_| !self.uploaded) {
+                    if now >= self.next_count {
+                        s.control
+                            .push(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+                                count: mission.len() as u16,
+                                target_system: target,
+                                target_component: 1,
+                                mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+                                opaque_id: 0,
+                            }));
+                        self.next_count = now + 2.0;
+                    }
+                    if now - since > SETTLE_TIMEOUT {
+                        self.fail(format!(
+                            "the mission was not uploaded within {SETTLE_TIMEOUT} s"
+                        ));
+                    }
+                } else if self.settled() {
                     self.settled_after = Some(now - since);
                     self.start_profile();
                 } else if now - since > SETTLE_TIMEOUT {
@@ -714,6 +857,21 @@ impl Pilot {
                         "not settled at the start depth within {SETTLE_TIMEOUT} s; profile started anyway"
                     ));
                     self.start_profile();
+                }
+            }
+            Phase::Start { since, sent } => {
+                if self.control_mode == Some(AUTO) {
+                    // t = 0 when the MISSION_START that took was sent, on the vehicle's clock.
+                    self.phase = Phase::Profile { t0: sent };
+                    self.profile_t0 = Some(sent);
+                } else if now - since > MODE_TIMEOUT {
+                    self.fail(format!(
+                        "AUTO not entered within {MODE_TIMEOUT} s of MISSION_START (mode is {:?})",
+                        self.control_mode
+                    ));
+                } else if now - sent >= 1.0 {
+                    s.control.push(mission_start(target));
+                    self.phase = Phase::Start { since, sent: now };
                 }
             }
             Phase::Profile { t0 } => {
@@ -724,9 +882,13 @@ impl Pilot {
             }
             Phase::Done => {}
         }
-        if matches!(self.phase, Phase::Settle { .. } | Phase::Profile { .. })
-            && now >= self.next_setpoint
-        {
+        // AUTO flies the mission: setpoints only until MISSION_START.
+        let streams = match self.phase {
+            Phase::Settle { .. } => true,
+            Phase::Profile { .. } => self.mission.is_none(),
+            _ => false,
+        };
+        if streams && now >= self.next_setpoint {
             s.control.push(ground_station::ardusub_depth_target(
                 target,
                 self.target_depth(),
@@ -745,6 +907,13 @@ impl Pilot {
 
     fn start_profile(&mut self) {
         let t0 = self.now;
+        if self.mission.is_some() {
+            self.phase = Phase::Start {
+                since: t0,
+                sent: f64::NEG_INFINITY,
+            };
+            return;
+        }
         self.phase = Phase::Profile { t0 };
         self.profile_t0 = Some(t0);
         self.next_setpoint = t0;
@@ -753,6 +922,11 @@ impl Pilot {
     fn t0(&self) -> Option<f64> {
         self.profile_t0
     }
+}
+
+/// MISSION_START from the first item, as ArduSub's ground stations send it.
+fn mission_start(target: u8) -> MavMessage {
+    ground_station::command(target, MavCmd::MAV_CMD_MISSION_START, 0.0, 0.0)
 }
 
 /// Flies one profile with one controller on a fresh SITL boot.
@@ -854,7 +1028,18 @@ pub fn fly(
         .enable_all()
         .build()
         .map_err(|e| failed(format!("experiment ardusub: tokio runtime: {e}")))?;
+    let auto =
+        controller == Controller::Depthpilot && options.depthpilot_mode == DepthpilotMode::Auto;
     let mut pilot = Pilot::new(controller, profile, duration);
+    if auto {
+        let mission = profile_mission(profile, duration)
+            .map_err(|e| failed(format!("experiment ardusub: {e}")))?;
+        pilot = pilot.with_mission(mission);
+    }
+    let mode = match controller {
+        Controller::AltHold => "althold",
+        Controller::Depthpilot => options.depthpilot_mode.key(),
+    };
     let result: Result<(), String> = runtime.block_on(async {
         let mut control = FramedLink::open(&control_address, 255, 190)
             .await
@@ -948,6 +1133,7 @@ pub fn fly(
     Ok(Flight {
         profile,
         controller,
+        mode,
         duration,
         samples,
         arm_attempts: pilot.arm_attempts,
@@ -987,6 +1173,7 @@ fn flight_json(flight: &Flight, score: Option<&Score>) -> Value {
     json!({
         "profile": flight.profile.key(),
         "controller": flight.controller.key(),
+        "mode": flight.mode,
         "duration_s": flight.duration,
         "mae_m": num(score.map(|s| s.stats.mae)),
         "mean_m": num(score.map(|s| s.mean)),
@@ -1121,9 +1308,10 @@ pub fn run(options: &ArdusubOptions) -> Result<(), Exit> {
         }
     );
     println!(
-        "{:<9} {:<11} {:>8} {:>8} {:>8} {:>8} {:>9} {:>7} {:>9} {:>6} {:>7}",
+        "{:<9} {:<11} {:<7} {:>8} {:>8} {:>8} {:>8} {:>9} {:>7} {:>9} {:>6} {:>7}",
         "profile",
         "controller",
+        "mode",
         "MAE mm",
         "std mm",
         "max mm",
@@ -1147,9 +1335,10 @@ pub fn run(options: &ArdusubOptions) -> Result<(), Exit> {
             Controller::AltHold => "-",
         };
         println!(
-            "{:<9} {:<11} {:>8} {:>8} {:>8} {:>8} {:>9} {:>7} {:>9} {:>6} {:>7}",
+            "{:<9} {:<11} {:<7} {:>8} {:>8} {:>8} {:>8} {:>9} {:>7} {:>9} {:>6} {:>7}",
             f.profile.key(),
             f.controller.key(),
+            f.mode,
             s.map_or("-".into(), |s| mm(s.stats.mae)),
             s.map_or("-".into(), |s| mm(s.stats.std)),
             s.map_or("-".into(), |s| mm(s.stats.max)),
@@ -1179,6 +1368,7 @@ mod tests {
         Flight {
             profile,
             controller: Controller::AltHold,
+            mode: "althold",
             duration,
             samples,
             arm_attempts: 1,

@@ -63,6 +63,10 @@ pub struct ExperimentArgs {
     /// ardusub: length of every profile in s, for quick runs [default: step 60, others 400].
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
+    /// ardusub: how depthpilot flies the profile: guided (streamed setpoints) or auto (the
+    /// profile uploaded as a mission, previewed by the MPC) [default: guided].
+    #[arg(long, value_name = "MODE")]
+    pub depthpilot_mode: Option<String>,
 }
 
 /// Experiments `depthpilot experiment` knows.
@@ -406,7 +410,8 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
         || !args.profiles.is_empty()
         || !args.controllers.is_empty()
         || !args.params.is_empty()
-        || args.duration.is_some();
+        || args.duration.is_some()
+        || args.depthpilot_mode.is_some();
     if args.name == "ardusub" {
         return ardusub::run(&ardusub::ArdusubOptions::new(
             args.sitl,
@@ -417,12 +422,13 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
             args.duration,
             args.out,
             args.json,
+            args.depthpilot_mode.as_deref(),
         )?);
     }
     if ardusub_only {
         return Err(Exit {
             code: 2,
-            message: "experiment paper: --sitl, --speedup, --profiles, --controllers, --param and --duration apply to experiment ardusub only".to_string(),
+            message: "experiment paper: --sitl, --speedup, --profiles, --controllers, --param, --duration and --depthpilot-mode apply to experiment ardusub only".to_string(),
         });
     }
     let started = Instant::now();
