@@ -58,9 +58,14 @@ fn experiment_ardusub_refuses_bad_input_before_booting_anything() {
     refused_with(&with(&["--duration", "1"]), "--duration");
     refused_with(&with(&["--param", "MPC_NOPE=1"]), "MPC_NOPE");
     refused_with(&with(&["--param", "MPC_TC=-1"]), "MPC_TC");
+    refused_with(&with(&["--depthpilot-mode", "loiter"]), "--depthpilot-mode");
     // The paper experiment does not take the ArduSub options.
     refused_with(
         &["experiment", "paper", "--sitl", file],
+        "experiment ardusub only",
+    );
+    refused_with(
+        &["experiment", "paper", "--depthpilot-mode", "auto"],
         "experiment ardusub only",
     );
 }
@@ -113,5 +118,36 @@ fn depthpilot_flies_a_guided_step_on_ardusub_sitl_and_keeps_it_in_manual() {
     let mean = tail.iter().sum::<f64>() / tail.len() as f64;
     assert!(mean < 0.1, "after the step: mean |error| {mean} m");
     assert!(out_dir.join("ardusub_step.svg").exists());
+    let _ = std::fs::remove_dir_all(&out_dir);
+}
+
+#[test]
+fn depthpilot_flies_an_uploaded_sinusoid_mission_in_auto_on_ardusub_sitl() {
+    let Some(sitl) = sitl() else {
+        return;
+    };
+    let out_dir = tempdir("ardusub-auto");
+    let out = Command::new(env!("CARGO_BIN_EXE_depthpilot"))
+        .args(["experiment", "ardusub", "--sitl", &sitl, "--speedup", "5"])
+        .args(["--profiles", "sinusoid", "--controllers", "depthpilot"])
+        .args(["--depthpilot-mode", "auto", "--param", "DEPTH_SOURCE=3"])
+        .args(["--duration", "30", "--json", "--out"])
+        .arg(&out_dir)
+        .output()
+        .expect("run depthpilot");
+    let err = String::from_utf8_lossy(&out.stderr);
+    eprintln!("{err}");
+    let report = json_report(&out);
+    let run = &report["runs"][0];
+    eprintln!("{run}");
+    assert_eq!(run["mode"], "auto", "{run}");
+    assert_eq!(run["manual_kept"], true, "{run}");
+    // The daemon took the mission over its GCS link and flew it in AUTO to its end.
+    assert!(err.contains("Mission accepted"), "{err}");
+    assert!(err.contains("Mode AUTO"), "{err}");
+    assert!(err.contains("Mission complete"), "{err}");
+    // Scored from MISSION_START: the mission's own sinusoid, tracked within centimetres.
+    let mae = run["mae_m"].as_f64().unwrap();
+    assert!(mae < 0.03, "MAE {mae} m");
     let _ = std::fs::remove_dir_all(&out_dir);
 }

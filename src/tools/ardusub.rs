@@ -1382,6 +1382,29 @@ mod tests {
     }
 
     #[test]
+    fn auto_missions_fly_the_scored_profiles() {
+        use crate::mission::MissionProfile;
+        for (profile, d) in [
+            (ProfileKind::Step, 60.0),
+            (ProfileKind::Sinusoid, 200.0),
+            (ProfileKind::Triangle, 400.0),
+        ] {
+            let mission = profile_mission(profile, d).unwrap();
+            // Started from the profile's own start depth, as after settling in GUIDED.
+            let flown = MissionProfile::build(&mission, profile.depth(0.0, d), 0.5).unwrap();
+            for i in 0..=(d as usize * 10) {
+                let t = i as f64 / 10.0;
+                // Off by at most the sinusoid's chord error, away from the step's instant.
+                if profile == ProfileKind::Step && (t - step_time(d)).abs() < 1e-6 {
+                    continue;
+                }
+                let e = (flown.depth_at(t) - profile.depth(t, d)).abs();
+                assert!(e < 1e-3, "{profile:?} at {t}: {e}");
+            }
+        }
+    }
+
+    #[test]
     fn sitl_instances_fit_in_a_byte() {
         for _ in 0..300 {
             let n = free_instance().unwrap();
