@@ -8,7 +8,8 @@
 //!   alt = -depth) at 6 Hz of vehicle time, with neutral MANUAL_CONTROL at 10 Hz.
 //! - depthpilot: the real daemon (`depthpilot run --vehicle tcp:...SERIAL0 --gcs udpin:...`) with
 //!   the `--param` overrides; this tool is its ground station: arms through it, selects GUIDED and
-//!   streams the same setpoints.
+//!   streams the same setpoints; or (`--depthpilot-mode auto`) uploads the profile as a mission
+//!   while settling in GUIDED and flies it in AUTO from MISSION_START.
 //!
 //! Both wait for the EKF origin (LOCAL_POSITION_NED, ~41 s of vehicle time), settle at the
 //! profile's start depth, then fly the profile. An observer link on SERIAL1 asks for
