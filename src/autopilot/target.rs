@@ -123,7 +123,7 @@ fn line_slope(points: &[(f64, f64)]) -> Option<f64> {
     let (stt, stz) = points.iter().fold((0.0, 0.0), |(a, b), (t, z)| {
         (a + (t - mt) * (t - mt), b + (t - mt) * (z - mz))
     });
-    if !(stt > 0.0) {
+    if stt.is_nan() || stt <= 0.0 {
         return None;
     }
     let slope = stz / stt;
