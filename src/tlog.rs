@@ -336,43 +336,46 @@ impl Tlog {
         }
     }
 
-    /// MANUAL_CONTROL.z sent to the vehicle, in vehicle time.
-    pub fn manual_control_z(&self) -> Series {
+    /// The values `pick` takes from the records (given the vehicle's sysid, if known), placed on
+    /// vehicle time through the wall clock of each record.
+    fn wall_timed(&self, pick: impl Fn(&TlogRecord, Option<u8>) -> Option<f64>) -> Series {
         let sysid = self.vehicle_sysid();
         let map = self.wall_to_vehicle();
         let pairs = self
             .records
             .iter()
-            .filter_map(|r| match &r.message {
-                MavMessage::MANUAL_CONTROL(m)
-                    if sysid.is_none_or(|s| m.target == s)
-                        && r.header.system_id as u8 != sysid.unwrap_or(0) =>
-                {
-                    map.vehicle_time(r.wall).map(|t| (t, f64::from(m.z)))
-                }
-                _ => None,
+            .filter_map(|r| {
+                let v = pick(r, sysid)?;
+                map.vehicle_time(r.wall).map(|t| (t, v))
             })
             .collect();
         Series::sorted(pairs)
     }
 
+    /// MANUAL_CONTROL.z sent to the vehicle, in vehicle time.
+    pub fn manual_control_z(&self) -> Series {
+        self.wall_timed(|r, sysid| match &r.message {
+            MavMessage::MANUAL_CONTROL(m)
+                if sysid.is_none_or(|s| m.target == s)
+                    && r.header.system_id as u8 != sysid.unwrap_or(0) =>
+            {
+                Some(f64::from(m.z))
+            }
+            _ => None,
+        })
+    }
+
     /// Desired depth [m] from the SET_POSITION_TARGET_GLOBAL_INT messages sent to the vehicle
     /// (`-alt`), in vehicle time.
     pub fn position_targets(&self) -> Series {
-        let sysid = self.vehicle_sysid();
-        let map = self.wall_to_vehicle();
-        let pairs = self
-            .records
-            .iter()
-            .filter(|r| sysid.is_none_or(|s| r.header.system_id as u8 != s))
-            .filter_map(|r| match &r.message {
-                MavMessage::SET_POSITION_TARGET_GLOBAL_INT(m) => {
-                    map.vehicle_time(r.wall).map(|t| (t, -f64::from(m.alt)))
-                }
-                _ => None,
-            })
-            .collect();
-        Series::sorted(pairs)
+        self.wall_timed(|r, sysid| match &r.message {
+            MavMessage::SET_POSITION_TARGET_GLOBAL_INT(m)
+                if sysid.is_none_or(|s| r.header.system_id as u8 != s) =>
+            {
+                Some(-f64::from(m.alt))
+            }
+            _ => None,
+        })
     }
 
     /// NAMED_VALUE_FLOAT `name` (e.g. `DP_Z`, `DP_ZD`, `DP_U`, `PilotGain`) in vehicle time.
@@ -395,23 +398,15 @@ impl Tlog {
     /// The vehicle's parameter `name` from its PARAM_VALUE messages, in vehicle time (e.g.
     /// JS_THR_GAIN, which depthpilot's THR_FULL changes at connect and restores at exit).
     pub fn vehicle_param(&self, name: &str) -> Series {
-        let sysid = self.vehicle_sysid();
-        let map = self.wall_to_vehicle();
-        let pairs = self
-            .records
-            .iter()
-            .filter_map(|r| match &r.message {
-                MavMessage::PARAM_VALUE(m)
-                    if sysid.is_none_or(|s| r.header.system_id as u8 == s)
-                        && m.param_id.to_str().map(|s| s.trim_end_matches('\0')) == Ok(name) =>
-                {
-                    map.vehicle_time(r.wall)
-                        .map(|t| (t, f64::from(m.param_value)))
-                }
-                _ => None,
-            })
-            .collect();
-        Series::sorted(pairs)
+        self.wall_timed(|r, sysid| match &r.message {
+            MavMessage::PARAM_VALUE(m)
+                if self.is_from_vehicle(r, sysid)
+                    && m.param_id.to_str().map(|s| s.trim_end_matches('\0')) == Ok(name) =>
+            {
+                Some(f64::from(m.param_value))
+            }
+            _ => None,
+        })
     }
 
     /// The vehicle's pilot gain (last NAMED_VALUE_FLOAT `PilotGain` in 0..1).
@@ -425,20 +420,14 @@ impl Tlog {
 
     /// The vehicle's HEARTBEAT custom_mode (flight mode) in vehicle time.
     pub fn vehicle_modes(&self) -> Series {
-        let sysid = self.vehicle_sysid();
-        let map = self.wall_to_vehicle();
-        let pairs = self
-            .records
-            .iter()
-            .filter(|r| self.is_from_vehicle(r, sysid))
-            .filter_map(|r| match &r.message {
-                MavMessage::HEARTBEAT(hb) if hb.mavtype != MavType::MAV_TYPE_GCS => map
-                    .vehicle_time(r.wall)
-                    .map(|t| (t, f64::from(hb.custom_mode))),
-                _ => None,
-            })
-            .collect();
-        Series::sorted(pairs)
+        self.wall_timed(|r, sysid| match &r.message {
+            MavMessage::HEARTBEAT(hb)
+                if hb.mavtype != MavType::MAV_TYPE_GCS && self.is_from_vehicle(r, sysid) =>
+            {
+                Some(f64::from(hb.custom_mode))
+            }
+            _ => None,
+        })
     }
 
     /// Intervals of vehicle time [start, end] during which the vehicle's HEARTBEAT said armed.
