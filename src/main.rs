@@ -2,7 +2,7 @@
 //! in the library.
 
 use clap::{Parser, Subcommand};
-use depthpilot::cli::{run_command, Exit, RunArgs};
+use depthpilot::shell::cli::{run_command, Exit, RunArgs};
 use depthpilot::tools::{analyze, calibrate, experiment, identify, stability, tune};
 
 #[derive(Debug, Parser)]

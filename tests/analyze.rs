@@ -6,13 +6,13 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use common::{depthpilot_text, fixture, scratch_file};
+use depthpilot::daemon::vehicle::DepthSource;
 use depthpilot::tools::analyze::{analyze, run_from_tlog};
-use depthpilot::vehicle::DepthSource;
 
 /// A daemon-shaped step CSV: 1 -> 2 -> 1 m steps at 0 and 100 s, first-order response (10 s),
 /// so each step settles to 5 % after 10 ln 20 = 29.96 s.
 fn step_csv(path: &Path) {
-    let mut text = String::from(depthpilot::log::STEP_CSV_HEADER);
+    let mut text = String::from(depthpilot::daemon::step_record::STEP_CSV_HEADER);
     text.push('\n');
     for i in 0..2000 {
         let t = i as f64 * 0.1;
@@ -116,7 +116,11 @@ fn daemon_run_csv(path: &Path, header: &str, alpha_column: bool) {
 #[test]
 fn a_daemon_step_mission_with_preview_and_surface_gives_three_settled_steps() {
     let daemon = scratch_file("daemon-run.csv");
-    daemon_run_csv(&daemon, depthpilot::log::STEP_CSV_HEADER, true);
+    daemon_run_csv(
+        &daemon,
+        depthpilot::daemon::step_record::STEP_CSV_HEADER,
+        true,
+    );
     // experiment's per-case CSV: no `depth` column; it scores depth_tracked.
     let experiment = scratch_file("experiment-case.csv");
     daemon_run_csv(

@@ -3,7 +3,7 @@
 //! simulator's thrusters lag (SIM_THR_TAU 0.2 s) and its depth arrives late (SIM_DEPTH_DELAY
 //! 0.1 s): the model that knows them tracks better, at the same weight and rate.
 
-use depthpilot::scenario::{run, Profile, Scenario};
+use depthpilot::analysis::scenario::{run, Profile, Scenario};
 
 fn mean_mae(augmented: bool) -> f64 {
     let seeds = 1..=3u64;

@@ -1,14 +1,14 @@
 //! The daemon flying the simulator's BlueROV2 preset (a fast vehicle, quadratic thrusters) in
 //! lockstep through encoded MAVLink: THR_FULL at connect, arming, a GUIDED depth step, the hold.
 
+use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::autopilot::Mode;
-use depthpilot::lockstep::Lockstep;
 use depthpilot::params::ParamStore;
 use depthpilot_sim::{SimConfig, SimVehicle};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};
 
 fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    depthpilot::ground_station::command(1, command, p1, p2)
+    depthpilot::analysis::gcs_client::command(1, command, p1, p2)
 }
 
 /// Advances `seconds` with a 1 Hz GCS heartbeat; returns every 0.1 s the true depth in the frame
@@ -18,7 +18,7 @@ fn fly(rig: &mut Lockstep, seconds: f64) -> Vec<f64> {
     let steps = (seconds / 0.1).round() as usize;
     for i in 0..steps {
         if i % 10 == 0 {
-            rig.gcs_send(&depthpilot::ground_station::heartbeat());
+            rig.gcs_send(&depthpilot::analysis::gcs_client::heartbeat());
         }
         rig.advance(0.1);
         depths.push(rig.sim.truth().z + rig.sim.gpi_offset());
@@ -52,10 +52,10 @@ fn daemon_steps_and_holds_depth_on_the_bluerov2_preset() {
     assert!(rig.daemon.armed());
     rig.gcs_send(&command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 4.0));
     assert_eq!(rig.daemon.mode(), Mode::Guided);
-    rig.gcs_send(&depthpilot::ground_station::depth_target(1, 1.0));
+    rig.gcs_send(&depthpilot::analysis::gcs_client::depth_target(1, 1.0));
     fly(&mut rig, 30.0);
     let target = 2.0;
-    rig.gcs_send(&depthpilot::ground_station::depth_target(1, target));
+    rig.gcs_send(&depthpilot::analysis::gcs_client::depth_target(1, target));
     let step = fly(&mut rig, 30.0);
     let hold = &step[step.len() - 100..];
     let mean = hold.iter().sum::<f64>() / hold.len() as f64;

@@ -9,8 +9,8 @@
 
 mod common;
 
-use depthpilot::tlog::{read_tlog, Pressure, Series};
-use depthpilot::vehicle::DepthSource;
+use depthpilot::analysis::tlog::{read_tlog, Pressure, Series};
+use depthpilot::daemon::vehicle::DepthSource;
 use depthpilot_sim::link::{FrameEncoder, FrameParser, Parsed};
 use depthpilot_sim::{HeaveState, SimConfig, SimVehicle, Simulator};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MANUAL_CONTROL_DATA};
@@ -75,14 +75,18 @@ fn replay(seed: u64) -> Replay {
     sim0 = Simulator::new(cfg);
     let mut sim = sim0;
     let mut enc = FrameEncoder::new(255, 190);
-    let heartbeat = depthpilot::ground_station::heartbeat();
+    let heartbeat = depthpilot::analysis::gcs_client::heartbeat();
     send(&mut sim, &mut enc, &heartbeat);
-    let arm =
-        depthpilot::ground_station::command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0);
+    let arm = depthpilot::analysis::gcs_client::command(
+        1,
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        1.0,
+        0.0,
+    );
     send(&mut sim, &mut enc, &arm);
     assert!(sim.armed());
     // LOCAL_POSITION_NED at 20 Hz, as in the log.
-    let rate = depthpilot::ground_station::command(
+    let rate = depthpilot::analysis::gcs_client::command(
         1,
         MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
         32.0,

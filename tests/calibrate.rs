@@ -14,9 +14,9 @@ use std::time::Instant;
 use common::{
     assert_refused, depthpilot, json_report, persisted_params, tempdir, wait_for_persisted,
 };
+use depthpilot::analysis::scenario::{self, Profile, Scenario};
 use depthpilot::control::reference::{estimate_lag, LagOptions};
 use depthpilot::params::ParamId;
-use depthpilot::scenario::{self, Profile, Scenario};
 use depthpilot::tools::calibrate::{analyze, CalibrationPlan};
 use depthpilot_sim::SimConfig;
 

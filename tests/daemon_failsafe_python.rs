@@ -152,7 +152,9 @@ fn an_unwritable_state_dir_warns_once_keeps_the_change_and_saves_when_repaired()
         &["--blocker", blocker.to_str().unwrap()],
     );
     common::wait_for_persisted(&state, |p| (p.snapshot().pilot_speed - 0.35).abs() < 1e-6);
-    assert!(state.join(depthpilot::persist::MISSION_FILE).exists());
+    assert!(state
+        .join(depthpilot::shell::persist::MISSION_FILE)
+        .exists());
     // Before: a WARN line per tick and file (hundreds a second) for as long as it lasted.
     let warnings: Vec<String> = daemon
         .lines_with("WARN")

@@ -7,8 +7,8 @@
 //! (printed by each test with `--nocapture`) with a margin; they are meant to catch a failsafe that
 //! does nothing or the wrong thing, not noise.
 
+use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::autopilot::Mode;
-use depthpilot::lockstep::Lockstep;
 use depthpilot::params::ParamStore;
 use depthpilot_sim::link::FrameParser;
 use depthpilot_sim::{Fault, SimConfig};
@@ -19,15 +19,15 @@ const SEED: u64 = 7;
 const SAMPLE: f64 = 0.05;
 
 fn gcs_heartbeat() -> MavMessage {
-    depthpilot::ground_station::heartbeat()
+    depthpilot::analysis::gcs_client::heartbeat()
 }
 
 fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    depthpilot::ground_station::command(1, command, p1, p2)
+    depthpilot::analysis::gcs_client::command(1, command, p1, p2)
 }
 
 fn depth_target(depth: f32) -> MavMessage {
-    depthpilot::ground_station::depth_target(1, f64::from(depth))
+    depthpilot::analysis::gcs_client::depth_target(1, f64::from(depth))
 }
 
 /// One recorded moment of a flight.

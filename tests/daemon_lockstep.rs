@@ -1,22 +1,22 @@
 //! The daemon core flying the real simulator in lockstep, through encoded MAVLink frames:
 //! modes, arming through the vehicle, depth setpoints, bumpless entry and the failsafes.
 
+use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::autopilot::Mode;
-use depthpilot::lockstep::Lockstep;
 use depthpilot::params::ParamStore;
 use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult};
 
 fn gcs_heartbeat() -> MavMessage {
-    depthpilot::ground_station::heartbeat()
+    depthpilot::analysis::gcs_client::heartbeat()
 }
 
 fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    depthpilot::ground_station::command(1, command, p1, p2)
+    depthpilot::analysis::gcs_client::command(1, command, p1, p2)
 }
 
 fn depth_target(depth: f32) -> MavMessage {
-    depthpilot::ground_station::depth_target(1, f64::from(depth))
+    depthpilot::analysis::gcs_client::depth_target(1, f64::from(depth))
 }
 
 /// The ACK results for `cmd` among the messages the GCS received.
@@ -319,7 +319,7 @@ fn a_new_sysid_thismav_applies_at_restart_for_every_service() {
     // parameters and missions (and the links' framing) kept the old one.
     let mut rig = rig();
     fly(&mut rig, 2.0);
-    rig.gcs_send(&depthpilot::ground_station::param_set(
+    rig.gcs_send(&depthpilot::analysis::gcs_client::param_set(
         1,
         "SYSID_THISMAV",
         5.0,
@@ -329,7 +329,7 @@ fn a_new_sysid_thismav_applies_at_restart_for_every_service() {
     assert_eq!(rig.daemon.params().snapshot().sysid_thismav, 5, "stored");
     assert_eq!(rig.daemon.system_id(), 1, "in use until a restart");
     rig.take_gcs_messages();
-    rig.gcs_send(&depthpilot::ground_station::command(
+    rig.gcs_send(&depthpilot::analysis::gcs_client::command(
         5,
         MavCmd::MAV_CMD_REQUEST_MESSAGE,
         0.0,

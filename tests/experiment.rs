@@ -3,7 +3,7 @@
 
 use std::process::Command;
 
-use depthpilot::scenario::{self, Profile, Scenario};
+use depthpilot::analysis::scenario::{self, Profile, Scenario};
 
 fn short_sinusoid() -> Profile {
     Profile::Sinusoid { duration: 120.0 }

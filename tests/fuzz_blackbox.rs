@@ -21,9 +21,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use common::DaemonProcess;
+use depthpilot::analysis::lockstep::Lockstep;
+use depthpilot::analysis::metrics::error_stats;
 use depthpilot::autopilot::Mode;
-use depthpilot::lockstep::Lockstep;
-use depthpilot::metrics::error_stats;
 use depthpilot::mission::file::{mission_to_string, MissionFormat};
 use depthpilot::params::ParamStore;
 use depthpilot_sim::link::{FrameEncoder, FrameParser};
@@ -126,7 +126,9 @@ impl Client {
 
     fn read_params(&mut self, after: Instant) -> BTreeMap<String, f32> {
         for name in READ_BACK {
-            self.send(&depthpilot::ground_station::param_request_read(OURS, name));
+            self.send(&depthpilot::analysis::gcs_client::param_request_read(
+                OURS, name,
+            ));
         }
         self.wait_for(30.0, "PARAM_VALUE replies", |s| {
             READ_BACK

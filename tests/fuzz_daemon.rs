@@ -17,10 +17,10 @@
 
 mod fuzz;
 
+use depthpilot::analysis::lockstep::Lockstep;
+use depthpilot::analysis::metrics::error_stats;
 use depthpilot::autopilot::Mode;
 use depthpilot::daemon::Daemon;
-use depthpilot::lockstep::Lockstep;
-use depthpilot::metrics::error_stats;
 use depthpilot::params::ParamStore;
 use depthpilot_sim::link::{FrameEncoder, FrameParser, Parsed};
 use depthpilot_sim::SimConfig;

@@ -4,7 +4,7 @@
 mod common;
 
 use common::{depthpilot_text, fixture, scratch_file};
-use depthpilot::identify::{simulate, Dataset, HeaveFit};
+use depthpilot::analysis::heave_fit::{simulate, Dataset, HeaveFit};
 
 fn json_of(args: &[&str]) -> serde_json::Value {
     let (code, out, err) = depthpilot_text(args);
@@ -217,7 +217,7 @@ fn csv_input_is_fitted() {
     };
     let (data, depth) = excite(&truth, 6000, (8.0, 20.0), [0.37, 0.61, 0.23]);
     let u = &data.u;
-    let mut text = String::from(depthpilot::log::STEP_CSV_HEADER);
+    let mut text = String::from(depthpilot::daemon::step_record::STEP_CSV_HEADER);
     text.push('\n');
     for i in 0..data.t.len() {
         text.push_str(&format!(

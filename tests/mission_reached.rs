@@ -3,9 +3,9 @@
 //! vehicle is at its depth (not when the profile's clock says so), and the "Reached" text is
 //! rate-limited on a dense mission.
 
+use depthpilot::analysis::gcs_client::{command, heartbeat};
+use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::autopilot::Mode;
-use depthpilot::ground_station::{command, heartbeat};
-use depthpilot::lockstep::Lockstep;
 use depthpilot::mission::{paper, Mission, MissionProfile};
 use depthpilot::params::ParamStore;
 use depthpilot_sim::SimConfig;

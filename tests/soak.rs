@@ -39,9 +39,9 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use common::DaemonProcess;
+use depthpilot::analysis::gcs_client;
+use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::autopilot::Mode;
-use depthpilot::ground_station;
-use depthpilot::lockstep::Lockstep;
 use depthpilot::mission::item::{SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT};
 use depthpilot::mission::{load_mission_file, Mission, MissionItem, MissionLimits, MissionProfile};
 use depthpilot::params::file::parse_state;
@@ -428,7 +428,7 @@ impl Client {
     fn poll(&mut self, wait: Duration) -> Option<Event> {
         let now = Instant::now();
         if now >= self.next_heartbeat {
-            self.send(&ground_station::heartbeat());
+            self.send(&gcs_client::heartbeat());
             self.next_heartbeat = now + HEARTBEAT_EVERY;
         }
         assert!(
@@ -572,7 +572,7 @@ impl Client {
 
     fn command(&mut self, command: MavCmd, p1: f32, p2: f32) -> MavResult {
         let (sent_sim, sent_wall) = (self.sim(), Instant::now());
-        self.send(&ground_station::command(OURS, command, p1, p2));
+        self.send(&gcs_client::command(OURS, command, p1, p2));
         self.counts.commands += 1;
         let result = self.expect(&format!("COMMAND_ACK of {command:?}"), |e| match e {
             Event::Ack { command: c, result } if *c == command => Some(*result),
@@ -649,7 +649,7 @@ impl Client {
         } else {
             MavParamType::MAV_PARAM_TYPE_REAL32
         };
-        self.send(&ground_station::param_set(OURS, name, value, kind));
+        self.send(&gcs_client::param_set(OURS, name, value, kind));
         let echoed = self.expect(&format!("PARAM_VALUE echo of {name}"), |e| match e {
             Event::Param { name: n, value } if n == name => Some(*value),
             _ => None,
@@ -664,7 +664,7 @@ impl Client {
     }
 
     fn param_read(&mut self, name: &str) -> f32 {
-        self.send(&ground_station::param_request_read(OURS, name));
+        self.send(&gcs_client::param_request_read(OURS, name));
         self.expect(&format!("PARAM_VALUE of {name}"), |e| match e {
             Event::Param { name: n, value } if n == name => Some(*value),
             _ => None,
@@ -870,7 +870,7 @@ impl Client {
         let until = Instant::now() + Duration::from_millis(ms);
         while Instant::now() < until {
             if Instant::now() >= self.next_heartbeat {
-                self.send(&ground_station::heartbeat());
+                self.send(&gcs_client::heartbeat());
                 self.next_heartbeat = Instant::now() + HEARTBEAT_EVERY;
             }
             std::thread::sleep(Duration::from_millis(10));
@@ -913,23 +913,23 @@ fn params_of(k: usize) -> [(&'static str, f32, bool); 3] {
 fn lockstep_mae(mission: &Mission) -> f64 {
     let mut rig = Lockstep::new(ParamStore::new(), SimConfig::new(1));
     for _ in 0..3 {
-        rig.gcs_send(&ground_station::heartbeat());
+        rig.gcs_send(&gcs_client::heartbeat());
         rig.advance(1.0);
     }
     rig.daemon.load_mission(mission.clone());
     let arm = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
-    rig.gcs_send(&ground_station::command(OURS, arm, 1.0, 0.0));
+    rig.gcs_send(&gcs_client::command(OURS, arm, 1.0, 0.0));
     rig.advance(1.0);
     let depth = rig.daemon.take_steps().last().expect("steps").depth;
     let start_cmd = MavCmd::MAV_CMD_MISSION_START;
-    rig.gcs_send(&ground_station::command(OURS, start_cmd, 0.0, 0.0));
+    rig.gcs_send(&gcs_client::command(OURS, start_cmd, 0.0, 0.0));
     assert_eq!(rig.daemon.mode(), Mode::Auto, "lockstep mission start");
     let start = rig.time();
     let duration = MissionProfile::build(mission, depth.max(0.0), 0.0)
         .expect("profile")
         .duration();
     while rig.time() < start + duration {
-        rig.gcs_send(&ground_station::heartbeat());
+        rig.gcs_send(&gcs_client::heartbeat());
         rig.advance(1.0);
     }
     let steps: Vec<_> = rig
@@ -1080,7 +1080,7 @@ fn a_day_of_missions_mode_changes_and_parameter_writes_leaks_nothing() {
         let target = [1.5, 2.5, 1.0][k % 3];
         c.accepted(MavCmd::MAV_CMD_DO_CHANGE_ALTITUDE, -(target as f32), 0.0);
         c.dwell(15.0);
-        c.send(&ground_station::depth_target(OURS, target + 0.3));
+        c.send(&gcs_client::depth_target(OURS, target + 0.3));
         c.dwell(15.0);
         c.set_mode(ALT_HOLD);
         c.dwell(10.0);

@@ -24,7 +24,7 @@
 //!   flight) or its value before the round, never anything else;
 //! - `mission.plan` loads (`mission::file::load_mission_file`) and is exactly one of the missions
 //!   uploaded in the round or the previous one, never a mix;
-//! - the tlog decodes with `depthpilot::tlog::parse_tlog` with at most a cut-off last record, and
+//! - the tlog decodes with `depthpilot::analysis::tlog::parse_tlog` with at most a cut-off last record, and
 //!   every CSV line but possibly a cut-off last one is a whole step record (csv crate);
 //! - a temp file of the writers still there proves the kill landed mid-write (between create and
 //!   rename); such kills are counted and at least one is required; the next round must start on
@@ -46,13 +46,13 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
 use common::DaemonProcess;
-use depthpilot::ground_station::{self, heartbeat};
-use depthpilot::log::STEP_CSV_HEADER;
+use depthpilot::analysis::gcs_client::{self, heartbeat};
+use depthpilot::daemon::step_record::STEP_CSV_HEADER;
 use depthpilot::mission::file::load_mission_file;
 use depthpilot::mission::{Mission, MissionItem, MissionLimits};
 use depthpilot::params::file::parse_state;
 use depthpilot::params::{find, ParamStore};
-use depthpilot::persist::{MISSION_FILE, PARAMS_FILE};
+use depthpilot::shell::persist::{MISSION_FILE, PARAMS_FILE};
 use depthpilot_sim::link::{FrameEncoder, FrameParser};
 use mavlink::dialects::ardupilotmega::*;
 use rand::{Rng, SeedableRng};
@@ -243,7 +243,7 @@ impl Client {
     }
 
     fn read_param(&mut self, name: &str) -> io::Result<f32> {
-        self.send(&ground_station::param_request_read(OURS.0, name))?;
+        self.send(&gcs_client::param_request_read(OURS.0, name))?;
         self.wait(&format!("PARAM_VALUE {name}"), |m| match m {
             MavMessage::PARAM_VALUE(p) if p.param_id.to_str().unwrap_or("") == name => {
                 Some(p.param_value)
@@ -254,7 +254,7 @@ impl Client {
 
     /// Sets `name` to `value`; `Ok(true)` if the echo carries it.
     fn set_param(&mut self, name: &str, value: f32, kind: MavParamType) -> io::Result<bool> {
-        self.send(&ground_station::param_set(OURS.0, name, value, kind))?;
+        self.send(&gcs_client::param_set(OURS.0, name, value, kind))?;
         self.wait(&format!("the PARAM_VALUE echo of {name}"), |m| match m {
             MavMessage::PARAM_VALUE(p) if p.param_id.to_str().unwrap_or("") == name => {
                 Some(p.param_value == value)
@@ -611,7 +611,7 @@ fn check_logs(tlog: &Path, csv_path: &Path, round: u32) -> (usize, usize) {
         tlog.display(),
         bytes.len() - end
     );
-    let parsed = depthpilot::tlog::parse_tlog(&bytes[..end]);
+    let parsed = depthpilot::analysis::tlog::parse_tlog(&bytes[..end]);
     assert!(
         parsed.bad_records == 0 && parsed.skipped_bytes == 0 && parsed.records.len() == complete,
         "round {round}: tlog {}: {} of {complete} whole records decode ({} bad, {} bytes skipped)",

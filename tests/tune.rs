@@ -183,7 +183,7 @@ fn bad_arguments_exit_2_with_one_line() {
 /// The sinusoid MAE on `plant` with the daemon defaults plus `params`, flown closed loop in the
 /// simulator (independently of tune's own rows).
 fn sinusoid_mae(plant: &depthpilot::tools::tune::Plant, params: &[(ParamId, f64)]) -> f64 {
-    use depthpilot::scenario::{run, Profile, Scenario};
+    use depthpilot::analysis::scenario::{run, Profile, Scenario};
     let mut case = Scenario::new(Profile::Sinusoid { duration: 200.0 })
         .seed(1)
         .param("MPC_E1", ParamId::MPC_E1.def().min);

@@ -1,6 +1,6 @@
 //! The rig both libFuzzer targets drive: the daemon flying the simulator (`Lockstep`), fed GCS
 //! frames through the link's `FrameParser` (optionally with a signing `Verifier`) and routed as
-//! the shell (src/run.rs) routes them, with invariant checks after every frame and every tick.
+//! the shell (src/shell/run.rs) routes them, with invariant checks after every frame and every tick.
 //!
 //! A broken invariant panics, which libFuzzer reports as a crash with the input saved.
 //!
@@ -29,7 +29,7 @@ use std::sync::Arc;
 
 use depthpilot::autopilot::Mode;
 use depthpilot::daemon::AUTOPILOT_COMPID;
-use depthpilot::lockstep::Lockstep;
+use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::params::{self, ParamId, ParamStore, PARAM_COUNT};
 use depthpilot_sim::link::{FrameEncoder, FrameParser, Parsed};
 use depthpilot_sim::signing::{self, Signer, SigningKey, Verifier, TICKS_PER_S};
@@ -142,23 +142,23 @@ impl Harness {
         match start {
             Start::Cold => {}
             Start::Idle => {
-                h.trusted(&depthpilot::ground_station::heartbeat());
+                h.trusted(&depthpilot::analysis::gcs_client::heartbeat());
                 h.advance(1.0);
             }
             Start::Flying => {
-                h.trusted(&depthpilot::ground_station::heartbeat());
+                h.trusted(&depthpilot::analysis::gcs_client::heartbeat());
                 h.advance(1.0);
                 h.rig.daemon.load_mission(mission());
-                let arm = depthpilot::ground_station::command(
+                let arm = depthpilot::analysis::gcs_client::command(
                     OURS,
                     MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
                     1.0,
                     0.0,
                 );
                 h.trusted(&arm);
-                h.trusted(&depthpilot::ground_station::heartbeat());
+                h.trusted(&depthpilot::analysis::gcs_client::heartbeat());
                 h.advance(0.5);
-                let start = depthpilot::ground_station::command(
+                let start = depthpilot::analysis::gcs_client::command(
                     OURS,
                     MavCmd::MAV_CMD_MISSION_START,
                     0.0,
@@ -473,7 +473,7 @@ impl Harness {
     /// the daemon must still heartbeat.
     pub fn finish(&mut self) {
         for _ in 0..3 {
-            self.trusted(&depthpilot::ground_station::heartbeat());
+            self.trusted(&depthpilot::analysis::gcs_client::heartbeat());
             self.advance(0.8);
         }
         assert!(self.due.is_empty(), "ACKs still due: {:?}", self.due);

@@ -22,7 +22,7 @@
 //!   one-to-one onto `[dx(k); y(k)]`. The loop is asymptotically stable iff all three eigenvalues
 //!   lie inside the unit circle.
 //!
-//! Everything here is pure; the SVG drawing lives in `crate::plot`.
+//! Everything here is pure; the SVG drawing lives with the other figures, outside the core.
 
 use nalgebra::{Complex, DMatrix, Matrix2, Matrix3, RowVector2};
 

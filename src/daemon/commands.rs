@@ -11,9 +11,9 @@ use mavlink::dialects::ardupilotmega::{
 
 use super::{Daemon, Link, Outgoing, PendingVehicleCommand, AUTOPILOT_COMPID};
 use crate::autopilot::Mode;
-use crate::gcs;
+use crate::daemon::gcs;
+use crate::daemon::vehicle;
 use crate::mission::transfer::MissionEvent;
-use crate::vehicle;
 
 /// How long a command forwarded to the vehicle may wait for the vehicle's ACK [s]; QGC gives up
 /// after about 1.5 s.

@@ -1,5 +1,5 @@
 //! The daemon's core, without sockets: it takes decoded frames from the ground-station and vehicle
-//! links plus the time, and returns the frames to send. The async shell ([`crate::run`]) only moves
+//! links plus the time, and returns the frames to send. The async shell (`depthpilot run`) only moves
 //! bytes, and the experiments drive the very same core in lockstep with the simulator.
 //!
 //! Two clocks come in. `wall` (seconds, monotonic) times link liveness, GCS timeouts and the
@@ -10,8 +10,12 @@
 #![allow(deprecated)]
 
 mod commands;
+pub mod gcs;
+pub mod step_record;
+use step_record::StepRecord;
 mod telemetry;
 mod throttle_gain;
+pub mod vehicle;
 
 pub(crate) use throttle_gain::NAME as JS_THR_GAIN;
 
@@ -20,16 +24,14 @@ use mavlink::MavHeader;
 
 use crate::autopilot::force::Step as ForceStep;
 use crate::autopilot::{force_anomaly, ForceMonitor, Latch, LatchEvent, Mode, TargetRamp};
+use crate::control::controller::{ControllerError, DepthController, StepOutcome};
 use crate::control::reference::DepthProfile;
-use crate::controller::{ControllerError, DepthController, StepOutcome};
-use crate::gcs;
-use crate::log::StepRecord;
+use crate::control::thrust::{ThrustMap, NEUTRAL_Z};
 use crate::mission::transfer::{MissionEvent, MissionService, Reply, TransferConfig};
 use crate::mission::{MissionLimits, MissionProfile};
 use crate::params::service::ParamService;
 use crate::params::{GcsFailsafeAction, ParamStore, Params};
-use crate::thrust::{ThrustMap, NEUTRAL_Z};
-use crate::vehicle::{self, DepthSample, DepthSource, PilotSticks, PressureModel, VehicleView};
+use vehicle::{DepthSample, DepthSource, PilotSticks, PressureModel, VehicleView};
 
 /// Which side a frame goes to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -6,9 +6,9 @@ use mavlink::dialects::ardupilotmega::{
 
 use super::{Daemon, Link, Outgoing};
 use crate::autopilot::Mode;
-use crate::controller::StepOutcome;
-use crate::gcs::{self, DepthReport};
-use crate::log::StepRecord;
+use crate::control::controller::StepOutcome;
+use crate::daemon::gcs::{self, DepthReport};
+use crate::daemon::step_record::StepRecord;
 
 /// How close the estimated depth must come to an item's depth to reach it [m]: twice the 5 %
 /// settling band of the paper's 1 m steps.

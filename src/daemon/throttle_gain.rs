@@ -6,8 +6,8 @@
 
 use mavlink::dialects::ardupilotmega::{MavParamType, MavSeverity};
 
+use super::vehicle::{param_request_read, param_set};
 use super::{Daemon, Link, Outgoing};
-use crate::ground_station::{param_request_read, param_set};
 
 /// The vehicle parameter.
 pub(crate) const NAME: &str = "JS_THR_GAIN";

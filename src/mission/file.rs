@@ -357,11 +357,11 @@ pub fn load_mission_file(path: &Path, limits: &MissionLimits) -> Result<Mission,
     parse_mission(&text, limits)
 }
 
-/// Writes a mission atomically ([`crate::persist::write_atomic`]: temp file, fsync, rename); the format
+/// Writes a mission atomically ([`crate::durable::write_atomic`]: temp file, fsync, rename); the format
 /// follows the extension (`.plan` = QGC plan, anything else = WPL).
 pub fn save_mission_file(path: &Path, mission: &Mission) -> Result<(), MissionFileError> {
     let text = mission_to_string(mission, MissionFormat::from_path(path));
-    crate::persist::write_atomic(path, text.as_bytes()).map_err(|source| MissionFileError::Io {
+    crate::durable::write_atomic(path, text.as_bytes()).map_err(|source| MissionFileError::Io {
         path: path.display().to_string(),
         source,
     })

@@ -21,7 +21,7 @@ const STATE_HEADER: &str = "# depthpilot parameter state: values set from a grou
 # Written atomically by depthpilot; edit the --config file instead. Delete this file to reset.\n";
 const CHECKSUM_PREFIX: &str = "# checksum fnv1a64 ";
 
-pub use crate::persist::write_atomic;
+pub use crate::durable::write_atomic;
 
 fn fnv1a64(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;

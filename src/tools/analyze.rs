@@ -1,6 +1,6 @@
 //! `depthpilot analyze LOG`: the paper's metrics for a run: settling time to 5 % and overshoot of
 //! every step of the desired profile, and MAE, standard deviation and maximum of the tracking
-//! error, all from [`crate::metrics`].
+//! error, all from [`crate::analysis::metrics`].
 //!
 //! Logs:
 //! - the daemon's step CSV (columns `t`, `depth`, `z_d`; `u` plotted when present), or
@@ -27,12 +27,12 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use serde_json::json;
 
-use crate::cli::{bad, Exit};
-use crate::figures::{tracking_svg, TrackingRun};
-use crate::metrics::{error_stats, step_response};
-use crate::tlog::{read_tlog, Pressure, Series};
+use crate::analysis::figures::{tracking_svg, TrackingRun};
+use crate::analysis::metrics::{error_stats, step_response};
+use crate::analysis::tlog::{read_tlog, Pressure, Series};
+use crate::daemon::vehicle::DepthSource;
+use crate::shell::cli::{bad, Exit};
 use crate::tools::identify::parse_depth_source;
-use crate::vehicle::DepthSource;
 
 /// `depthpilot analyze` arguments.
 #[derive(Debug, Clone, Args)]

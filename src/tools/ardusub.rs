@@ -31,15 +31,15 @@ use mavlink::dialects::ardupilotmega::{
 };
 use serde_json::{json, Value};
 
-use crate::cli::{bad, failed, Exit};
-use crate::figures::{time_series_svg, Panel, Series};
-use crate::ground_station;
-use crate::metrics;
+use crate::analysis::figures::{time_series_svg, Panel, Series};
+use crate::analysis::gcs_client;
+use crate::analysis::metrics;
+use crate::analysis::tlog::time_boot_ms;
+use crate::daemon::vehicle::{self, PilotSticks, VEHICLE_MANUAL_MODE};
 use crate::mission::item::{SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT};
 use crate::mission::{paper, Mission, MissionItem, MissionLimits};
 use crate::params::file::{parse_param_arg, startup_store};
-use crate::tlog::time_boot_ms;
-use crate::vehicle::{self, PilotSticks, VEHICLE_MANUAL_MODE};
+use crate::shell::cli::{bad, failed, Exit};
 
 /// Where the SITL's `run.sh` is found when `--sitl` is not given.
 pub const SITL_ENV: &str = "DEPTHPILOT_ARDUSUB";
@@ -753,7 +753,7 @@ impl Pilot {
         // Keep-alives: GCS heartbeat at 1 Hz of vehicle time (and of wall time for the daemon,
         // whose ground-station timeout runs on wall time); neutral sticks for ArduSub at 10 Hz.
         if now >= self.next_heartbeat || wall >= self.next_heartbeat_wall {
-            s.control.push(ground_station::heartbeat());
+            s.control.push(gcs_client::heartbeat());
             self.next_heartbeat = now + 1.0;
             self.next_heartbeat_wall = wall + 1.0;
         }
@@ -790,7 +790,7 @@ impl Pilot {
                         self.arm_attempts
                     ));
                 } else if now >= self.next_arm && now > 0.0 {
-                    s.control.push(ground_station::command(
+                    s.control.push(gcs_client::command(
                         target,
                         MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
                         1.0,
@@ -822,7 +822,7 @@ impl Pilot {
                         self.control_mode
                     ));
                 } else if now >= self.next_mode {
-                    s.control.push(ground_station::command(
+                    s.control.push(gcs_client::command(
                         target,
                         MavCmd::MAV_CMD_DO_SET_MODE,
                         1.0,
@@ -890,7 +890,7 @@ impl Pilot {
             _ => false,
         };
         if streams && now >= self.next_setpoint {
-            s.control.push(ground_station::ardusub_depth_target(
+            s.control.push(gcs_client::ardusub_depth_target(
                 target,
                 self.target_depth(),
             ));
@@ -927,7 +927,7 @@ impl Pilot {
 
 /// MISSION_START from the first item, as ArduSub's ground stations send it.
 fn mission_start(target: u8) -> MavMessage {
-    ground_station::command(target, MavCmd::MAV_CMD_MISSION_START, 0.0, 0.0)
+    gcs_client::command(target, MavCmd::MAV_CMD_MISSION_START, 0.0, 0.0)
 }
 
 /// Flies one profile with one controller on a fresh SITL boot.
@@ -1097,7 +1097,7 @@ pub fn fly(
         if let (Controller::Depthpilot, Some(target)) = (controller, pilot.target) {
             // A clean end: disarm through the daemon (neutral thrust) before it is stopped.
             let _ = control
-                .send(&ground_station::command(
+                .send(&gcs_client::command(
                     target,
                     MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
                     0.0,

@@ -39,17 +39,17 @@ use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult, MavType};
 use mavlink::MavHeader;
 use serde::Serialize;
 
-use crate::cli::{bad, failed, sim_config, Exit, ADDRESS_HELP};
+use crate::analysis::lockstep::Lockstep;
 use crate::control::reference::{estimate_lag, LagOptions, PeakLag, Sinusoid};
+use crate::daemon::step_record::StepRecord;
 use crate::daemon::{Daemon, Link, Outgoing, PILOT_COMPID};
-use crate::lockstep::Lockstep;
-use crate::log::StepRecord;
 use crate::mission::item::{SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT};
 use crate::mission::{Mission, MissionItem, MissionLimits};
 use crate::params::file::{load_config, parse_param_arg, startup_store};
 use crate::params::service::{decode_param_id, encode_value, mav_param_type};
 use crate::params::{validate, ParamId, ParamStore};
-use crate::persist::{Persistence, PARAMS_FILE};
+use crate::shell::cli::{bad, failed, sim_config, Exit, ADDRESS_HELP};
+use crate::shell::persist::{Persistence, PARAMS_FILE};
 
 /// Spacing of the sinusoid's waypoints [s] (interpolation error <= 1 mm for a 100 s period).
 const SPACING_S: f64 = 2.0;
@@ -604,20 +604,20 @@ impl Rig for RemoteRig {
 
 /// A ground station's HEARTBEAT.
 pub fn gcs_heartbeat() -> MavMessage {
-    crate::ground_station::heartbeat()
+    crate::analysis::gcs_client::heartbeat()
 }
 
 fn command(sysid: u8, command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    crate::ground_station::command(sysid, command, p1, p2)
+    crate::analysis::gcs_client::command(sysid, command, p1, p2)
 }
 
 fn depth_target(sysid: u8, depth: f64) -> MavMessage {
-    crate::ground_station::depth_target(sysid, depth)
+    crate::analysis::gcs_client::depth_target(sysid, depth)
 }
 
 /// A PARAM_SET of `id = value` to `sysid`'s autopilot.
 pub fn param_set(sysid: u8, id: ParamId, value: f64) -> MavMessage {
-    crate::ground_station::param_set(
+    crate::analysis::gcs_client::param_set(
         sysid,
         id.name(),
         encode_value(value),

@@ -1,6 +1,6 @@
 //! `depthpilot experiment paper [--out DIR] [--json] [--seed N]`: the paper's Tables 1-4 in the
 //! bundled simulator, and beyond them, every case flown through the real control path
-//! ([`crate::scenario`]: daemon core + simulator in lockstep, real MAVLink frames).
+//! ([`crate::analysis::scenario`]: daemon core + simulator in lockstep, real MAVLink frames).
 //!
 //! Phases: (1) every case that needs no calibration, in parallel on the available cores;
 //! (2) N from the N = 0 sinusoid run (paper section 4.2, [`estimate_lag`]) and the cases that
@@ -8,7 +8,7 @@
 //! figures shaped like the paper's Figures 8-11 in `--out` (default `out/experiment`), or one
 //! JSON object with `--json` (keys documented in README, "Experiments").
 //!
-//! Metrics are [`crate::metrics`] on the true depth in the depth source's frame
+//! Metrics are [`crate::analysis::metrics`] on the true depth in the depth source's frame
 //! ([`ScenarioRun::tracked`]), sampled at every control step from profile start.
 
 use std::collections::BTreeMap;
@@ -22,11 +22,11 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde_json::{json, Value};
 
-use crate::cli::Exit;
+use crate::analysis::figures::{tracking_svg, FigureError, TrackingRun};
+use crate::analysis::metrics::{self, change_percent};
+use crate::analysis::scenario::{self, Profile, Scenario, ScenarioRun};
 use crate::control::reference::{estimate_lag, LagOptions, Sinusoid};
-use crate::figures::{tracking_svg, FigureError, TrackingRun};
-use crate::metrics::{self, change_percent};
-use crate::scenario::{self, Profile, Scenario, ScenarioRun};
+use crate::shell::cli::Exit;
 use crate::tools::ardusub;
 
 /// `depthpilot experiment` arguments.
@@ -757,7 +757,7 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
             "cases": case_json,
             "targets": targets.iter().map(|(n, t, m, ok)| json!({"name": n, "target": t, "measured": m, "met": ok})).collect::<Vec<_>>(),
         });
-        crate::cli::print_out(&format!("{object}\n"));
+        crate::shell::cli::print_out(&format!("{object}\n"));
         return Ok(());
     }
 

@@ -27,17 +27,17 @@ use mavlink::dialects::ardupilotmega::{
 use mavlink::MavHeader;
 use serde_json::json;
 
-use crate::cli::{bad, Exit};
-use crate::figures::{time_series_svg, Panel, Series as FigSeries};
-use crate::identify::{
+use crate::analysis::figures::{time_series_svg, Panel, Series as FigSeries};
+use crate::analysis::heave_fit::{
     agreement, fit, resample, sensor_noise, simulate, speed_flown, Dataset, FitOptions, HeaveFit,
 };
-use crate::thrust::ThrustMap;
-use crate::tlog::{read_tlog, Pressure, Series, Tlog, TlogRecord};
-use crate::vehicle::{
+use crate::analysis::tlog::{read_tlog, Pressure, Series, Tlog, TlogRecord};
+use crate::control::thrust::ThrustMap;
+use crate::daemon::vehicle::{
     command, gcs_heartbeat, manual_control, set_manual_mode, set_message_interval, DepthSource,
     PilotSticks,
 };
+use crate::shell::cli::{bad, Exit};
 
 /// `depthpilot identify` arguments.
 #[derive(Debug, Clone, Args)]
@@ -504,7 +504,7 @@ fn fit_and_check(
     speed: f64,
 ) -> Result<(HeaveFit, Vec<String>), Exit> {
     let f = fit(data, opts).map_err(|e| failure(format!("identify: {e}")))?;
-    let problems = crate::identify::problems(&f, speed, opts);
+    let problems = crate::analysis::heave_fit::problems(&f, speed, opts);
     Ok((f, problems))
 }
 
@@ -732,7 +732,7 @@ pub fn run(args: IdentifyArgs) -> Result<(), Exit> {
             let config = excite_config(&args)?;
             let (tlog, window) = match &vehicle {
                 LinkAddress::Sim => {
-                    let sim_config = crate::cli::sim_config(args.seed, &args.sim_params)?;
+                    let sim_config = crate::shell::cli::sim_config(args.seed, &args.sim_params)?;
                     excite_sim(Simulator::new(sim_config), &config)?
                 }
                 other => excite_link(other, &config)?,
@@ -910,7 +910,10 @@ fn tidy(v: f64) -> String {
 }
 
 /// The validation figure: measured and simulated depth, and u.
-pub fn validation_svg(path: &Path, r: &Identified) -> Result<(), crate::figures::FigureError> {
+pub fn validation_svg(
+    path: &Path,
+    r: &Identified,
+) -> Result<(), crate::analysis::figures::FigureError> {
     let t = &r.data.t;
     let depth = Panel::new(
         "Measured depth vs the fitted model driven by the same u",

@@ -11,7 +11,7 @@ pub mod tune;
 
 use std::path::Path;
 
-use crate::cli::{bad, Exit};
+use crate::shell::cli::{bad, Exit};
 
 /// Numeric columns of a CSV log, read by header name: one `Vec` per `required` name (in order),
 /// then one per `optional` name (NaN where the column is missing or a cell is not a number).

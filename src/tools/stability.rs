@@ -1,17 +1,17 @@
 //! `depthpilot stability`: max |lambda| of the unconstrained closed loop per alpha (paper eq. 12-13,
 //! Figure 2), as a table or JSON, optionally drawn as an SVG against the unit circle.
 //!
-//! The math is in [`crate::control::stability`]; the figure in [`crate::plot`].
+//! The math is in [`crate::control::stability`]; the figure in [`crate::analysis::plot`].
 
 use std::path::PathBuf;
 
 use clap::Args;
 
-use crate::cli::Exit;
 use crate::control::augmented::AugmentedModel;
 use crate::control::model::HeaveModel;
 use crate::control::mpc::{Mpc, MpcConfig};
 use crate::control::stability::{alpha_grid, augmented_max_abs, format_table, sweep, to_json};
+use crate::shell::cli::Exit;
 
 /// `depthpilot stability` arguments.
 #[derive(Debug, Clone, Args)]
@@ -106,9 +106,9 @@ pub fn run(args: StabilityArgs) -> Result<(), Exit> {
                 .map(|(a, r)| serde_json::json!({"alpha": a, "max_abs": r, "stable": *r < 1.0}))
                 .collect::<Vec<_>>());
         }
-        crate::cli::print_out(&format!("{json}\n"));
+        crate::shell::cli::print_out(&format!("{json}\n"));
     } else {
-        crate::cli::print_out(&format_table(&points));
+        crate::shell::cli::print_out(&format_table(&points));
         if let Some(rows) = &augmented {
             let mut table = format!(
                 "\naugmented model (lag {} s, dead time {} s): alpha    max|lambda|    stable\n",
@@ -121,16 +121,19 @@ pub fn run(args: StabilityArgs) -> Result<(), Exit> {
                     if *r < 1.0 { "yes" } else { "no" }
                 ));
             }
-            crate::cli::print_out(&table);
+            crate::shell::cli::print_out(&table);
         }
     }
     if let Some(path) = &args.svg {
-        crate::plot::stability_svg(&points, path).map_err(|e| Exit {
+        crate::analysis::plot::stability_svg(&points, path).map_err(|e| Exit {
             code: 1,
             message: format!("stability: {e}"),
         })?;
         if !args.json {
-            crate::cli::print_out(&format!("eigenvalue plot written to {}\n", path.display()));
+            crate::shell::cli::print_out(&format!(
+                "eigenvalue plot written to {}\n",
+                path.display()
+            ));
         }
     }
     Ok(())

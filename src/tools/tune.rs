@@ -1,6 +1,6 @@
 //! `depthpilot tune`: a grid sweep of the weight schedule (`MPC_E1`, `MPC_E2`; `MPC_ALPHA` in
 //! fixed mode) and the look-ahead `REF_LOOKAHEAD_N` in the lockstep simulator, in parallel on all
-//! cores, through the same control path the daemon flies ([`crate::scenario::run`]).
+//! cores, through the same control path the daemon flies ([`crate::analysis::scenario::run`]).
 //!
 //! Every weight setting flies the paper's step profile (settling time to 5 %, the average of its
 //! three 1 m steps) with the conventional reference (`REF_LOOKAHEAD_N` 0, `REF_PREVIEW` 0: a
@@ -26,10 +26,10 @@ use depthpilot_sim::link::LinkAddress;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
-use crate::cli::{bad, failed, Exit};
+use crate::analysis::scenario::{self, Profile, Scenario};
 use crate::params::file::{load_config, parse_param_arg, write_atomic};
 use crate::params::{ParamId, ParamStore};
-use crate::scenario::{self, Profile, Scenario};
+use crate::shell::cli::{bad, failed, Exit};
 use crate::tools::calibrate::apply_over_mavlink;
 
 /// Which setting `--write` / `--apply` use.

@@ -73,7 +73,7 @@ pub fn assert_refused(args: &[&str]) {
 /// The parameters a daemon persisted in the state directory `dir` (`params.state`), once it has
 /// written them; a file it wrote must load without a warning.
 pub fn persisted_params(dir: &Path) -> Option<depthpilot::params::ParamStore> {
-    let path = dir.join(depthpilot::persist::PARAMS_FILE);
+    let path = dir.join(depthpilot::shell::persist::PARAMS_FILE);
     if !path.exists() {
         return None;
     }

@@ -476,12 +476,12 @@ pub fn changes_state_for_us(message: &MavMessage) -> bool {
 
 /// The GCS heartbeat of the operator's ground station.
 pub fn gcs_heartbeat() -> MavMessage {
-    depthpilot::ground_station::heartbeat()
+    depthpilot::analysis::gcs_client::heartbeat()
 }
 
 /// A COMMAND_LONG to our autopilot.
 pub fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    depthpilot::ground_station::command(OURS, command, p1, p2)
+    depthpilot::analysis::gcs_client::command(OURS, command, p1, p2)
 }
 
 /// The mission of tests/fuzz_daemon.rs: 1.0 m, 1.6 m, 1.2 m, held 12 s each, 0.1 m/s between.

@@ -3,9 +3,8 @@
 //! One set of builders, so every caller speaks the same MAVLink.
 
 use mavlink::dialects::ardupilotmega::{
-    MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavParamType, MavState, MavType,
-    PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, PARAM_REQUEST_READ_DATA,
-    PARAM_SET_DATA, SET_POSITION_TARGET_GLOBAL_INT_DATA,
+    MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavState, MavType,
+    PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_POSITION_TARGET_GLOBAL_INT_DATA,
 };
 
 /// A ground station's HEARTBEAT (type GCS, autopilot INVALID).
@@ -60,29 +59,4 @@ pub fn ardusub_depth_target(target_system: u8, depth: f64) -> MavMessage {
     })
 }
 
-/// PARAM_SET of `name` (at most 16 characters) to `target_system`'s autopilot: `value` as it goes
-/// on the wire (integers as float values, as QGC and MAVProxy send them), with its type.
-pub fn param_set(
-    target_system: u8,
-    name: &str,
-    value: f32,
-    param_type: MavParamType,
-) -> MavMessage {
-    MavMessage::PARAM_SET(PARAM_SET_DATA {
-        param_value: value,
-        target_system,
-        target_component: 1,
-        param_id: name.into(),
-        param_type,
-    })
-}
-
-/// PARAM_REQUEST_READ of `name` (by name: index -1) from `target_system`'s autopilot.
-pub fn param_request_read(target_system: u8, name: &str) -> MavMessage {
-    MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
-        param_index: -1,
-        target_system,
-        target_component: 1,
-        param_id: name.into(),
-    })
-}
+pub use crate::daemon::vehicle::{param_request_read, param_set};

@@ -171,7 +171,7 @@ pub fn resample(
     };
     for i in 0..n {
         let t = start + i as f64 * dt;
-        let z = crate::tlog::interpolate(depth_t, depth, t).unwrap_or(f64::NAN);
+        let z = crate::analysis::tlog::interpolate(depth_t, depth, t).unwrap_or(f64::NAN);
         let k = u_t.partition_point(|&x| x <= t + 1e-9);
         let uu = if k == 0 { u[0] } else { u[k - 1] };
         data.t.push(t);

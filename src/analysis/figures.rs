@@ -7,7 +7,7 @@
 //!   desired trajectory, tracking error, and thrust u.
 //!
 //! ```no_run
-//! use depthpilot::figures::{time_series_svg, Panel, Series};
+//! use depthpilot::analysis::figures::{time_series_svg, Panel, Series};
 //! let t = [0.0, 1.0, 2.0];
 //! let panel = Panel::new("Depth", "depth [m]")
 //!     .with(Series::new("desired", &t, &[1.0, 1.0, 1.0]).dashed())

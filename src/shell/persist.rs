@@ -2,11 +2,12 @@
 //! mission, each rewritten atomically (temp file, fsync, rename) when it changes.
 
 use std::fs;
-use std::io::{self, Write};
+use std::io;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use crate::daemon::Daemon;
+use crate::durable::{write_atomic, TEMP_MARK};
 use crate::params::file::save_state;
 
 /// File of the persisted parameters inside the state directory.
@@ -156,46 +157,6 @@ fn probe(dir: &Path) -> io::Result<()> {
     let path = dir.join(PROBE_FILE);
     write_atomic(&path, b"")?;
     fs::remove_file(&path)
-}
-
-/// Temp-file name of [`write_atomic`] for `file_name`: hidden, and unique per process.
-fn temp_name(file_name: &std::ffi::OsStr) -> std::ffi::OsString {
-    let mut name = std::ffi::OsString::from(".");
-    name.push(file_name);
-    name.push(format!("{TEMP_MARK}{}", std::process::id()));
-    name
-}
-
-/// Between the target's name and the writer's pid in a temp-file name.
-const TEMP_MARK: &str = ".tmp";
-
-/// Write `bytes` to `path` atomically: a temporary file in the same directory, fsync, rename over
-/// `path`, fsync the directory. A crash at any point leaves either the old or the new file.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    fs::create_dir_all(&dir)?;
-    let file_name = path
-        .file_name()
-        .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "path has no file name"))?;
-    let tmp = dir.join(temp_name(file_name));
-    let result = (|| {
-        let mut f = fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        drop(f);
-        fs::rename(&tmp, path)?;
-        // Make the rename itself durable.
-        #[cfg(unix)]
-        fs::File::open(&dir)?.sync_all()?;
-        Ok(())
-    })();
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
-    result
 }
 
 /// Temp files of a writer killed between create and rename: never read, only removed (each

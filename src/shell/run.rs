@@ -13,12 +13,12 @@ use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity};
 use mavlink::MavHeader;
 use tokio::sync::mpsc;
 
+use crate::analysis::lockstep::Lockstep;
+use crate::daemon::gcs;
 use crate::daemon::{Daemon, Link, Outgoing, AUTOPILOT_COMPID, PILOT_COMPID};
-use crate::gcs;
-use crate::lockstep::Lockstep;
-use crate::log::RunLog;
 use crate::mission::Mission;
 use crate::params::ParamStore;
+use crate::shell::log::RunLog;
 
 /// Everything `depthpilot run` needs besides the parameters.
 #[derive(Debug, Clone)]
@@ -360,7 +360,8 @@ pub async fn run(
         }
         None => None,
     };
-    let mut persist = crate::persist::Persistence::new(options.state_dir.clone(), core.daemon());
+    let mut persist =
+        crate::shell::persist::Persistence::new(options.state_dir.clone(), core.daemon());
 
     let start = Instant::now();
     let wall = |now: Instant| now.duration_since(start).as_secs_f64();

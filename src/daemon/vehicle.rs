@@ -6,8 +6,9 @@
 //! message period).
 
 use mavlink::dialects::ardupilotmega::{
-    MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType, COMMAND_LONG_DATA,
-    HEARTBEAT_DATA, MANUAL_CONTROL_DATA,
+    MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavParamType, MavState, MavType,
+    COMMAND_LONG_DATA, HEARTBEAT_DATA, MANUAL_CONTROL_DATA, PARAM_REQUEST_READ_DATA,
+    PARAM_SET_DATA,
 };
 
 /// ArduSub's MANUAL custom mode, which depthpilot keeps the vehicle in.
@@ -289,6 +290,33 @@ pub fn set_message_interval(target: u8, message_id: u32, interval_us: f32) -> Ma
         MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
         [message_id as f32, interval_us, 0.0, 0.0, 0.0, 0.0, 0.0],
     )
+}
+
+/// PARAM_SET of `name` (at most 16 characters) to `target_system`'s autopilot: `value` as it goes
+/// on the wire (integers as float values, as QGC and MAVProxy send them), with its type.
+pub fn param_set(
+    target_system: u8,
+    name: &str,
+    value: f32,
+    param_type: MavParamType,
+) -> MavMessage {
+    MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: value,
+        target_system,
+        target_component: 1,
+        param_id: name.into(),
+        param_type,
+    })
+}
+
+/// PARAM_REQUEST_READ of `name` (by name: index -1) from `target_system`'s autopilot.
+pub fn param_request_read(target_system: u8, name: &str) -> MavMessage {
+    MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system,
+        target_component: 1,
+        param_id: name.into(),
+    })
 }
 
 #[cfg(test)]

@@ -18,7 +18,7 @@ use depthpilot_sim::link::FrameParser;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavModeFlag, MavType};
 use mavlink::MavHeader;
 
-use crate::vehicle::DepthSource;
+use crate::daemon::vehicle::DepthSource;
 
 /// One decoded record.
 #[derive(Debug, Clone)]

@@ -21,7 +21,7 @@
 //! Deterministic: the same [`Scenario`] (seed included) gives bit-identical records.
 //!
 //! ```no_run
-//! use depthpilot::scenario::{self, Profile, Scenario};
+//! use depthpilot::analysis::scenario::{self, Profile, Scenario};
 //! let case = Scenario::paper(Profile::sinusoid(), true, 30).seed(3);
 //! let run = scenario::run(&case).unwrap();
 //! let stats = run.error_stats(0.0, run.duration).unwrap();
@@ -32,11 +32,11 @@ use depthpilot_sim::link::FrameEncoder;
 use depthpilot_sim::{modes, SimConfig, Simulator};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MANUAL_CONTROL_DATA};
 
+use crate::analysis::lockstep::{Lockstep, TICK};
+use crate::analysis::metrics::{self, ErrorStats, StepResponse};
 use crate::autopilot::Mode;
 use crate::control::mpc::SolveStatus;
-use crate::lockstep::{Lockstep, TICK};
-use crate::log::StepRecord;
-use crate::metrics::{self, ErrorStats, StepResponse};
+use crate::daemon::step_record::StepRecord;
 use crate::mission::{paper, Mission, MissionProfile};
 use crate::params::ParamStore;
 
@@ -367,15 +367,15 @@ impl ScenarioRun {
 }
 
 fn gcs_heartbeat() -> MavMessage {
-    crate::ground_station::heartbeat()
+    crate::analysis::gcs_client::heartbeat()
 }
 
 fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    crate::ground_station::command(1, command, p1, p2)
+    crate::analysis::gcs_client::command(1, command, p1, p2)
 }
 
 fn depth_target(depth: f64) -> MavMessage {
-    crate::ground_station::depth_target(1, depth)
+    crate::analysis::gcs_client::depth_target(1, depth)
 }
 
 /// Offset of the depth source `DEPTH_SOURCE` selects, as the simulator applies it now (its

@@ -9,8 +9,8 @@ use depthpilot_sim::SimConfig;
 
 use crate::mission::{file::load_mission_file, MissionLimits};
 use crate::params::file::{load_config, parse_param_arg, startup_store};
-use crate::persist::{MISSION_FILE, PARAMS_FILE};
-use crate::run::{run, RunOptions};
+use crate::shell::persist::{MISSION_FILE, PARAMS_FILE};
+use crate::shell::run::{run, RunOptions};
 
 /// The address forms every link accepts, for `--help`.
 pub const ADDRESS_HELP: &str = "Link addresses:
