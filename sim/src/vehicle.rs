@@ -19,6 +19,7 @@ use mavlink::dialects::ardupilotmega::{
     MISSION_COUNT_DATA, NAMED_VALUE_FLOAT_DATA, PARAM_VALUE_DATA, SCALED_PRESSURE2_DATA,
     STATUSTEXT_DATA, SYS_STATUS_DATA, VFR_HUD_DATA,
 };
+use mavlink::MessageData;
 use mavlink::{MavHeader, MavlinkVersion};
 
 use crate::althold::{pilot_climb_request, AltHold, AltHoldGains};
@@ -43,14 +44,16 @@ pub const COMPID: u8 = 1;
 
 /// ArduSub custom mode numbers the simulator flies.
 pub mod modes {
+    use mavlink::dialects::ardupilotmega::SubMode;
+
     /// STABILIZE: vertical thrust passthrough like MANUAL (attitude is not simulated).
-    pub const STABILIZE: u32 = 0;
+    pub const STABILIZE: u32 = SubMode::SUB_MODE_STABILIZE as u32;
     /// ALT_HOLD ("Depth Hold"): the PID depth hold of [`crate::althold`].
-    pub const ALT_HOLD: u32 = 2;
+    pub const ALT_HOLD: u32 = SubMode::SUB_MODE_ALT_HOLD as u32;
     /// SURFACE: climb at `PILOT_SPEED_UP` to the surface, pilot ignored.
-    pub const SURFACE: u32 = 9;
+    pub const SURFACE: u32 = SubMode::SUB_MODE_SURFACE as u32;
     /// MANUAL: pilot thrust passthrough.
-    pub const MANUAL: u32 = 19;
+    pub const MANUAL: u32 = SubMode::SUB_MODE_MANUAL as u32;
 }
 
 /// ArduSub modes that exist but are not simulated (they need a position estimate): FAILED.
@@ -186,14 +189,34 @@ enum StreamMsg {
 /// GLOBAL_POSITION_INT / LOCAL_POSITION_NED 3 Hz (POSITION), VFR_HUD 10 Hz (EXTRA2),
 /// SCALED_PRESSURE2 2 Hz (RAW_SENSORS), NAMED_VALUE_FLOAT PilotGain 1 Hz (EXTRA3).
 const STREAMS: [(StreamMsg, u32, u64, u8); 8] = [
-    (StreamMsg::Heartbeat, 0, 1_000_000, 255),
-    (StreamMsg::SysStatus, 1, 500_000, 2),
-    (StreamMsg::Attitude, 30, 100_000, 10),
-    (StreamMsg::GlobalPositionInt, 33, 333_333, 6),
-    (StreamMsg::LocalPositionNed, 32, 333_333, 6),
-    (StreamMsg::VfrHud, 74, 100_000, 11),
-    (StreamMsg::ScaledPressure2, 137, 500_000, 1),
-    (StreamMsg::PilotGain, 251, 1_000_000, 12),
+    (StreamMsg::Heartbeat, HEARTBEAT_DATA::ID, 1_000_000, 255),
+    (StreamMsg::SysStatus, SYS_STATUS_DATA::ID, 500_000, 2),
+    (StreamMsg::Attitude, ATTITUDE_DATA::ID, 100_000, 10),
+    (
+        StreamMsg::GlobalPositionInt,
+        GLOBAL_POSITION_INT_DATA::ID,
+        333_333,
+        6,
+    ),
+    (
+        StreamMsg::LocalPositionNed,
+        LOCAL_POSITION_NED_DATA::ID,
+        333_333,
+        6,
+    ),
+    (StreamMsg::VfrHud, VFR_HUD_DATA::ID, 100_000, 11),
+    (
+        StreamMsg::ScaledPressure2,
+        SCALED_PRESSURE2_DATA::ID,
+        500_000,
+        1,
+    ),
+    (
+        StreamMsg::PilotGain,
+        NAMED_VALUE_FLOAT_DATA::ID,
+        1_000_000,
+        12,
+    ),
 ];
 
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,5 +1,7 @@
 //! Flight modes with ArduSub's custom-mode numbers, so ground stations show and set them as for ArduSub.
 
+use mavlink::dialects::ardupilotmega::{MavStandardMode, SubMode};
+
 /// The modes depthpilot offers to a ground station (ArduSub numbering, `ArduSub/mode.h`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Mode {
@@ -27,13 +29,13 @@ impl Mode {
 
     /// ArduSub custom_mode number.
     pub fn custom_mode(self) -> u32 {
-        match self {
-            Mode::Manual => 19,
-            Mode::AltHold => 2,
-            Mode::Guided => 4,
-            Mode::Auto => 3,
-            Mode::Surface => 9,
-        }
+        (match self {
+            Mode::Manual => SubMode::SUB_MODE_MANUAL,
+            Mode::AltHold => SubMode::SUB_MODE_ALT_HOLD,
+            Mode::Guided => SubMode::SUB_MODE_GUIDED,
+            Mode::Auto => SubMode::SUB_MODE_AUTO,
+            Mode::Surface => SubMode::SUB_MODE_SURFACE,
+        }) as u32
     }
 
     /// The mode for an ArduSub custom_mode number, if depthpilot offers it.
@@ -59,11 +61,11 @@ impl Mode {
 
     /// MAV_STANDARD_MODE for AVAILABLE_MODES (4 altitude hold, 6 mission, 0 non-standard).
     pub fn standard_mode(self) -> u8 {
-        match self {
-            Mode::AltHold => 4,
-            Mode::Auto => 6,
-            _ => 0,
-        }
+        (match self {
+            Mode::AltHold => MavStandardMode::MAV_STANDARD_MODE_ALTITUDE_HOLD,
+            Mode::Auto => MavStandardMode::MAV_STANDARD_MODE_MISSION,
+            _ => MavStandardMode::MAV_STANDARD_MODE_NON_STANDARD,
+        }) as u8
     }
 
     /// Whether ArduSub sets MAV_MODE_FLAG_GUIDED_ENABLED in this mode's heartbeat.

@@ -7,7 +7,10 @@
 
 use mavlink::dialects::ardupilotmega::{
     MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, MavSeverity, PositionTargetTypemask,
+    ALTITUDE_DATA, GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, MISSION_CURRENT_DATA,
+    NAMED_VALUE_FLOAT_DATA, SYS_STATUS_DATA, VFR_HUD_DATA,
 };
+use mavlink::MessageData;
 
 use super::{Daemon, Link, Outgoing, PendingVehicleCommand, AUTOPILOT_COMPID};
 use crate::autopilot::Mode;
@@ -283,9 +286,19 @@ impl Daemon {
         if !id.is_finite() || !interval.is_finite() {
             return MavResult::MAV_RESULT_DENIED;
         }
+        // The messages depthpilot streams at fixed rates.
+        const STREAMED: [u32; 7] = [
+            HEARTBEAT_DATA::ID,
+            SYS_STATUS_DATA::ID,
+            GLOBAL_POSITION_INT_DATA::ID,
+            VFR_HUD_DATA::ID,
+            ALTITUDE_DATA::ID,
+            MISSION_CURRENT_DATA::ID,
+            NAMED_VALUE_FLOAT_DATA::ID,
+        ];
         match id as u32 {
-            0 | 1 | 33 | 74 | 141 | 42 | 251 if interval == 0.0 => MavResult::MAV_RESULT_ACCEPTED,
-            0 | 1 | 33 | 74 | 141 | 42 | 251 => MavResult::MAV_RESULT_DENIED,
+            id if STREAMED.contains(&id) && interval == 0.0 => MavResult::MAV_RESULT_ACCEPTED,
+            id if STREAMED.contains(&id) => MavResult::MAV_RESULT_DENIED,
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
         }
     }

@@ -426,8 +426,7 @@ impl Daemon {
     }
 
     fn depth_source(&self) -> DepthSource {
-        DepthSource::from_index(i64::from(self.snapshot.depth_source.value()))
-            .unwrap_or(DepthSource::GlobalPositionInt)
+        self.snapshot.depth_source
     }
 
     /// Rebuilds the controller after a parameter that shapes it changed; limits are refreshed

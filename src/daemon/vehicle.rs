@@ -6,59 +6,39 @@
 //! message period).
 
 use mavlink::dialects::ardupilotmega::{
-    MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavParamType, MavState, MavType,
-    COMMAND_LONG_DATA, HEARTBEAT_DATA, MANUAL_CONTROL_DATA, PARAM_REQUEST_READ_DATA,
-    PARAM_SET_DATA,
+    MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavParamType, MavState, MavType, SubMode,
+    COMMAND_LONG_DATA, GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
+    MANUAL_CONTROL_DATA, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA, SCALED_PRESSURE2_DATA,
+    VFR_HUD_DATA,
 };
+use mavlink::MessageData;
 
 /// ArduSub's MANUAL custom mode, which depthpilot keeps the vehicle in.
-pub const VEHICLE_MANUAL_MODE: u32 = 19;
+pub const VEHICLE_MANUAL_MODE: u32 = SubMode::SUB_MODE_MANUAL as u32;
 
 /// Standard gravity used to turn pressure into depth [m/s^2].
 const GRAVITY: f64 = 9.80665;
 
-/// Which vehicle message carries the depth the controller uses (parameter DEPTH_SOURCE).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum DepthSource {
-    /// GLOBAL_POSITION_INT.relative_alt (mm, negative underwater).
-    GlobalPositionInt,
-    /// VFR_HUD.alt (m, negative underwater).
-    VfrHud,
-    /// SCALED_PRESSURE2.press_abs (hPa), the external depth sensor.
-    ScaledPressure2,
-    /// LOCAL_POSITION_NED.z (m, down).
-    LocalPositionNed,
-}
+pub use crate::params::DepthSource;
 
 impl DepthSource {
-    /// From the DEPTH_SOURCE parameter value (0..3).
-    pub fn from_index(index: i64) -> Option<DepthSource> {
-        Some(match index {
-            0 => DepthSource::GlobalPositionInt,
-            1 => DepthSource::VfrHud,
-            2 => DepthSource::ScaledPressure2,
-            3 => DepthSource::LocalPositionNed,
-            _ => return None,
-        })
-    }
-
     /// MAVLink message id to request at a high rate.
     pub fn message_id(self) -> u32 {
         match self {
-            DepthSource::GlobalPositionInt => 33,
-            DepthSource::VfrHud => 74,
-            DepthSource::ScaledPressure2 => 137,
-            DepthSource::LocalPositionNed => 32,
+            DepthSource::GlobalPositionInt => GLOBAL_POSITION_INT_DATA::ID,
+            DepthSource::VfrHud => VFR_HUD_DATA::ID,
+            DepthSource::ScaledPressure2 => SCALED_PRESSURE2_DATA::ID,
+            DepthSource::LocalPositionNed => LOCAL_POSITION_NED_DATA::ID,
         }
     }
 
     /// Message name, for status lines.
     pub fn name(self) -> &'static str {
         match self {
-            DepthSource::GlobalPositionInt => "GLOBAL_POSITION_INT",
-            DepthSource::VfrHud => "VFR_HUD",
-            DepthSource::ScaledPressure2 => "SCALED_PRESSURE2",
-            DepthSource::LocalPositionNed => "LOCAL_POSITION_NED",
+            DepthSource::GlobalPositionInt => GLOBAL_POSITION_INT_DATA::NAME,
+            DepthSource::VfrHud => VFR_HUD_DATA::NAME,
+            DepthSource::ScaledPressure2 => SCALED_PRESSURE2_DATA::NAME,
+            DepthSource::LocalPositionNed => LOCAL_POSITION_NED_DATA::NAME,
         }
     }
 }

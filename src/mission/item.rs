@@ -4,7 +4,7 @@
 //! dialect does not know and still get a precise refusal) and f64 parameters (so files round-trip
 //! exactly; MAVLink's f32 values convert to f64 and back without loss).
 //!
-//! Semantics (DESIGN.md 4.2), seq 0 is the home position as on ArduPilot and is never executed:
+//! Semantics (docs/mavlink.md), seq 0 is the home position as on ArduPilot and is never executed:
 //! - `NAV_WAYPOINT` 16 and `NAV_LOITER_TIME` 19: go to depth `-z`, then hold `param1` seconds.
 //!   Frames: `GLOBAL_RELATIVE_ALT` 3 and `GLOBAL_RELATIVE_ALT_INT` 6 only (altitude relative to
 //!   home = the surface, negative = depth). `GLOBAL` 0 / `GLOBAL_INT` 5 are refused with
@@ -30,28 +30,32 @@ use mavlink::dialects::ardupilotmega::{
 };
 use num_traits::FromPrimitive;
 
-/// MAV_CMD numbers this module knows.
+/// MAV_CMD numbers this module knows, from the dialect (the wire carries them as u16).
 pub mod cmd {
-    pub const NAV_WAYPOINT: u16 = 16;
-    pub const NAV_LOITER_TIME: u16 = 19;
-    pub const NAV_RETURN_TO_LAUNCH: u16 = 20;
-    pub const NAV_LAND: u16 = 21;
-    pub const NAV_DELAY: u16 = 93;
-    pub const DO_CHANGE_SPEED: u16 = 178;
+    use mavlink::dialects::ardupilotmega::MavCmd;
+
+    pub const NAV_WAYPOINT: u16 = MavCmd::MAV_CMD_NAV_WAYPOINT as u16;
+    pub const NAV_LOITER_TIME: u16 = MavCmd::MAV_CMD_NAV_LOITER_TIME as u16;
+    pub const NAV_RETURN_TO_LAUNCH: u16 = MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH as u16;
+    pub const NAV_LAND: u16 = MavCmd::MAV_CMD_NAV_LAND as u16;
+    pub const NAV_DELAY: u16 = MavCmd::MAV_CMD_NAV_DELAY as u16;
+    pub const DO_CHANGE_SPEED: u16 = MavCmd::MAV_CMD_DO_CHANGE_SPEED as u16;
 }
 
-/// MAV_FRAME numbers this module knows.
+/// MAV_FRAME numbers this module knows, from the dialect (the wire carries them as u8).
 pub mod frame {
-    pub const GLOBAL: u8 = 0;
-    pub const LOCAL_NED: u8 = 1;
-    pub const MISSION: u8 = 2;
-    pub const GLOBAL_RELATIVE_ALT: u8 = 3;
-    pub const LOCAL_ENU: u8 = 4;
-    pub const GLOBAL_INT: u8 = 5;
-    pub const GLOBAL_RELATIVE_ALT_INT: u8 = 6;
-    pub const LOCAL_OFFSET_NED: u8 = 7;
-    pub const GLOBAL_TERRAIN_ALT: u8 = 10;
-    pub const GLOBAL_TERRAIN_ALT_INT: u8 = 11;
+    use mavlink::dialects::ardupilotmega::MavFrame;
+
+    pub const GLOBAL: u8 = MavFrame::MAV_FRAME_GLOBAL as u8;
+    pub const LOCAL_NED: u8 = MavFrame::MAV_FRAME_LOCAL_NED as u8;
+    pub const MISSION: u8 = MavFrame::MAV_FRAME_MISSION as u8;
+    pub const GLOBAL_RELATIVE_ALT: u8 = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT as u8;
+    pub const LOCAL_ENU: u8 = MavFrame::MAV_FRAME_LOCAL_ENU as u8;
+    pub const GLOBAL_INT: u8 = MavFrame::MAV_FRAME_GLOBAL_INT as u8;
+    pub const GLOBAL_RELATIVE_ALT_INT: u8 = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT as u8;
+    pub const LOCAL_OFFSET_NED: u8 = MavFrame::MAV_FRAME_LOCAL_OFFSET_NED as u8;
+    pub const GLOBAL_TERRAIN_ALT: u8 = MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT as u8;
+    pub const GLOBAL_TERRAIN_ALT_INT: u8 = MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT as u8;
 }
 
 /// DO_CHANGE_SPEED `param1` values for vertical speeds.

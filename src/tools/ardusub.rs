@@ -26,9 +26,10 @@ use std::time::{Duration, Instant};
 
 use depthpilot_sim::link::{FramedLink, LinkAddress};
 use mavlink::dialects::ardupilotmega::{
-    MavCmd, MavMessage, MavMissionResult, MavMissionType, MavModeFlag, MavResult, MavType,
-    MISSION_COUNT_DATA,
+    MavCmd, MavMessage, MavMissionResult, MavMissionType, MavModeFlag, MavResult, MavType, SubMode,
+    LOCAL_POSITION_NED_DATA, MISSION_COUNT_DATA,
 };
+use mavlink::MessageData;
 use serde_json::{json, Value};
 
 use crate::analysis::figures::{time_series_svg, Panel, Series};
@@ -48,11 +49,11 @@ pub const DEFAULT_SPEEDUP: f64 = 5.0;
 /// Setpoints are streamed at this rate of vehicle time, as a ground station would.
 const SETPOINT_HZ: f64 = 6.0;
 /// ArduSub custom modes.
-const ALT_HOLD: u32 = 2;
-const GUIDED: u32 = 4;
-const AUTO: u32 = 3;
+const ALT_HOLD: u32 = SubMode::SUB_MODE_ALT_HOLD as u32;
+const GUIDED: u32 = SubMode::SUB_MODE_GUIDED as u32;
+const AUTO: u32 = SubMode::SUB_MODE_AUTO as u32;
 /// LOCAL_POSITION_NED's message id and the rate the observer asks for.
-const LOCAL_POSITION_NED_ID: u32 = 32;
+const LOCAL_POSITION_NED_ID: u32 = LOCAL_POSITION_NED_DATA::ID;
 const OBSERVER_INTERVAL_US: f32 = 50_000.0;
 /// Settled at the start depth ([`Pilot::settled`]): SETTLE_NEAR is loose because depthpilot's
 /// default depth frame differs from LOCAL_POSITION_NED by several cm, so "near" is not "on".
