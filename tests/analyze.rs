@@ -155,9 +155,9 @@ fn althold_sine_fixture_tracks_within_the_readme_numbers() {
         "{}",
         run.description
     );
-    // The sine window (README: 54875 .. 255075 ms).
+    // The sine window (docs/tools.md: 54875 .. 255075 ms).
     let a = analyze(&run, 54.875, 255.075, 0.05, 0.05, 0.0).unwrap();
-    // README, against the analytic reference: MAE 4.9 mm, std 5.7 mm, max 13.8 mm.
+    // docs/tools.md, against the analytic reference: MAE 4.9 mm, std 5.7 mm, max 13.8 mm.
     assert!(a.mae > 0.002 && a.mae < 0.006, "{a:?}");
     assert!(a.std > 0.002 && a.std < 0.007, "{a:?}");
     assert!(a.max > 0.005 && a.max < 0.016, "{a:?}");

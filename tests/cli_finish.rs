@@ -1,7 +1,7 @@
 //! Small things a user of the real binary meets: output into a pipe that closes early, log
 //! colours off a terminal, mission errors that name the file, readable values in messages,
 //! refused duplicate links and all-zero signing keys, one "link up" per UDP sender, and the
-//! README's systemd unit.
+//! the systemd unit in docs/cli.md.
 
 mod common;
 
@@ -192,7 +192,7 @@ fn two_senders_on_one_udpin_link_are_announced_once_each() {
     assert_eq!(ups.len(), 2, "one per sender, not per switch: {lines:?}");
 }
 
-/// `key=value` lines of one `[section]` of the README's unit.
+/// `key=value` lines of one `[section]` of the unit in docs/cli.md.
 fn section<'a>(unit: &'a str, name: &str) -> Vec<(&'a str, &'a str)> {
     let header = format!("[{name}]");
     unit.lines()
@@ -214,7 +214,7 @@ fn values<'a>(entries: &[(&'a str, &'a str)], key: &str) -> Vec<&'a str> {
 
 #[test]
 fn the_readme_systemd_unit_waits_for_its_device_and_network() {
-    let readme = std::fs::read_to_string(workspace().join("README.md")).unwrap();
+    let readme = std::fs::read_to_string(workspace().join("docs/cli.md")).unwrap();
     let start = readme
         .find("# /etc/systemd/system/depthpilot.service")
         .expect("the unit");

@@ -1,4 +1,4 @@
-//! The parameter table, the store's validation and the README table.
+//! The parameter table, the store's validation and the generated table in docs/parameters.md.
 
 use proptest::prelude::*;
 
@@ -208,11 +208,12 @@ fn real32_values_are_stored_as_the_wire_carries_them() {
 const BEGIN: &str = "<!-- params:begin -->";
 const END: &str = "<!-- params:end -->";
 
+/// The generated parameter reference.
 fn readme_path() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md")
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/parameters.md")
 }
 
-/// The README section between the markers, if present.
+/// The section between the markers, if present.
 fn readme_section(readme: &str) -> Option<&str> {
     let start = readme.find(BEGIN)? + BEGIN.len();
     let end = readme[start..].find(END)? + start;
@@ -230,34 +231,30 @@ fn markdown_table_lists_every_parameter() {
 }
 
 #[test]
-fn readme_holds_the_generated_parameter_table() {
+fn docs_hold_the_generated_parameter_table() {
     let table = markdown_table();
-    let readme = std::fs::read_to_string(readme_path()).expect("README.md");
+    let readme = std::fs::read_to_string(readme_path()).expect("docs/parameters.md");
     let section = readme_section(&readme);
     if section != Some(table.trim_end_matches('\n')) {
         println!("{BEGIN}\n{table}{END}");
         panic!(
-            "README.md parameter table is missing or stale; paste the table printed above \
+            "docs/parameters.md parameter table is missing or stale; paste the table printed above \
              between the markers, or run: cargo test --test params_table -- --ignored regenerate"
         );
     }
 }
 
-/// Rewrites README.md between the markers (appends a Parameters section if there are none).
+/// Rewrites docs/parameters.md between the markers (appends the table if there are none).
 #[test]
 #[ignore]
-fn regenerate_readme_param_table() {
+fn regenerate_docs_param_table() {
     let table = markdown_table();
     let path = readme_path();
-    let readme = std::fs::read_to_string(&path).expect("README.md");
+    let readme = std::fs::read_to_string(&path).expect("docs/parameters.md");
     let new = match (readme.find(BEGIN), readme.find(END)) {
-        (Some(b), Some(e)) if b < e => format!(
-            "{}{BEGIN}\n{table}{}",
-            &readme[..b],
-            &readme[e..]
-        ),
+        (Some(b), Some(e)) if b < e => format!("{}{BEGIN}\n{table}{}", &readme[..b], &readme[e..]),
         _ => format!(
-            "{}\n## Parameters\n\nGenerated from `src/params/table.rs` (the one table); the MAVLink \
+            "{}\n# Parameters\n\nGenerated from `src/params/table.rs` (the one table); the MAVLink \
              parameter service, the `--config` TOML file and `--param NAME=VALUE` use the same \
              names, types and ranges.\n\n{BEGIN}\n{table}{END}\n",
             readme.trim_end_matches('\n').to_string() + "\n"

@@ -1,4 +1,4 @@
-//! The paper's reference trajectories (NOTES.md section 5) as formulas and as missions, the
+//! The paper's reference trajectories (Yao et al. 2018, section 5) as formulas and as missions, the
 //! generator of the files shipped in `mission/` (a test regenerates them and compares).
 //!
 //! Every mission first sets both vertical speeds to 0 and steps to the start depth, so the

@@ -1,4 +1,4 @@
-//! The one parameter table (DESIGN.md principle 5).
+//! The one parameter table, and the store that validates, versions and persists its values.
 //!
 //! Every parameter is declared exactly once, in [`table`]: name (<= 16 chars), MAVLink type (REAL32
 //! or INT32), default, range, units, group and description. Everything else is generated from that
@@ -8,7 +8,7 @@
 //! - [`Params`], the typed snapshot the control loop reads (`params.mpc_p: usize`), so hot code
 //!   never looks names up;
 //! - the MAVLink parameter service ([`service`]), the TOML config schema and `--param NAME=VALUE`
-//!   ([`file`]), the state file ([`file`]) and the README table ([`markdown_table`]).
+//!   ([`file`]), the state file ([`file`]) and docs/parameters.md ([`markdown_table`]).
 //!
 //! Values live in a [`ParamStore`]. Every write is validated (finite, in range, integral for INT32,
 //! cross-parameter rules such as `MPC_M <= MPC_P`); a refused write leaves the old value. REAL32
@@ -138,7 +138,7 @@ pub struct ParamDef {
     pub group: Group,
     /// A change requires the MPC's condensed matrices to be rebuilt.
     pub rebuild: bool,
-    /// One-line description (README, `--help`, error messages).
+    /// One-line description (docs/parameters.md, `--help`, error messages).
     pub description: &'static str,
 }
 
@@ -580,7 +580,7 @@ impl Default for Params {
     }
 }
 
-/// The README parameter table, generated from [`TABLE`].
+/// The parameter table of docs/parameters.md, generated from [`TABLE`].
 pub fn markdown_table() -> String {
     let mut s = String::from(
         "| Name | Type | Default | Range | Units | Description |\n|---|---|---|---|---|---|\n",

@@ -6,7 +6,7 @@
 //! (2) N from the N = 0 sinusoid run (paper section 4.2, [`estimate_lag`]) and the cases that
 //! use it. Then tables (with the paper's numbers and the change in percent), CSVs and SVG
 //! figures shaped like the paper's Figures 8-11 in `--out` (default `out/experiment`), or one
-//! JSON object with `--json` (keys documented in README, "Experiments").
+//! JSON object with `--json` (keys documented in docs/experiments.md).
 //!
 //! Metrics are [`crate::analysis::metrics`] on the true depth in the depth source's frame
 //! ([`ScenarioRun::tracked`]), sampled at every control step from profile start.
@@ -87,7 +87,7 @@ pub const BAND: f64 = 0.05;
 /// leaving the band of this one.
 pub const STEP_WINDOW_S: f64 = 85.0;
 
-/// The paper's numbers (NOTES.md section 5).
+/// The paper's numbers (Yao et al. 2018, Tables 1-4).
 mod paper {
     /// Table 1 per step (0->1, 1->2, 2->1): fixed, scheduled [s].
     pub const T1_FIXED: [f64; 3] = [27.00, 27.00, 26.50];
@@ -773,7 +773,7 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
         "depthpilot experiment paper: seed {seed}, lockstep daemon + simulator, real MAVLink frames"
     ),
     );
-    line(&mut o, "Metrics on the true depth in the depth source's frame at every control step (metrics.rs); paper numbers from NOTES.md.".to_string());
+    line(&mut o, "Metrics on the true depth in the depth source's frame at every control step (metrics.rs); paper numbers from Yao et al. 2018, Tables 1-4.".to_string());
     line(&mut o, String::new());
     line(&mut o, format!(
         "Calibration (paper 4.2) on the N=0 sinusoid run: dt = {:.3} s over {} peaks -> N = {ncal} (paper: 5 s, N = 30)",
