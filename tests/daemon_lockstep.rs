@@ -354,3 +354,48 @@ fn a_new_sysid_thismav_applies_at_restart_for_every_service() {
         "modes still answer to sysid 1"
     );
 }
+
+/// A GCS changing a parameter the controller does not depend on (a failsafe timeout) in flight
+/// must not rebuild the controller: a rebuild drops the Kalman filter's disturbance estimate,
+/// which is what holds a heavy vehicle up, and it has to be learnt again.
+#[test]
+fn an_unrelated_parameter_change_in_flight_keeps_the_controller_state() {
+    let mut store = ParamStore::new();
+    for (name, value) in [("MPC_MODEL", 1.0), ("MPC_TC", 0.05), ("MPC_HORIZON", 4.0)] {
+        store.set(name, value).unwrap();
+    }
+    let mut sim = SimConfig::new(7);
+    sim.set_param("SIM_BUOY", 12.0).unwrap();
+    let mut rig = Lockstep::new(store, sim);
+    fly(&mut rig, 3.0);
+    rig.gcs_send(&command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
+    fly(&mut rig, 1.0);
+    rig.gcs_send(&command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 4.0));
+    rig.gcs_send(&depth_target(2.0));
+    fly(&mut rig, 120.0);
+    let disturbance = |rig: &Lockstep| {
+        let step = rig.daemon.last_step().expect("the MPC is flying");
+        step.estimate
+            .disturbance
+            .expect("the Kalman filter estimates a disturbance")
+    };
+    let before = disturbance(&rig);
+    assert!(
+        before.abs() > 5.0,
+        "a heavy vehicle: disturbance {before:.1} N"
+    );
+    for timeout in [4.0f32, 3.0, 5.0] {
+        rig.gcs_send(&depthpilot::analysis::gcs_client::param_set(
+            1,
+            "FS_GCS_TIMEOUT",
+            timeout,
+            mavlink::dialects::ardupilotmega::MavParamType::MAV_PARAM_TYPE_REAL32,
+        ));
+        rig.advance(0.2);
+        let after = disturbance(&rig);
+        assert!(
+            (after - before).abs() < 1.0,
+            "FS_GCS_TIMEOUT {timeout}: the disturbance estimate went from {before:.1} to {after:.1} N"
+        );
+    }
+}

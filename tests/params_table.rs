@@ -3,8 +3,8 @@
 use proptest::prelude::*;
 
 use depthpilot::params::{
-    self, find, markdown_table, validate, Group, ParamError, ParamId, ParamKind, ParamStore,
-    Source, PARAM_COUNT, TABLE,
+    self, find, markdown_table, validate, ParamError, ParamId, ParamKind, ParamStore, Source,
+    PARAM_COUNT, TABLE,
 };
 
 #[test]
@@ -160,7 +160,7 @@ fn cross_parameter_rules_are_enforced() {
 }
 
 #[test]
-fn snapshot_is_typed_and_generations_count_changes() {
+fn snapshot_is_typed_and_rebuild_generation_counts_structural_changes() {
     let mut s = ParamStore::new();
     let p = s.snapshot();
     assert_eq!(p, params::Params::default());
@@ -169,22 +169,27 @@ fn snapshot_is_typed_and_generations_count_changes() {
     assert_eq!(p.est_mode, params::EstimatorKind::Kalman);
     assert_eq!(p.sysid_mygcs, 255u8);
 
-    let (g_mpc, g_fs, rb) = (
-        s.generation(Group::Mpc),
-        s.generation(Group::Failsafe),
-        s.rebuild_generation(),
-    );
+    let (revision, rb) = (s.revision(), s.rebuild_generation());
     s.set("MPC_ALPHA", 0.5).unwrap();
-    assert_eq!(s.generation(Group::Mpc), g_mpc + 1);
+    assert_eq!(s.revision(), revision + 1);
     assert_eq!(s.rebuild_generation(), rb, "alpha needs no rebuild");
     s.set("MPC_P", 60.0).unwrap();
     assert_eq!(s.rebuild_generation(), rb + 1);
     // Writing the same value is not a change.
     s.set("MPC_P", 60.0).unwrap();
-    assert_eq!(s.rebuild_generation(), rb + 1);
-    assert_eq!(s.generation(Group::Failsafe), g_fs);
+    assert_eq!(s.revision(), revision + 2);
     s.set("FS_GCS_ENABLE", 4.0).unwrap();
-    assert_eq!(s.generation(Group::Failsafe), g_fs + 1);
+    assert_eq!(
+        s.rebuild_generation(),
+        rb + 1,
+        "a failsafe action shapes no controller"
+    );
+    s.set("EST_DIST_NOISE", 3.0).unwrap();
+    assert_eq!(
+        s.rebuild_generation(),
+        rb + 2,
+        "the Kalman filter is rebuilt"
+    );
     let p = s.snapshot();
     assert_eq!(p.mpc_p, 60);
     assert_eq!(p.fs_gcs_enable, params::GcsFailsafeAction::Surface);
@@ -227,7 +232,7 @@ fn markdown_table_lists_every_parameter() {
     for d in TABLE.iter() {
         assert!(t.contains(&format!("| `{}` |", d.name)), "{}", d.name);
     }
-    assert!(t.contains("| `MPC_TC` | REAL32 | 0.166667 | 0.02 .. 2 | s |"));
+    assert!(t.contains("| `MPC_TC` | mpc | REAL32 | 0.166667 | 0.02 .. 2 | s |"));
 }
 
 #[test]

@@ -156,7 +156,7 @@ impl DepthController {
             f_q: params.mdl_fq,
         };
         let cfg = mpc_config(params, u_limit);
-        let (mpc, prediction) = match params.mpc_model {
+        let (mut mpc, prediction) = match params.mpc_model {
             PredictionKind::Paper => {
                 let discrete: DiscreteModel = model
                     .discretize(params.mpc_tc, 0.0)
@@ -177,6 +177,7 @@ impl DepthController {
                 (mpc, prediction)
             }
         };
+        mpc.set_qp_iteration_limit(qp_iteration_limit(params, &mpc));
         let schedule = AlphaSchedule::from_params(
             params.mpc_alpha_scheduled,
             params.mpc_alpha,
@@ -226,10 +227,31 @@ impl DepthController {
         })
     }
 
-    /// Updates limits that need no rebuild (thrust limit after a pilot-gain change, envelope).
-    pub fn set_limits(&mut self, params: &Params, u_limit: f64) -> Result<(), ControllerError> {
+    /// Applies the parameters that need no rebuild, keeping the estimator's state and the MPC's
+    /// prediction: thrust and slew limits (also after a pilot-gain change moves `u_limit`), the
+    /// depth envelope, the QP iteration bound, the weight schedule and the reference mode. Every
+    /// other parameter the controller reads is flagged `rebuild` in the table. On an error
+    /// nothing is changed.
+    pub fn retune(&mut self, params: &Params, u_limit: f64) -> Result<(), ControllerError> {
+        let schedule = AlphaSchedule::from_params(
+            params.mpc_alpha_scheduled,
+            params.mpc_alpha,
+            params.mpc_e1,
+            params.mpc_e2,
+        )?;
         let cfg = mpc_config(params, u_limit);
         self.mpc.set_limits(cfg.u_max, cfg.du_max, cfg.max_depth)?;
+        self.mpc
+            .set_qp_iteration_limit(qp_iteration_limit(params, &self.mpc));
+        self.schedule = schedule;
+        let reference_mode = ReferenceMode::from_params(params.ref_preview, params.ref_lookahead_n);
+        if reference_mode.lookahead_steps() != self.reference_mode.lookahead_steps() {
+            // A look-ahead set from the ground station restarts the online adaptation there.
+            if let Some(adapter) = &mut self.adapter {
+                adapter.reset(reference_mode.lookahead_steps());
+            }
+        }
+        self.reference_mode = reference_mode;
         Ok(())
     }
 
@@ -438,6 +460,14 @@ impl DepthController {
     }
 }
 
+/// MPC_QP_ITER, or the solver's own bound for this problem size when it is 0.
+fn qp_iteration_limit(params: &Params, mpc: &Mpc) -> u32 {
+    match params.mpc_qp_iter {
+        0 => mpc.solver().default_iteration_limit(),
+        n => n as u32,
+    }
+}
+
 fn mpc_config(params: &Params, u_limit: f64) -> MpcConfig {
     let u_max = params.mpc_u_max.min(u_limit).max(0.1);
     MpcConfig {
@@ -453,6 +483,30 @@ fn mpc_config(params: &Params, u_limit: f64) -> MpcConfig {
 mod tests {
     use super::*;
     use crate::params::ParamStore;
+
+    #[test]
+    fn the_qp_iteration_bound_comes_from_mpc_qp_iter_and_retunes_in_place() {
+        let mut store = ParamStore::new();
+        let mut c = DepthController::new(&store.snapshot(), 30.0).unwrap();
+        let automatic = c.mpc.solver().default_iteration_limit();
+        assert_eq!(c.mpc.solver().max_iter, automatic);
+        store.set("MPC_QP_ITER", 7.0).unwrap();
+        store.set("MPC_ALPHA_MODE", 0.0).unwrap();
+        c.retune(&store.snapshot(), 30.0).unwrap();
+        assert_eq!(c.mpc.solver().max_iter, 7);
+        assert!(matches!(
+            c.schedule.mode(),
+            crate::control::weight::AlphaMode::Fixed { .. }
+        ));
+        assert_eq!(
+            DepthController::new(&store.snapshot(), 30.0)
+                .unwrap()
+                .mpc
+                .solver()
+                .max_iter,
+            7
+        );
+    }
 
     #[test]
     fn spikes_are_refused_but_a_lasting_jump_is_taken() {

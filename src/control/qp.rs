@@ -246,13 +246,23 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
+/// The iteration bound a new workspace starts with: four passes over every variable and row.
+fn default_iteration_limit(n: usize, max_rows: usize) -> u32 {
+    (4 * (n + max_rows)).max(50) as u32
+}
+
 impl QpSolver {
+    /// The iteration bound this workspace was built with (MPC_QP_ITER 0 keeps it).
+    pub fn default_iteration_limit(&self) -> u32 {
+        default_iteration_limit(self.n, self.max_rows)
+    }
+
     /// A workspace for problems with `n` variables and up to `max_rows` rows.
     pub fn new(n: usize, max_rows: usize) -> Self {
         Self {
             n,
             max_rows,
-            max_iter: (4 * (n + max_rows)).max(50) as u32,
+            max_iter: default_iteration_limit(n, max_rows),
             feas_tol: 1e-10,
             factored: false,
             j0: vec![0.0; n * n],

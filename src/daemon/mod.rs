@@ -150,7 +150,9 @@ pub struct Daemon {
     mission_run: Option<MissionRun>,
     controller: Option<DepthController>,
     controller_error: Option<String>,
+    /// `rebuild_generation` the controller was built at, and `revision` it was last tuned at.
     built_generation: u64,
+    tuned_revision: u64,
     pilot: PilotSticks,
     pilot_wall: Option<f64>,
     last_pilot_vehicle_t: f64,
@@ -218,6 +220,7 @@ impl Daemon {
             controller: None,
             controller_error: None,
             built_generation: u64::MAX,
+            tuned_revision: u64::MAX,
             pilot: PilotSticks::NEUTRAL,
             pilot_wall: None,
             last_pilot_vehicle_t: f64::NEG_INFINITY,
@@ -429,16 +432,26 @@ impl Daemon {
         self.snapshot.depth_source
     }
 
-    /// Rebuilds the controller after a parameter that shapes it changed; limits are refreshed
-    /// every time. A refused parameter set keeps the old controller.
+    /// Rebuilds the controller after a parameter that shapes it changed, and retunes it in place
+    /// (keeping the estimator's state) after any other change. A refused rebuild or retune keeps
+    /// the old controller.
     fn rebuild_controller_if_needed(&mut self) {
         self.snapshot = self.params.snapshot();
         let u_limit = self.thrust_map().max_force();
-        let generation = self.params.revision();
+        let (generation, revision) = (self.params.rebuild_generation(), self.params.revision());
         if generation == self.built_generation {
+            if revision != self.tuned_revision {
+                self.tuned_revision = revision;
+                if let Some(c) = &mut self.controller {
+                    if let Err(e) = c.retune(&self.snapshot, u_limit) {
+                        tracing::warn!("controller not retuned: {e}");
+                    }
+                }
+            }
             return;
         }
         self.built_generation = generation;
+        self.tuned_revision = revision;
         match DepthController::new(&self.snapshot, u_limit) {
             Ok(mut fresh) => {
                 if let Some(old) = &self.controller {
@@ -870,7 +883,7 @@ impl Daemon {
         if self.thrust_map().max_force() != limit_before {
             let (params, u_limit) = (self.snapshot, self.thrust_map().max_force());
             if let Some(c) = &mut self.controller {
-                let _ = c.set_limits(&params, u_limit);
+                let _ = c.retune(&params, u_limit);
             }
         }
         if let Some(sample) = sample {

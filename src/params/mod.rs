@@ -72,7 +72,7 @@ impl ParamKind {
     }
 }
 
-/// Functional group of a parameter; the store keeps one change counter per group.
+/// Functional group of a parameter, shown in the parameter reference.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Group {
     /// MPC horizons, period, weights, limits.
@@ -98,24 +98,20 @@ pub enum Group {
 }
 
 impl Group {
-    /// Number of groups.
-    pub const COUNT: usize = 10;
-    /// All groups, in counter order.
-    pub const ALL: [Group; Group::COUNT] = [
-        Group::Mpc,
-        Group::Model,
-        Group::Reference,
-        Group::Estimator,
-        Group::Thrust,
-        Group::Depth,
-        Group::Failsafe,
-        Group::Pilot,
-        Group::System,
-        Group::Telemetry,
-    ];
-
-    fn index(self) -> usize {
-        self as usize
+    /// Lower-case label, for the parameter reference.
+    pub fn label(self) -> &'static str {
+        match self {
+            Group::Mpc => "mpc",
+            Group::Model => "model",
+            Group::Reference => "reference",
+            Group::Estimator => "estimator",
+            Group::Thrust => "thrust",
+            Group::Depth => "depth",
+            Group::Failsafe => "failsafe",
+            Group::Pilot => "pilot",
+            Group::System => "system",
+            Group::Telemetry => "telemetry",
+        }
     }
 }
 
@@ -136,7 +132,8 @@ pub struct ParamDef {
     pub units: &'static str,
     /// Change-counter group.
     pub group: Group,
-    /// A change requires the MPC's condensed matrices to be rebuilt.
+    /// A change requires the depth controller to be rebuilt (model, horizons, estimator); the
+    /// controller takes every other change in place (`DepthController::retune`).
     pub rebuild: bool,
     /// One-line description (docs/parameters.md, `--help`, error messages).
     pub description: &'static str,
@@ -408,7 +405,6 @@ pub struct ParamStore {
     sources: [Source; PARAM_COUNT],
     /// Values that go to the state file: loaded from it, or written by a ground station.
     stored: [Option<f64>; PARAM_COUNT],
-    group_generation: [u64; Group::COUNT],
     rebuild_generation: u64,
     revision: u64,
     stored_revision: u64,
@@ -435,7 +431,6 @@ impl ParamStore {
             values,
             sources: [Source::Default; PARAM_COUNT],
             stored: [None; PARAM_COUNT],
-            group_generation: [0; Group::COUNT],
             rebuild_generation: 0,
             revision: 0,
             stored_revision: 0,
@@ -524,7 +519,6 @@ impl ParamStore {
         if self.values[i].to_bits() != stored.to_bits() {
             self.values[i] = stored;
             let def = id.def();
-            self.group_generation[def.group.index()] += 1;
             if def.rebuild {
                 self.rebuild_generation += 1;
             }
@@ -537,12 +531,7 @@ impl ParamStore {
         Params::from_values(&self.values)
     }
 
-    /// Number of value changes in `group` since start; compare with a remembered value.
-    pub fn generation(&self, group: Group) -> u64 {
-        self.group_generation[group.index()]
-    }
-
-    /// Number of changes to parameters flagged `rebuild` (MPC shape: horizons, period, model).
+    /// Number of changes to parameters flagged `rebuild` (model, horizons, period, estimator).
     pub fn rebuild_generation(&self) -> u64 {
         self.rebuild_generation
     }
@@ -583,12 +572,13 @@ impl Default for Params {
 /// The parameter table of docs/parameters.md, generated from [`TABLE`].
 pub fn markdown_table() -> String {
     let mut s = String::from(
-        "| Name | Type | Default | Range | Units | Description |\n|---|---|---|---|---|---|\n",
+        "| Name | Group | Type | Default | Range | Units | Description |\n|---|---|---|---|---|---|---|\n",
     );
     for d in TABLE {
         s.push_str(&format!(
-            "| `{}` | {} | {} | {} .. {} | {} | {} |\n",
+            "| `{}` | {} | {} | {} | {} .. {} | {} | {} |\n",
             d.name,
+            d.group.label(),
             d.kind.label(),
             d.format_value(d.default),
             d.format_value(d.min),

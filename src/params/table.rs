@@ -188,14 +188,14 @@ param_table! {
         "Thrust change limit |du| per control period inside the optimisation." }
     MPC_ENVELOPE => mpc_envelope: bool { Int32, default 1, range 0, 1, units "", Mpc, rebuild false,
         "1: predicted depth constrained to 0..DP_MAX_DEPTH over the horizon; 0: thrust limits only." }
-    MPC_QP_ITER => mpc_qp_iter: usize { Int32, default 50, range 5, 1000, units "", Mpc, rebuild false,
-        "Iteration bound of the QP solver; a solve that hits it is logged and falls back safely." }
+    MPC_QP_ITER => mpc_qp_iter: usize { Int32, default 0, range 0, 1000, units "", Mpc, rebuild false,
+        "Iteration bound of the QP solver; a solve that hits it is logged and falls back safely. 0: 4 x (variables + constraint rows), at least 50." }
     // --- Heave model (paper eq. 1-4; UVIC-I values) ---
     MDL_MZ => mdl_mz: f64 { Real32, default 135.0727, range 1.0, 10000.0, units "kg", Model, rebuild true,
         "Heave mass m_z including added mass." }
     MDL_F => mdl_f: f64 { Real32, default 214.9528, range 0.1, 10000.0, units "N s/m", Model, rebuild true,
         "Linear heave damping f." }
-    MDL_FQ => mdl_fq: f64 { Real32, default 41.8985, range 0.0, 10000.0, units "N s^2/m^2", Model, rebuild false,
+    MDL_FQ => mdl_fq: f64 { Real32, default 41.8985, range 0.0, 10000.0, units "N s^2/m^2", Model, rebuild true,
         "Quadratic damping correction f_q (damping = f - f_q |v|); not in the linear MPC model." }
     // --- Reference (paper section 4) ---
     REF_LOOKAHEAD_N => ref_lookahead_n: usize { Int32, default 0, range 0, 200, units "steps", Reference, rebuild false,
@@ -204,14 +204,14 @@ param_table! {
         "1 (default): full preview, r_i = z_d(t + (i + N) Tc) over the horizon; 0: one point held over the horizon (the paper)." }
     REF_VSPEED => ref_vspeed: f64 { Real32, default 0.0, range 0.0, 2.0, units "m/s", Reference, rebuild false,
         "Default vertical speed of mission legs and depth changes; 0 = step to the new depth." }
-    REF_N_ADAPT => ref_n_adapt: bool { Int32, default 0, range 0, 1, units "", Reference, rebuild false,
+    REF_N_ADAPT => ref_n_adapt: bool { Int32, default 0, range 0, 1, units "", Reference, rebuild true,
         "1: adapt the look-ahead online from the tracking error, starting at REF_LOOKAHEAD_N." }
     // --- Estimator ---
-    EST_MODE => est_mode: EstimatorKind { Int32, default 1, range 0, 1, units "", Estimator, rebuild false,
+    EST_MODE => est_mode: EstimatorKind { Int32, default 1, range 0, 1, units "", Estimator, rebuild true,
         "Heave-speed estimator: 0 differencing (the paper), 1 Kalman filter on depth, speed and disturbance (default)." }
-    EST_ACC_NOISE => est_acc_noise: f64 { Real32, default 0.05, range 0.0001, 100.0, units "m/s^2", Estimator, rebuild false,
+    EST_ACC_NOISE => est_acc_noise: f64 { Real32, default 0.05, range 0.0001, 100.0, units "m/s^2", Estimator, rebuild true,
         "Kalman process noise: standard deviation of unmodelled heave acceleration." }
-    EST_DEPTH_NOISE => est_depth_noise: f64 { Real32, default 0.003, range 0.0001, 10.0, units "m", Estimator, rebuild false,
+    EST_DEPTH_NOISE => est_depth_noise: f64 { Real32, default 0.003, range 0.0001, 10.0, units "m", Estimator, rebuild true,
         "Kalman measurement noise: standard deviation of the depth reading." }
     // --- Thrust map: u [N] -> MANUAL_CONTROL.z ---
     THR_GAIN => thr_gain: f64 { Real32, default 0.5, range 0.1, 1.0, units "", Thrust, rebuild false,
@@ -236,7 +236,7 @@ param_table! {
         "GCS heartbeat lost: 0 off, 1 warn, 2 stop MANUAL_CONTROL (vehicle's pilot failsafe), 3 hold depth, 4 surface." }
     FS_GCS_TIMEOUT => fs_gcs_timeout: f64 { Real32, default 5.0, range 1.0, 120.0, units "s", Failsafe, rebuild false,
         "Time without a GCS HEARTBEAT before the GCS failsafe acts." }
-    FS_DEPTH_TIMEOUT => fs_depth_timeout: f64 { Real32, default 1.0, range 0.2, 30.0, units "s", Failsafe, rebuild false,
+    FS_DEPTH_TIMEOUT => fs_depth_timeout: f64 { Real32, default 1.0, range 0.2, 30.0, units "s", Failsafe, rebuild true,
         "Depth telemetry stale or frozen this long: leave the depth mode, neutral thrust." }
     FS_VEH_TIMEOUT => fs_veh_timeout: f64 { Real32, default 3.0, range 0.5, 60.0, units "s", Failsafe, rebuild false,
         "Time without a vehicle HEARTBEAT before the vehicle link counts as lost (neutral, reconnect)." }
@@ -266,7 +266,7 @@ param_table! {
         "Thruster/ESC first-order lag time constant (MPC_MODEL 1; identify measures it); 0 = thrust acts at once." }
     MDL_DELAY => mdl_delay: f64 { Real32, default 0.0, range 0.0, 1.0, units "s", Model, rebuild true,
         "Dead time from command to thrust, incl. sensor delay (MPC_MODEL 1), rounded to control periods." }
-    EST_DIST_NOISE => est_dist_noise: f64 { Real32, default 1.0, range 0.0, 1000.0, units "N/s^0.5", Estimator, rebuild false,
+    EST_DIST_NOISE => est_dist_noise: f64 { Real32, default 1.0, range 0.0, 1000.0, units "N/s^0.5", Estimator, rebuild true,
         "Kalman disturbance random walk: how fast the estimated disturbance force (buoyancy, tether) may change." }
     // --- Thrust authority ---
     THR_FULL => thr_full: bool { Int32, default 1, range 0, 1, units "", Thrust, rebuild false,
