@@ -6,7 +6,8 @@
 //! (2) N from the N = 0 sinusoid run (paper section 4.2, [`estimate_lag`]) and the cases that
 //! use it. Then tables (with the paper's numbers and the change in percent), CSVs and SVG
 //! figures shaped like the paper's Figures 8-11 in `--out` (default `out/experiment`), or one
-//! JSON object with `--json` (keys documented in docs/experiments.md).
+//! JSON object with `--json`: [`PaperReport`], whose schema is generated into
+//! `docs/experiment-paper.schema.json`.
 //!
 //! Metrics are [`crate::analysis::metrics`] on the true depth in the depth source's frame
 //! ([`ScenarioRun::tracked`]), sampled at every control step from profile start.
@@ -20,12 +21,13 @@ use std::time::Instant;
 
 use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use serde_json::{json, Value};
+use schemars::JsonSchema;
+use serde::Serialize;
 
 use crate::analysis::figures::{tracking_svg, FigureError, TrackingRun};
 use crate::analysis::metrics::{self, change_percent};
 use crate::analysis::scenario::{self, Profile, Scenario, ScenarioRun};
-use crate::control::reference::{estimate_lag, LagOptions, Sinusoid};
+use crate::control::reference::{estimate_lag, LagEstimate, LagOptions, Sinusoid};
 use crate::shell::cli::Exit;
 use crate::tools::ardusub;
 
@@ -389,10 +391,6 @@ fn fmt_opt(v: Option<f64>) -> String {
     v.map_or(">100".to_string(), |v| format!("{v:.2}"))
 }
 
-fn json_opt(v: Option<f64>) -> Value {
-    v.map_or(Value::Null, |v| json!(v))
-}
-
 /// Runs `depthpilot experiment`.
 pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
     if !EXPERIMENTS.contains(&args.name.as_str()) {
@@ -510,6 +508,321 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
     let sim_seconds: f64 = runs.values().map(|r| r.sim_seconds).sum();
     let flown_seconds: f64 = runs.values().map(|r| r.duration).sum();
 
+    let runs_wall = started.elapsed().as_secs_f64();
+    write_outputs(&args.out, &runs, seed).map_err(|message| Exit { code: 1, message })?;
+    let totals = Totals {
+        wall_s: started.elapsed().as_secs_f64(),
+        runs_wall_s: runs_wall,
+        sim_s: sim_seconds,
+        flown_s: flown_seconds,
+        workers,
+    };
+    let report = paper_report(&runs, seed, &lag, tc, &totals, &args.out);
+    if args.json {
+        let json = serde_json::to_string(&report).map_err(|e| Exit {
+            code: 1,
+            message: format!("experiment: report: {e}"),
+        })?;
+        crate::shell::cli::print_out(&format!("{json}\n"));
+    } else {
+        crate::shell::cli::print_out(&render_text(&report));
+    }
+    Ok(())
+}
+
+/// What `experiment paper` measured: `--json` prints it as it is, the text tables render it.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct PaperReport {
+    /// Always "paper".
+    pub experiment: String,
+    /// Seed of the main run of every case.
+    pub seed: u64,
+    /// Wall time of the whole command [s].
+    pub wall_s: f64,
+    /// Simulated seconds, set-up included.
+    pub sim_s: f64,
+    /// Profile seconds flown.
+    pub flown_s: f64,
+    /// `sim_s / wall_s`.
+    pub speedup: f64,
+    /// Wall time of the flying alone [s].
+    pub runs_wall_s: f64,
+    /// Threads the cases ran on.
+    pub workers: usize,
+    /// Where the CSVs and figures went.
+    pub out_dir: String,
+    /// The paper's section 4.2 look-ahead calibration on the N = 0 sinusoid.
+    pub calibration: Calibration,
+    /// Table 1: settling times of the three 1 m steps.
+    pub table1: Table1,
+    /// Table 2, by profile (`sinusoid`, `triangle`): fixed against scheduled alpha.
+    pub table2: BTreeMap<String, Table2Row>,
+    /// Table 3: the sinusoid with N = 0, 30 and the calibrated N.
+    pub table3: LookAheadTable,
+    /// Table 4: the triangle, the same.
+    pub table4: LookAheadTable,
+    /// The best beyond-the-paper mode by MAE, per profile.
+    pub best: Best,
+    /// Every case of the main seed.
+    pub cases: Vec<Case>,
+    /// The reproduction targets and whether they were met.
+    pub targets: Vec<Target>,
+}
+
+/// The look-ahead calibration.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct Calibration {
+    /// Mean lag of the depth behind the reference at the peaks [s].
+    pub dt_s: f64,
+    /// N = round(dt / Tc).
+    pub n: usize,
+    /// Control period Tc [s].
+    pub tc_s: f64,
+    /// The peaks measured.
+    pub peaks: Vec<CalibrationPeak>,
+}
+
+/// One peak of the calibration run.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct CalibrationPeak {
+    /// Time the reference crossed the mid-level before the peak [s].
+    pub t1: f64,
+    /// Time it crossed it after [s].
+    pub t2: f64,
+    /// Time of the depth's peak [s].
+    pub t3: f64,
+    /// Lag (t1 + t2) / 2 - t3 [s].
+    pub dt: f64,
+    /// A deep peak (true) or a shallow one.
+    pub deep: bool,
+}
+
+/// Table 1.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct Table1 {
+    /// One row per step.
+    pub steps: Vec<Table1Step>,
+    /// Mean settling time, fixed alpha (an unsettled step counts as 100 s) [s].
+    pub fixed_avg_s: f64,
+    /// The same, scheduled alpha [s].
+    pub scheduled_avg_s: f64,
+    /// Seeds the seed means are over.
+    pub seeds: u64,
+    /// Mean over the seeds, fixed [s].
+    pub seeds_fixed_avg_s: f64,
+    /// Mean over the seeds, scheduled [s].
+    pub seeds_scheduled_avg_s: f64,
+    /// Seed mean, fixed - scheduled [s].
+    pub reduction_s: f64,
+    /// Mean time to first reach the band, fixed [s].
+    pub fixed_reach_avg_s: f64,
+    /// The same, scheduled [s].
+    pub scheduled_reach_avg_s: f64,
+    /// Seed mean of the reach time, fixed [s].
+    pub seeds_fixed_reach_avg_s: f64,
+    /// Seed mean of the reach time, scheduled [s].
+    pub seeds_scheduled_reach_avg_s: f64,
+    /// Seed mean of the reach time, fixed - scheduled [s].
+    pub reach_reduction_s: f64,
+    /// The paper's mean, fixed [s].
+    pub paper_fixed_avg_s: f64,
+    /// The paper's mean, scheduled [s].
+    pub paper_scheduled_avg_s: f64,
+    /// The paper's reduction [s].
+    pub paper_reduction_s: f64,
+}
+
+/// One step of Table 1.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct Table1Step {
+    /// The step, e.g. "0->1 m".
+    pub step: String,
+    /// Settling time to the 5 % band, fixed alpha; null = not settled [s].
+    pub fixed_s: Option<f64>,
+    /// The same, scheduled alpha [s].
+    pub scheduled_s: Option<f64>,
+    /// The paper's fixed [s].
+    pub paper_fixed_s: f64,
+    /// The paper's scheduled [s].
+    pub paper_scheduled_s: f64,
+    /// First reach of the band, fixed [s].
+    pub fixed_reach_s: Option<f64>,
+    /// First reach of the band, scheduled [s].
+    pub scheduled_reach_s: Option<f64>,
+}
+
+/// MAE and error standard deviation [m].
+#[derive(Debug, Clone, Copy, Serialize, JsonSchema)]
+pub struct Errors {
+    /// Mean absolute error [m].
+    pub mae_m: f64,
+    /// Standard deviation of the error [m].
+    pub std_m: f64,
+}
+
+/// The paper's two columns of Table 2.
+#[derive(Debug, Clone, Copy, Serialize, JsonSchema)]
+pub struct PaperFixedScheduled {
+    /// Fixed alpha.
+    pub fixed: Errors,
+    /// Scheduled alpha.
+    pub scheduled: Errors,
+}
+
+/// One profile of Table 2.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct Table2Row {
+    /// The paper's numbers.
+    pub paper: PaperFixedScheduled,
+    /// Ours, fixed alpha.
+    pub fixed: Errors,
+    /// Ours, scheduled alpha.
+    pub scheduled: Errors,
+    /// MAE change fixed -> scheduled [%].
+    pub mae_change_percent: f64,
+    /// Error std change fixed -> scheduled [%].
+    pub std_change_percent: f64,
+}
+
+/// The paper's two columns of Tables 3 and 4.
+#[derive(Debug, Clone, Copy, Serialize, JsonSchema)]
+pub struct PaperLookAhead {
+    /// N = 0.
+    pub n0: Errors,
+    /// N = 30.
+    pub n30: Errors,
+}
+
+/// Table 3 or 4.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct LookAheadTable {
+    /// The paper's numbers.
+    pub paper: PaperLookAhead,
+    /// Ours, N = 0.
+    pub n0: Errors,
+    /// Ours, N = 30.
+    pub n30: Errors,
+    /// Ours, the calibrated N.
+    pub ncal: Errors,
+    /// The calibrated N.
+    pub ncal_n: usize,
+    /// MAE change N = 0 -> 30 [%].
+    pub n30_mae_change_percent: f64,
+    /// Std change N = 0 -> 30 [%].
+    pub n30_std_change_percent: f64,
+    /// MAE change N = 0 -> calibrated [%].
+    pub ncal_mae_change_percent: f64,
+    /// Std change N = 0 -> calibrated [%].
+    pub ncal_std_change_percent: f64,
+}
+
+/// The best mode per profile.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct Best {
+    /// On the sinusoid.
+    pub sinusoid: BestMode,
+    /// On the triangle.
+    pub triangle: BestMode,
+}
+
+/// One best mode.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct BestMode {
+    /// Mode key, as in `cases[].mode`.
+    pub mode: String,
+    /// Its MAE [m].
+    pub mae_m: f64,
+    /// Its error std [m].
+    pub std_m: f64,
+}
+
+/// One case of the main seed.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct Case {
+    /// `<profile>-<mode>[-buoy]`, the name of its CSV.
+    pub name: String,
+    /// `step`, `sinusoid` or `triangle`.
+    pub profile: String,
+    /// Mode key.
+    pub mode: String,
+    /// What the mode is.
+    pub description: String,
+    /// With the +10 N buoyancy step.
+    pub disturbed: bool,
+    /// Mean absolute error [m].
+    pub mae_m: f64,
+    /// Error std [m].
+    pub std_m: f64,
+    /// Largest error [m].
+    pub max_m: f64,
+    /// Control steps whose QP did not end optimal.
+    pub non_optimal_steps: usize,
+    /// Look-ahead N at the end.
+    pub n_end: usize,
+    /// Steps only: settling time of each step; null = not settled [s].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub settling_s: Option<[Option<f64>; 3]>,
+}
+
+/// One reproduction target.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct Target {
+    /// What is measured.
+    pub name: String,
+    /// The bound, in words.
+    pub target: String,
+    /// The measured value.
+    pub measured: f64,
+    /// Whether the bound holds.
+    pub met: bool,
+}
+
+impl PaperReport {
+    /// The case of the main seed, by profile, mode and disturbance.
+    fn case(&self, profile: &str, mode: Mode, disturbed: bool) -> Option<&Case> {
+        self.cases
+            .iter()
+            .find(|c| c.profile == profile && c.mode == mode.key() && c.disturbed == disturbed)
+    }
+
+    fn errors(&self, profile: &str, mode: Mode) -> Errors {
+        self.case(profile, mode, false).map_or(
+            Errors {
+                mae_m: f64::NAN,
+                std_m: f64::NAN,
+            },
+            |c| Errors {
+                mae_m: c.mae_m,
+                std_m: c.std_m,
+            },
+        )
+    }
+
+    fn step_settling(&self, mode: Mode, disturbed: bool) -> [Option<f64>; 3] {
+        self.case("step", mode, disturbed)
+            .and_then(|c| c.settling_s)
+            .unwrap_or([None; 3])
+    }
+}
+
+/// Wall-clock and simulated totals of one `experiment paper` run.
+struct Totals {
+    wall_s: f64,
+    runs_wall_s: f64,
+    sim_s: f64,
+    flown_s: f64,
+    workers: usize,
+}
+
+/// The typed report of the flown cases: Tables 1-4, the cases, the best modes and the targets.
+fn paper_report(
+    runs: &BTreeMap<CaseKey, ScenarioRun>,
+    seed: u64,
+    lag: &LagEstimate,
+    tc: f64,
+    totals: &Totals,
+    out_dir: &Path,
+) -> PaperReport {
     let get = |profile: &'static str, mode: Mode, disturbed: bool| -> &ScenarioRun {
         &runs[&CaseKey {
             profile,
@@ -518,469 +831,453 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
             seed,
         }]
     };
-
-    // ---- Table 1
-    let fixed = settling(get("step", Mode::FixedN0, false));
-    let sched = settling(get("step", Mode::SchedN0, false));
-    let (fixed_avg, sched_avg) = (settling_mean(&fixed), settling_mean(&sched));
-    let fixed_r = reach(get("step", Mode::FixedN0, false));
-    let sched_r = reach(get("step", Mode::SchedN0, false));
-    let (fixed_r_avg, sched_r_avg) = (settling_mean(&fixed_r), settling_mean(&sched_r));
-    let (mut seed_fixed, mut seed_sched) = (Vec::new(), Vec::new());
-    let (mut seed_fixed_r, mut seed_sched_r) = (Vec::new(), Vec::new());
-    for (key, run) in &runs {
-        if key.profile == "step" && !key.disturbed {
-            match key.mode {
-                Mode::FixedN0 => {
-                    seed_fixed.push(settling_mean(&settling(run)));
-                    seed_fixed_r.push(settling_mean(&reach(run)));
-                }
-                Mode::SchedN0 => {
-                    seed_sched.push(settling_mean(&settling(run)));
-                    seed_sched_r.push(settling_mean(&reach(run)));
-                }
-                _ => {}
-            }
-        }
-    }
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    let (seeds_fixed_avg, seeds_sched_avg) = (mean(&seed_fixed), mean(&seed_sched));
-    let (seeds_fixed_r_avg, seeds_sched_r_avg) = (mean(&seed_fixed_r), mean(&seed_sched_r));
-    let paper_fixed_avg = paper::T1_FIXED.iter().sum::<f64>() / 3.0;
-    let paper_sched_avg = paper::T1_SCHED.iter().sum::<f64>() / 3.0;
-
-    // ---- Tables 2-4
+    let ncal = lag.n;
+    let errors = |sm: Summary| Errors {
+        mae_m: sm.mae,
+        std_m: sm.std,
+    };
+    let pair = |(mae_m, std_m): (f64, f64)| Errors { mae_m, std_m };
     let s = |profile, mode| summary(get(profile, mode, false));
-    let t2 = [
+
+    // Table 1, and its means over the seeds.
+    let (fixed, sched) = (
+        settling(get("step", Mode::FixedN0, false)),
+        settling(get("step", Mode::SchedN0, false)),
+    );
+    let (fixed_r, sched_r) = (
+        reach(get("step", Mode::FixedN0, false)),
+        reach(get("step", Mode::SchedN0, false)),
+    );
+    let seed_means = |mode: Mode, of: fn(&ScenarioRun) -> [Option<f64>; 3]| -> f64 {
+        let v: Vec<f64> = runs
+            .iter()
+            .filter(|(k, _)| k.profile == "step" && !k.disturbed && k.mode == mode)
+            .map(|(_, r)| settling_mean(&of(r)))
+            .collect();
+        v.iter().sum::<f64>() / v.len().max(1) as f64
+    };
+    let (seeds_fixed, seeds_sched) = (
+        seed_means(Mode::FixedN0, settling),
+        seed_means(Mode::SchedN0, settling),
+    );
+    let (seeds_fixed_r, seeds_sched_r) = (
+        seed_means(Mode::FixedN0, reach),
+        seed_means(Mode::SchedN0, reach),
+    );
+    let table1 = Table1 {
+        steps: STEPS
+            .iter()
+            .enumerate()
+            .map(|(i, st)| Table1Step {
+                step: st.3.to_string(),
+                fixed_s: fixed[i],
+                scheduled_s: sched[i],
+                paper_fixed_s: paper::T1_FIXED[i],
+                paper_scheduled_s: paper::T1_SCHED[i],
+                fixed_reach_s: fixed_r[i],
+                scheduled_reach_s: sched_r[i],
+            })
+            .collect(),
+        fixed_avg_s: settling_mean(&fixed),
+        scheduled_avg_s: settling_mean(&sched),
+        seeds: TABLE1_SEEDS,
+        seeds_fixed_avg_s: seeds_fixed,
+        seeds_scheduled_avg_s: seeds_sched,
+        reduction_s: seeds_fixed - seeds_sched,
+        fixed_reach_avg_s: settling_mean(&fixed_r),
+        scheduled_reach_avg_s: settling_mean(&sched_r),
+        seeds_fixed_reach_avg_s: seeds_fixed_r,
+        seeds_scheduled_reach_avg_s: seeds_sched_r,
+        reach_reduction_s: seeds_fixed_r - seeds_sched_r,
+        paper_fixed_avg_s: paper::T1_FIXED.iter().sum::<f64>() / 3.0,
+        paper_scheduled_avg_s: paper::T1_SCHED.iter().sum::<f64>() / 3.0,
+        paper_reduction_s: 1.94,
+    };
+
+    // Tables 2-4.
+    let table2 = [
         ("sinusoid", paper::T2_SIN_FIXED, paper::T2_SIN_SCHED),
         ("triangle", paper::T2_TRI_FIXED, paper::T2_TRI_SCHED),
-    ];
-    let t34 = [
-        ("sinusoid", 3, paper::T3_N0, paper::T3_N30),
-        ("triangle", 4, paper::T4_N0, paper::T4_N30),
-    ];
+    ]
+    .into_iter()
+    .map(|(p, pf, ps)| {
+        let (f, sc) = (s(p, Mode::FixedN0), s(p, Mode::SchedN0));
+        (
+            p.to_string(),
+            Table2Row {
+                paper: PaperFixedScheduled {
+                    fixed: pair(pf),
+                    scheduled: pair(ps),
+                },
+                fixed: errors(f),
+                scheduled: errors(sc),
+                mae_change_percent: change_percent(f.mae, sc.mae),
+                std_change_percent: change_percent(f.std, sc.std),
+            },
+        )
+    })
+    .collect();
+    let look_ahead = |p: &'static str, p0, p30| {
+        let (a, b, c) = (
+            s(p, Mode::SchedN0),
+            s(p, Mode::SchedN30),
+            s(p, Mode::SchedNcal),
+        );
+        LookAheadTable {
+            paper: PaperLookAhead {
+                n0: pair(p0),
+                n30: pair(p30),
+            },
+            n0: errors(a),
+            n30: errors(b),
+            ncal: errors(c),
+            ncal_n: ncal,
+            n30_mae_change_percent: change_percent(a.mae, b.mae),
+            n30_std_change_percent: change_percent(a.std, b.std),
+            ncal_mae_change_percent: change_percent(a.mae, c.mae),
+            ncal_std_change_percent: change_percent(a.std, c.std),
+        }
+    };
+    let (table3, table4) = (
+        look_ahead("sinusoid", paper::T3_N0, paper::T3_N30),
+        look_ahead("triangle", paper::T4_N0, paper::T4_N30),
+    );
 
-    // ---- Best mode and targets
+    // Best mode and targets.
     let best = |profile: &'static str| -> (Mode, Summary) {
         BEST_CANDIDATES.iter().map(|&m| (m, s(profile, m))).fold(
             (Mode::Defaults, s(profile, Mode::Defaults)),
-            |b, c| {
-                if c.1.mae < b.1.mae {
-                    c
-                } else {
-                    b
-                }
-            },
+            |b, c| if c.1.mae < b.1.mae { c } else { b },
         )
     };
     let (best_sin, best_tri) = (best("sinusoid"), best("triangle"));
-    let pid_sin = s("sinusoid", Mode::Pid);
-    let pid_tri = s("triangle", Mode::Pid);
-    let reduction = seeds_fixed_avg - seeds_sched_avg;
+    let best_mode = |(mode, sm): (Mode, Summary)| BestMode {
+        mode: mode.key().to_string(),
+        mae_m: sm.mae,
+        std_m: sm.std,
+    };
+    let (pid_sin, pid_tri) = (s("sinusoid", Mode::Pid), s("triangle", Mode::Pid));
     let cut = |profile, base: Mode, new: Mode| {
         let (a, b) = (s(profile, base), s(profile, new));
         (change_percent(a.mae, b.mae), change_percent(a.std, b.std))
     };
     let (sin_mae_cut, sin_std_cut) = cut("sinusoid", Mode::SchedN0, Mode::SchedNcal);
     let (tri_mae_cut, tri_std_cut) = cut("triangle", Mode::SchedN0, Mode::SchedNcal);
-    let targets: Vec<(String, String, f64, bool)> = vec![
-        (
-            "table1_settling_reduction_s".into(),
+    let target = |name: &str, target: String, measured: f64, met: bool| Target {
+        name: name.to_string(),
+        target,
+        measured,
+        met,
+    };
+    let reduction = table1.reduction_s;
+    let targets = vec![
+        target(
+            "table1_settling_reduction_s",
             ">= 1.94 s (mean over seeds)".into(),
             reduction,
             reduction >= 1.94,
         ),
-        (
-            "sinusoid_mae_cut_ncal_percent".into(),
+        target(
+            "sinusoid_mae_cut_ncal_percent",
             "<= -14.8 %".into(),
             sin_mae_cut,
             sin_mae_cut <= -14.8,
         ),
-        (
-            "sinusoid_std_cut_ncal_percent".into(),
+        target(
+            "sinusoid_std_cut_ncal_percent",
             "<= -17.2 %".into(),
             sin_std_cut,
             sin_std_cut <= -17.2,
         ),
-        (
-            "triangle_mae_cut_ncal_percent".into(),
+        target(
+            "triangle_mae_cut_ncal_percent",
             "<= -17.0 %".into(),
             tri_mae_cut,
             tri_mae_cut <= -17.0,
         ),
-        (
-            "triangle_std_cut_ncal_percent".into(),
+        target(
+            "triangle_std_cut_ncal_percent",
             "<= -18.2 %".into(),
             tri_std_cut,
             tri_std_cut <= -18.2,
         ),
-        (
-            "sinusoid_best_mae_m".into(),
+        target(
+            "sinusoid_best_mae_m",
             format!("<= 0.014 m ({})", best_sin.0.key()),
             best_sin.1.mae,
             best_sin.1.mae <= 0.014,
         ),
-        (
-            "triangle_best_mae_m".into(),
+        target(
+            "triangle_best_mae_m",
             format!("<= 0.013 m ({})", best_tri.0.key()),
             best_tri.1.mae,
             best_tri.1.mae <= 0.013,
         ),
-        (
-            "sinusoid_mpc_beats_pid_mae_m".into(),
+        target(
+            "sinusoid_mpc_beats_pid_mae_m",
             format!("< PID {:.4} m", pid_sin.mae),
             best_sin.1.mae,
             best_sin.1.mae < pid_sin.mae,
         ),
-        (
-            "triangle_mpc_beats_pid_mae_m".into(),
+        target(
+            "triangle_mpc_beats_pid_mae_m",
             format!("< PID {:.4} m", pid_tri.mae),
             best_tri.1.mae,
             best_tri.1.mae < pid_tri.mae,
         ),
     ];
 
-    // ---- Files
-    let runs_wall = started.elapsed().as_secs_f64();
-    write_outputs(&args.out, &runs, seed).map_err(|message| Exit { code: 1, message })?;
-    let wall = started.elapsed().as_secs_f64();
-    let speedup = sim_seconds / wall.max(1e-9);
-
-    if args.json {
-        let case_json: Vec<Value> = runs
-            .iter()
-            .filter(|(k, _)| k.seed == seed)
-            .map(|(k, r)| {
-                let sm = summary(r);
-                let mut v = json!({
-                    "name": k.name(),
-                    "profile": k.profile,
-                    "mode": k.mode.key(),
-                    "description": k.mode.describe(),
-                    "disturbed": k.disturbed,
-                    "mae_m": sm.mae,
-                    "std_m": sm.std,
-                    "max_m": sm.max,
-                    "non_optimal_steps": r.non_optimal_steps,
-                    "n_end": r.steps.last().map_or(0, |s| s.n),
-                });
-                if k.profile == "step" {
-                    v["settling_s"] = json!(settling(r).map(json_opt));
-                }
-                v
-            })
-            .collect();
-        let pair = |(mae, std): (f64, f64)| json!({"mae_m": mae, "std_m": std});
-        let ours = |sm: Summary| json!({"mae_m": sm.mae, "std_m": sm.std});
-        let table2: serde_json::Map<String, Value> = t2
-            .iter()
-            .map(|&(p, pf, ps)| {
-                let (f, sc) = (s(p, Mode::FixedN0), s(p, Mode::SchedN0));
-                (
-                    p.to_string(),
-                    json!({
-                        "paper": {"fixed": pair(pf), "scheduled": pair(ps)},
-                        "fixed": ours(f),
-                        "scheduled": ours(sc),
-                        "mae_change_percent": change_percent(f.mae, sc.mae),
-                        "std_change_percent": change_percent(f.std, sc.std),
-                    }),
-                )
-            })
-            .collect();
-        let t34_json = |p: &'static str, p0, p30| {
-            let (a, b, c) = (
-                s(p, Mode::SchedN0),
-                s(p, Mode::SchedN30),
-                s(p, Mode::SchedNcal),
-            );
-            json!({
-                "paper": {"n0": pair(p0), "n30": pair(p30)},
-                "n0": ours(a),
-                "n30": ours(b),
-                "ncal": ours(c),
-                "ncal_n": ncal,
-                "n30_mae_change_percent": change_percent(a.mae, b.mae),
-                "n30_std_change_percent": change_percent(a.std, b.std),
-                "ncal_mae_change_percent": change_percent(a.mae, c.mae),
-                "ncal_std_change_percent": change_percent(a.std, c.std),
-            })
-        };
-        let object = json!({
-            "experiment": "paper",
-            "seed": seed,
-            "wall_s": wall,
-            "sim_s": sim_seconds,
-            "flown_s": flown_seconds,
-            "speedup": speedup,
-            "runs_wall_s": runs_wall,
-            "workers": workers,
-            "out_dir": args.out.display().to_string(),
-            "calibration": {
-                "dt_s": lag.dt,
-                "n": ncal,
-                "tc_s": tc,
-                "peaks": lag.peaks.iter().map(|p| json!({"t1": p.t1, "t2": p.t2, "t3": p.t3, "dt": p.dt, "deep": p.deep})).collect::<Vec<_>>(),
-            },
-            "table1": {
-                "steps": STEPS.iter().enumerate().map(|(i, st)| json!({
-                    "step": st.3,
-                    "fixed_s": json_opt(fixed[i]),
-                    "scheduled_s": json_opt(sched[i]),
-                    "paper_fixed_s": paper::T1_FIXED[i],
-                    "paper_scheduled_s": paper::T1_SCHED[i],
-                    "fixed_reach_s": json_opt(fixed_r[i]),
-                    "scheduled_reach_s": json_opt(sched_r[i]),
-                })).collect::<Vec<_>>(),
-                "fixed_reach_avg_s": fixed_r_avg,
-                "scheduled_reach_avg_s": sched_r_avg,
-                "seeds_fixed_reach_avg_s": seeds_fixed_r_avg,
-                "seeds_scheduled_reach_avg_s": seeds_sched_r_avg,
-                "reach_reduction_s": seeds_fixed_r_avg - seeds_sched_r_avg,
-                "fixed_avg_s": fixed_avg,
-                "scheduled_avg_s": sched_avg,
-                "seeds": TABLE1_SEEDS,
-                "seeds_fixed_avg_s": seeds_fixed_avg,
-                "seeds_scheduled_avg_s": seeds_sched_avg,
-                "reduction_s": reduction,
-                "paper_fixed_avg_s": paper_fixed_avg,
-                "paper_scheduled_avg_s": paper_sched_avg,
-                "paper_reduction_s": 1.94,
-            },
-            "table2": table2,
-            "table3": t34_json("sinusoid", paper::T3_N0, paper::T3_N30),
-            "table4": t34_json("triangle", paper::T4_N0, paper::T4_N30),
-            "best": {
-                "sinusoid": {"mode": best_sin.0.key(), "mae_m": best_sin.1.mae, "std_m": best_sin.1.std},
-                "triangle": {"mode": best_tri.0.key(), "mae_m": best_tri.1.mae, "std_m": best_tri.1.std},
-            },
-            "cases": case_json,
-            "targets": targets.iter().map(|(n, t, m, ok)| json!({"name": n, "target": t, "measured": m, "met": ok})).collect::<Vec<_>>(),
-        });
-        crate::shell::cli::print_out(&format!("{object}\n"));
-        return Ok(());
+    let cases = runs
+        .iter()
+        .filter(|(k, _)| k.seed == seed)
+        .map(|(k, r)| {
+            let sm = summary(r);
+            Case {
+                name: k.name(),
+                profile: k.profile.to_string(),
+                mode: k.mode.key().to_string(),
+                description: k.mode.describe().to_string(),
+                disturbed: k.disturbed,
+                mae_m: sm.mae,
+                std_m: sm.std,
+                max_m: sm.max,
+                non_optimal_steps: r.non_optimal_steps,
+                n_end: r.steps.last().map_or(0, |s| s.n),
+                settling_s: (k.profile == "step").then(|| settling(r)),
+            }
+        })
+        .collect();
+    PaperReport {
+        experiment: "paper".to_string(),
+        seed,
+        wall_s: totals.wall_s,
+        sim_s: totals.sim_s,
+        flown_s: totals.flown_s,
+        speedup: totals.sim_s / totals.wall_s.max(1e-9),
+        runs_wall_s: totals.runs_wall_s,
+        workers: totals.workers,
+        out_dir: out_dir.display().to_string(),
+        calibration: Calibration {
+            dt_s: lag.dt,
+            n: ncal,
+            tc_s: tc,
+            peaks: lag
+                .peaks
+                .iter()
+                .map(|p| CalibrationPeak {
+                    t1: p.t1,
+                    t2: p.t2,
+                    t3: p.t3,
+                    dt: p.dt,
+                    deep: p.deep,
+                })
+                .collect(),
+        },
+        table1,
+        table2,
+        table3,
+        table4,
+        best: Best {
+            sinusoid: best_mode(best_sin),
+            triangle: best_mode(best_tri),
+        },
+        cases,
+        targets,
     }
+}
 
-    // ---- Text
+/// The text tables of a [`PaperReport`].
+fn render_text(r: &PaperReport) -> String {
     let mut o = String::new();
-    let line = |o: &mut String, s: String| {
+    let mut line = |s: String| {
         o.push_str(&s);
         o.push('\n');
     };
-    line(
-        &mut o,
-        format!(
-        "depthpilot experiment paper: seed {seed}, lockstep daemon + simulator, real MAVLink frames"
-    ),
-    );
-    line(&mut o, "Metrics on the true depth in the depth source's frame at every control step (metrics.rs); paper numbers from Yao et al. 2018, Tables 1-4.".to_string());
-    line(&mut o, String::new());
-    line(&mut o, format!(
-        "Calibration (paper 4.2) on the N=0 sinusoid run: dt = {:.3} s over {} peaks -> N = {ncal} (paper: 5 s, N = 30)",
-        lag.dt,
-        lag.peaks.len()
+    let ncal = r.calibration.n;
+    line(format!(
+        "depthpilot experiment paper: seed {}, lockstep daemon + simulator, real MAVLink frames",
+        r.seed
     ));
-    line(&mut o, String::new());
-    line(&mut o, "Table 1. Settling time to 5 % (stays within), paper MPC (differencing, N=0): fixed alpha=1 vs scheduled".to_string());
-    line(
-        &mut o,
-        format!(
-            "  {:<9} {:>11} {:>11} {:>8}   {:>11} {:>11} {:>8}",
-            "step", "paper fixed", "paper sched", "change", "ours fixed", "ours sched", "change"
-        ),
-    );
-    for (i, st) in STEPS.iter().enumerate() {
-        let ch = match (fixed[i], sched[i]) {
+    line("Metrics on the true depth in the depth source's frame at every control step (metrics.rs); paper numbers from Yao et al. 2018, Tables 1-4.".to_string());
+    line(String::new());
+    line(format!(
+        "Calibration (paper 4.2) on the N=0 sinusoid run: dt = {:.3} s over {} peaks -> N = {ncal} (paper: 5 s, N = 30)",
+        r.calibration.dt_s,
+        r.calibration.peaks.len()
+    ));
+    line(String::new());
+    let t1 = &r.table1;
+    line("Table 1. Settling time to 5 % (stays within), paper MPC (differencing, N=0): fixed alpha=1 vs scheduled".to_string());
+    line(format!(
+        "  {:<9} {:>11} {:>11} {:>8}   {:>11} {:>11} {:>8}",
+        "step", "paper fixed", "paper sched", "change", "ours fixed", "ours sched", "change"
+    ));
+    for st in &t1.steps {
+        let ch = match (st.fixed_s, st.scheduled_s) {
             (Some(a), Some(b)) => format!("{:+.2} s", b - a),
             _ => "-".to_string(),
         };
-        line(
-            &mut o,
-            format!(
-                "  {:<9} {:>11.2} {:>11.2} {:>+6.2} s   {:>11} {:>11} {:>8}",
-                st.3,
-                paper::T1_FIXED[i],
-                paper::T1_SCHED[i],
-                paper::T1_SCHED[i] - paper::T1_FIXED[i],
-                fmt_opt(fixed[i]),
-                fmt_opt(sched[i]),
-                ch
-            ),
-        );
+        line(format!(
+            "  {:<9} {:>11.2} {:>11.2} {:>+6.2} s   {:>11} {:>11} {:>8}",
+            st.step,
+            st.paper_fixed_s,
+            st.paper_scheduled_s,
+            st.paper_scheduled_s - st.paper_fixed_s,
+            fmt_opt(st.fixed_s),
+            fmt_opt(st.scheduled_s),
+            ch
+        ));
     }
-    line(
-        &mut o,
-        format!(
-            "  {:<9} {:>11.2} {:>11.2} {:>+6.2} s   {:>11.2} {:>11.2} {:>+6.2} s",
-            "average",
-            paper_fixed_avg,
-            paper_sched_avg,
-            paper_sched_avg - paper_fixed_avg,
-            fixed_avg,
-            sched_avg,
-            sched_avg - fixed_avg
-        ),
-    );
-    line(&mut o, format!(
+    line(format!(
+        "  {:<9} {:>11.2} {:>11.2} {:>+6.2} s   {:>11.2} {:>11.2} {:>+6.2} s",
+        "average",
+        t1.paper_fixed_avg_s,
+        t1.paper_scheduled_avg_s,
+        t1.paper_scheduled_avg_s - t1.paper_fixed_avg_s,
+        t1.fixed_avg_s,
+        t1.scheduled_avg_s,
+        t1.scheduled_avg_s - t1.fixed_avg_s
+    ));
+    line(format!(
         "  {:<9} {:>11} {:>11} {:>8}   {:>11.2} {:>11.2} {:>+6.2} s   (mean of {} seeds; unsettled = 100 s)",
-        "seeds", "", "", "", seeds_fixed_avg, seeds_sched_avg, -reduction, TABLE1_SEEDS
+        "seeds", "", "", "", t1.seeds_fixed_avg_s, t1.seeds_scheduled_avg_s, -t1.reduction_s, t1.seeds
     ));
-    line(&mut o, format!(
+    let joined = |v: Vec<Option<f64>>| v.into_iter().map(fmt_opt).collect::<Vec<_>>().join(", ");
+    line(format!(
         "  first reach of the 5 % band (the paper's wording): fixed {} / scheduled {} s, average {:.2} -> {:.2} s; mean of {} seeds {:.2} -> {:.2} s",
-        fixed_r.map(fmt_opt).join(", "),
-        sched_r.map(fmt_opt).join(", "),
-        fixed_r_avg, sched_r_avg, TABLE1_SEEDS, seeds_fixed_r_avg, seeds_sched_r_avg
+        joined(t1.steps.iter().map(|s| s.fixed_reach_s).collect()),
+        joined(t1.steps.iter().map(|s| s.scheduled_reach_s).collect()),
+        t1.fixed_reach_avg_s, t1.scheduled_reach_avg_s, t1.seeds, t1.seeds_fixed_reach_avg_s, t1.seeds_scheduled_reach_avg_s
     ));
-    let kal_f = settling(get("step", Mode::FixedKalman, false));
-    let kal_s = settling(get("step", Mode::SchedKalman, false));
-    line(
-        &mut o,
-        format!(
-            "  with Kalman: fixed {} / scheduled {} s per step, average {:.2} -> {:.2} s",
-            kal_f.map(fmt_opt).join(", "),
-            kal_s.map(fmt_opt).join(", "),
-            settling_mean(&kal_f),
-            settling_mean(&kal_s)
-        ),
+    let (kal_f, kal_s) = (
+        r.step_settling(Mode::FixedKalman, false),
+        r.step_settling(Mode::SchedKalman, false),
     );
-    line(&mut o, String::new());
+    line(format!(
+        "  with Kalman: fixed {} / scheduled {} s per step, average {:.2} -> {:.2} s",
+        joined(kal_f.to_vec()),
+        joined(kal_s.to_vec()),
+        settling_mean(&kal_f),
+        settling_mean(&kal_s)
+    ));
+    line(String::new());
     line(
-        &mut o,
         "Table 2. Fixed vs scheduled alpha (N=0, differencing): MAE / std of error [m]".to_string(),
     );
-    line(
-        &mut o,
-        format!(
-            "  {:<9} {:>17} {:>17} {:>15}   {:>17} {:>17} {:>15}",
-            "profile",
-            "paper fixed",
-            "paper sched",
-            "change %",
-            "ours fixed",
-            "ours sched",
-            "change %"
-        ),
-    );
-    for &(p, pf, ps) in &t2 {
-        let (f, sc) = (s(p, Mode::FixedN0), s(p, Mode::SchedN0));
-        line(&mut o, format!(
-            "  {:<9} {:>8.5}/{:>8.5} {:>8.5}/{:>8.5} {:>+7.1}/{:>+6.1}   {:>8.5}/{:>8.5} {:>8.5}/{:>8.5} {:>+7.1}/{:>+6.1}",
-            p, pf.0, pf.1, ps.0, ps.1,
-            change_percent(pf.0, ps.0), change_percent(pf.1, ps.1),
-            f.mae, f.std, sc.mae, sc.std,
-            change_percent(f.mae, sc.mae), change_percent(f.std, sc.std)
-        ));
-    }
-    for &(p, table, p0, p30) in &t34 {
-        line(&mut o, String::new());
-        line(&mut o, format!(
-            "Table {table}. {p}, scheduled alpha, differencing: N=0 vs N=30 vs N={ncal} (calibrated): MAE / std [m]"
-        ));
-        line(
-            &mut o,
-            format!(
-                "  {:<10} {:>17} {:>15}   {:>17} {:>15}",
-                "N", "paper", "change %", "ours", "change %"
-            ),
-        );
-        let base = s(p, Mode::SchedN0);
-        for (label, paper_v, mode) in [
-            ("0".to_string(), Some(p0), Mode::SchedN0),
-            ("30".to_string(), Some(p30), Mode::SchedN30),
-            (format!("{ncal} (cal)"), None, Mode::SchedNcal),
-        ] {
-            let v = s(p, mode);
-            let paper_cols =
-                paper_v.map_or(format!("{:>17} {:>15}", "-", "-"), |pv: (f64, f64)| {
-                    format!(
-                        "{:>8.5}/{:>8.5} {:>+7.1}/{:>+6.1}",
-                        pv.0,
-                        pv.1,
-                        change_percent(p0.0, pv.0),
-                        change_percent(p0.1, pv.1)
-                    )
-                });
-            line(
-                &mut o,
-                format!(
-                    "  {:<10} {}   {:>8.5}/{:>8.5} {:>+7.1}/{:>+6.1}",
-                    label,
-                    paper_cols,
-                    v.mae,
-                    v.std,
-                    change_percent(base.mae, v.mae),
-                    change_percent(base.std, v.std)
-                ),
-            );
-        }
-    }
-    line(&mut o, String::new());
-    line(&mut o, format!(
-        "Beyond the paper: MAE / std / max of error [m]; '+10 N' = the same with a +10 N buoyancy step at t = {BUOYANCY_STEP_AT} s (default disturbances on in all cases)"
+    line(format!(
+        "  {:<9} {:>17} {:>17} {:>15}   {:>17} {:>17} {:>15}",
+        "profile", "paper fixed", "paper sched", "change %", "ours fixed", "ours sched", "change %"
     ));
-    for p in ["sinusoid", "triangle"] {
-        let base = s(p, Mode::SchedN0);
-        line(
-            &mut o,
-            format!(
-                "  {p:<9} {:<44} {:>26} {:>9} {:>9}   {:>26}",
-                "mode", "nominal", "vs N=0", "vs PID", "+10 N"
-            ),
-        );
-        for mode in TRACKING_MODES {
-            let (a, b) = (s(p, mode), summary(get(p, mode, true)));
-            line(&mut o, format!(
-                "  {:<9} {:<44} {:>8.4}/{:>8.4}/{:>8.4} {:>+8.1}% {:>+8.1}%   {:>8.4}/{:>8.4}/{:>8.4}",
-                "", mode.describe(), a.mae, a.std, a.max,
-                change_percent(base.mae, a.mae), change_percent(s(p, Mode::Pid).mae, a.mae),
-                b.mae, b.std, b.max
+    for (p, row) in &r.table2 {
+        let (pf, ps) = (row.paper.fixed, row.paper.scheduled);
+        line(format!(
+            "  {:<9} {:>8.5}/{:>8.5} {:>8.5}/{:>8.5} {:>+7.1}/{:>+6.1}   {:>8.5}/{:>8.5} {:>8.5}/{:>8.5} {:>+7.1}/{:>+6.1}",
+            p, pf.mae_m, pf.std_m, ps.mae_m, ps.std_m,
+            change_percent(pf.mae_m, ps.mae_m), change_percent(pf.std_m, ps.std_m),
+            row.fixed.mae_m, row.fixed.std_m, row.scheduled.mae_m, row.scheduled.std_m,
+            row.mae_change_percent, row.std_change_percent
+        ));
+    }
+    for (p, number, t) in [("sinusoid", 3, &r.table3), ("triangle", 4, &r.table4)] {
+        line(String::new());
+        line(format!(
+            "Table {number}. {p}, scheduled alpha, differencing: N=0 vs N=30 vs N={ncal} (calibrated): MAE / std [m]"
+        ));
+        line(format!(
+            "  {:<10} {:>17} {:>15}   {:>17} {:>15}",
+            "N", "paper", "change %", "ours", "change %"
+        ));
+        let p0 = t.paper.n0;
+        for (label, paper_v, v) in [
+            ("0".to_string(), Some(t.paper.n0), t.n0),
+            ("30".to_string(), Some(t.paper.n30), t.n30),
+            (format!("{ncal} (cal)"), None, t.ncal),
+        ] {
+            let paper_cols = paper_v.map_or(format!("{:>17} {:>15}", "-", "-"), |pv| {
+                format!(
+                    "{:>8.5}/{:>8.5} {:>+7.1}/{:>+6.1}",
+                    pv.mae_m,
+                    pv.std_m,
+                    change_percent(p0.mae_m, pv.mae_m),
+                    change_percent(p0.std_m, pv.std_m)
+                )
+            });
+            line(format!(
+                "  {:<10} {}   {:>8.5}/{:>8.5} {:>+7.1}/{:>+6.1}",
+                label,
+                paper_cols,
+                v.mae_m,
+                v.std_m,
+                change_percent(t.n0.mae_m, v.mae_m),
+                change_percent(t.n0.std_m, v.std_m)
             ));
         }
     }
-    line(
-        &mut o,
-        format!(
-            "  {:<9} {:<44} {:>28}   {:>28}",
-            "step", "mode", "settling s (nominal)", "settling s (+10 N)"
-        ),
-    );
-    for mode in STEP_MODES {
-        let (a, b) = (
-            settling(get("step", mode, false)),
-            settling(get("step", mode, true)),
-        );
-        line(
-            &mut o,
-            format!(
-                "  {:<9} {:<44} {:>28}   {:>28}",
-                "",
-                mode.describe(),
-                a.map(fmt_opt).join(" "),
-                b.map(fmt_opt).join(" ")
-            ),
-        );
-    }
-    line(&mut o, String::new());
-    line(&mut o, "Targets".to_string());
-    for (name, target, measured, ok) in &targets {
-        line(
-            &mut o,
-            format!(
-                "  [{}] {:<32} {:>10.4}  target {}",
-                if *ok { "met" } else { "NOT met" },
-                name,
-                measured,
-                target
-            ),
-        );
-    }
-    line(&mut o, String::new());
-    line(&mut o, format!(
-        "{} cases, {:.0} s simulated ({:.0} s flown) in {:.2} s wall ({:.2} s flying, the rest files) on {} threads: {:.0}x real time. Files in {}",
-        runs.len(), sim_seconds, flown_seconds, wall, runs_wall, workers, speedup, args.out.display()
+    line(String::new());
+    line(format!(
+        "Beyond the paper: MAE / std / max of error [m]; '+10 N' = the same with a +10 N buoyancy step at t = {BUOYANCY_STEP_AT} s (default disturbances on in all cases)"
     ));
-    print!("{o}");
-    Ok(())
+    let nan_case = Case {
+        name: String::new(),
+        profile: String::new(),
+        mode: String::new(),
+        description: String::new(),
+        disturbed: false,
+        mae_m: f64::NAN,
+        std_m: f64::NAN,
+        max_m: f64::NAN,
+        non_optimal_steps: 0,
+        n_end: 0,
+        settling_s: None,
+    };
+    for p in ["sinusoid", "triangle"] {
+        let (base, pid) = (r.errors(p, Mode::SchedN0), r.errors(p, Mode::Pid));
+        line(format!(
+            "  {p:<9} {:<44} {:>26} {:>9} {:>9}   {:>26}",
+            "mode", "nominal", "vs N=0", "vs PID", "+10 N"
+        ));
+        for mode in TRACKING_MODES {
+            let a = r.case(p, mode, false).unwrap_or(&nan_case);
+            let b = r.case(p, mode, true).unwrap_or(&nan_case);
+            line(format!(
+                "  {:<9} {:<44} {:>8.4}/{:>8.4}/{:>8.4} {:>+8.1}% {:>+8.1}%   {:>8.4}/{:>8.4}/{:>8.4}",
+                "", mode.describe(), a.mae_m, a.std_m, a.max_m,
+                change_percent(base.mae_m, a.mae_m), change_percent(pid.mae_m, a.mae_m),
+                b.mae_m, b.std_m, b.max_m
+            ));
+        }
+    }
+    line(format!(
+        "  {:<9} {:<44} {:>28}   {:>28}",
+        "step", "mode", "settling s (nominal)", "settling s (+10 N)"
+    ));
+    for mode in STEP_MODES {
+        let (a, b) = (r.step_settling(mode, false), r.step_settling(mode, true));
+        line(format!(
+            "  {:<9} {:<44} {:>28}   {:>28}",
+            "",
+            mode.describe(),
+            a.map(fmt_opt).join(" "),
+            b.map(fmt_opt).join(" ")
+        ));
+    }
+    line(String::new());
+    line("Targets".to_string());
+    for t in &r.targets {
+        line(format!(
+            "  [{}] {:<32} {:>10.4}  target {}",
+            if t.met { "met" } else { "NOT met" },
+            t.name,
+            t.measured,
+            t.target
+        ));
+    }
+    line(String::new());
+    line(format!(
+        "{} cases, {:.0} s simulated ({:.0} s flown) in {:.2} s wall ({:.2} s flying, the rest files) on {} threads: {:.0}x real time. Files in {}",
+        r.cases.len(), r.sim_s, r.flown_s, r.wall_s, r.runs_wall_s, r.workers, r.speedup, r.out_dir
+    ));
+    o
 }
 
 /// CSV of one run: `t,depth_true,depth_tracked,depth_est,z_d,z_ref,error,u,alpha,n,mode`.
