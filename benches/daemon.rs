@@ -39,7 +39,7 @@ use std::time::{Duration, Instant};
 use depthpilot::autopilot::Mode;
 use depthpilot::daemon::{Daemon, Link, Outgoing};
 use depthpilot::params::ParamStore;
-use depthpilot_sim::link::{FrameEncoder, FrameParser};
+use depthpilot_link::{FrameEncoder, FrameParser};
 use mavlink::dialects::ardupilotmega::{
     MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavResult, MavState, MavType, COMMAND_LONG_DATA,
     GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA,

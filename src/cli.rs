@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use depthpilot_sim::link::LinkAddress;
+use depthpilot_link::LinkAddress;
 use depthpilot_sim::SimConfig;
 
 use crate::mission::{file::load_mission_file, MissionLimits};
@@ -231,7 +231,7 @@ pub fn run_command(mut args: RunArgs) -> Result<(), Exit> {
     let sim = sim_config(args.seed, &args.sim_params)?;
     let signing_key = match &args.signing_key {
         Some(arg) => {
-            let key = depthpilot_sim::signing::SigningKey::from_arg(arg).map_err(bad)?;
+            let key = depthpilot_link::signing::SigningKey::from_arg(arg).map_err(bad)?;
             if key.0 == [0; 32] {
                 // pymavlink's and QGC's examples use it; anyone could sign with it.
                 return Err(bad(

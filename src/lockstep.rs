@@ -3,7 +3,7 @@
 //! experiments and the integration tests all fly through this rig, so they take the same code
 //! path as a daemon on sockets: frames -> parser -> daemon -> encoder -> frames.
 
-use depthpilot_sim::link::{FrameEncoder, FrameParser};
+use depthpilot_link::{FrameEncoder, FrameParser};
 use depthpilot_sim::{SimConfig, Simulator};
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::MavHeader;

@@ -6,8 +6,8 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use depthpilot_sim::link::{FrameEncoder, FramedLink, LinkAddress, LinkEvent, Parsed, RawFrame};
-use depthpilot_sim::signing::{self, RejectCounter, Signer, SigningKey, Verifier};
+use depthpilot_link::signing::{self, RejectCounter, Signer, SigningKey, Verifier};
+use depthpilot_link::{FrameEncoder, FramedLink, LinkAddress, LinkEvent, Parsed, RawFrame};
 use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity};
 use mavlink::MavHeader;
@@ -39,7 +39,7 @@ pub struct RunOptions {
     pub state_dir: Option<PathBuf>,
     /// Print the live one-line state.
     pub status_line: bool,
-    /// MAVLink 2 signing key for the GCS links (`depthpilot_sim::signing`).
+    /// MAVLink 2 signing key for the GCS links (`depthpilot_link::signing`).
     pub signing_key: Option<SigningKey>,
 }
 
@@ -183,26 +183,19 @@ fn log_capture(rig: &mut Lockstep, log: Option<&RunLog>) {
 /// skipped.
 fn split_frames(mut bytes: &[u8]) -> impl Iterator<Item = &[u8]> {
     std::iter::from_fn(move || loop {
-        let (&magic, rest) = bytes.split_first()?;
-        let len = match (magic, rest.first()) {
-            (0xFD, Some(&n)) => {
-                let signed = rest.get(1).is_some_and(|flags| flags & 1 != 0);
-                12 + usize::from(n) + if signed { 13 } else { 0 }
-            }
-            (0xFE, Some(&n)) => 8 + usize::from(n),
-            (0xFD | 0xFE, None) => return None,
-            _ => {
+        let &magic = bytes.first()?;
+        match depthpilot_link::frame_len(bytes) {
+            Some(len) if len <= bytes.len() => {
+                let (frame, rest) = bytes.split_at(len);
                 bytes = rest;
-                continue;
+                return Some(frame);
             }
-        };
-        if bytes.len() < len {
-            bytes = &[];
-            return None;
+            _ if magic == mavlink::MAV_STX_V2 || magic == mavlink::MAV_STX => {
+                bytes = &[];
+                return None;
+            }
+            _ => bytes = &bytes[1..],
         }
-        let (frame, rest) = bytes.split_at(len);
-        bytes = rest;
-        return Some(frame);
     })
 }
 
@@ -552,7 +545,7 @@ fn report_signing_rejects(
     daemon: &mut Daemon,
     out: &mut Vec<Outgoing>,
 ) {
-    use depthpilot_sim::signing::Reject;
+    use depthpilot_link::signing::Reject;
     for (i, link) in gcs_links.iter_mut().enumerate() {
         let Some((counter, reported)) = link.rejects.as_mut() else {
             continue;

@@ -28,7 +28,7 @@
 //! println!("MAE {:.4} m", stats.mae);
 //! ```
 
-use depthpilot_sim::link::FrameEncoder;
+use depthpilot_link::FrameEncoder;
 use depthpilot_sim::{modes, SimConfig, Simulator};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MANUAL_CONTROL_DATA};
 

@@ -2,7 +2,7 @@
 //!
 //! A tlog is a sequence of records, each an 8-byte big-endian timestamp (microseconds since the
 //! Unix epoch, the recorder's wall clock) followed by one raw MAVLink 1 or 2 frame. Every
-//! record's frame is decoded with [`depthpilot_sim::link::FrameParser`] (ardupilotmega).
+//! record's frame is decoded with [`depthpilot_link::FrameParser`] (ardupilotmega).
 //!
 //! Time: the record timestamps are wall time. Vehicle messages carry `time_boot_ms` (vehicle
 //! time), which is what identification and metrics want; messages sent *to* the vehicle have
@@ -14,7 +14,7 @@
 
 use std::path::Path;
 
-use depthpilot_sim::link::FrameParser;
+use depthpilot_link::FrameParser;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavModeFlag, MavType};
 use mavlink::MavHeader;
 
@@ -143,20 +143,6 @@ impl Default for Pressure {
     }
 }
 
-/// Length in bytes of the MAVLink frame starting at `bytes[0]`, if it starts with a magic byte
-/// and its length byte is there.
-fn frame_len(bytes: &[u8]) -> Option<usize> {
-    match bytes.first()? {
-        0xFD => {
-            let len = *bytes.get(1)? as usize;
-            let flags = *bytes.get(2)?;
-            Some(10 + len + 2 + if flags & 1 != 0 { 13 } else { 0 })
-        }
-        0xFE => Some(6 + *bytes.get(1)? as usize + 2),
-        _ => None,
-    }
-}
-
 /// Reads and decodes a tlog file.
 pub fn read_tlog(path: &Path) -> Result<Tlog, TlogError> {
     let read_error = |e: std::io::Error| TlogError::Read {
@@ -189,7 +175,7 @@ pub fn parse_tlog(bytes: &[u8]) -> Tlog {
     let mut synced = true;
     while pos + 8 < bytes.len() {
         let rest = &bytes[pos + 8..];
-        let Some(len) = frame_len(rest).filter(|&l| l <= rest.len()) else {
+        let Some(len) = depthpilot_link::frame_len(rest).filter(|&l| l <= rest.len()) else {
             if synced {
                 tlog.bad_records += 1;
             }
@@ -474,7 +460,7 @@ impl Tlog {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use depthpilot_sim::link::FrameEncoder;
+    use depthpilot_link::FrameEncoder;
     use mavlink::dialects::ardupilotmega::GLOBAL_POSITION_INT_DATA;
 
     #[test]

@@ -11,7 +11,7 @@ mod common;
 
 use depthpilot::tlog::{read_tlog, Pressure, Series};
 use depthpilot::vehicle::DepthSource;
-use depthpilot_sim::link::{FrameEncoder, FrameParser, Parsed};
+use depthpilot_link::{FrameEncoder, FrameParser, Parsed};
 use depthpilot_sim::{HeaveState, SimConfig, SimVehicle, Simulator};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MANUAL_CONTROL_DATA};
 

@@ -10,7 +10,7 @@
 use depthpilot::autopilot::Mode;
 use depthpilot::lockstep::Lockstep;
 use depthpilot::params::ParamStore;
-use depthpilot_sim::link::FrameParser;
+use depthpilot_link::FrameParser;
 use depthpilot_sim::{Fault, SimConfig};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult};
 

@@ -147,7 +147,7 @@ fn sticks(x: i16, y: i16, z: i16, r: i16, buttons: u16) -> MavMessage {
 fn sent_to_vehicle(
     rig: &mut Lockstep,
 ) -> Vec<mavlink::dialects::ardupilotmega::MANUAL_CONTROL_DATA> {
-    let mut parser = depthpilot_sim::link::FrameParser::new();
+    let mut parser = depthpilot_link::FrameParser::new();
     for (_, bytes) in rig.capture.as_mut().unwrap().drain(..) {
         parser.push(&bytes);
     }

@@ -159,7 +159,7 @@ fn a_disk_that_fills_mid_run_is_told_to_the_gcs_and_the_run_goes_on() {
     stream
         .set_read_timeout(Some(std::time::Duration::from_millis(200)))
         .unwrap();
-    let mut parser = depthpilot_sim::link::FrameParser::new();
+    let mut parser = depthpilot_link::FrameParser::new();
     let (mut told_at, mut heartbeats_after) = (None, 0);
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
     let mut buf = [0u8; 4096];

@@ -1,5 +1,5 @@
 //! MAVLink 2 signing on the GCS links (issue 6, item 3): the parser/encoder hooks with
-//! `depthpilot_sim::signing`, the CLI key option, and the real binary against pymavlink's signing.
+//! `depthpilot_link::signing`, the CLI key option, and the real binary against pymavlink's signing.
 
 mod common;
 
@@ -7,8 +7,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use common::{run_python, DaemonProcess};
-use depthpilot_sim::link::{FrameEncoder, FrameParser};
-use depthpilot_sim::signing::{Clock, Reject, Signer, SigningKey, Verifier, TICKS_PER_S};
+use depthpilot_link::signing::{Clock, Reject, Signer, SigningKey, Verifier, TICKS_PER_S};
+use depthpilot_link::{FrameEncoder, FrameParser};
 use mavlink::dialects::ardupilotmega::{self as apm, MavMessage};
 
 const KEY_HEX: &str = "0f1e2d3c4b5a69788796a5b4c3d2e1f00112233445566778899aabbccddeeff0";
@@ -75,7 +75,7 @@ fn parser_drops_unsigned_commands_bad_keys_and_replays_and_counts_them() {
     parser.push(&bytes);
     assert!(matches!(
         parser.next_parsed(),
-        Some(depthpilot_sim::link::Parsed::Undecodable(_))
+        Some(depthpilot_link::Parsed::Undecodable(_))
     ));
 
     assert_eq!(rejects.get(Reject::Unsigned), 1);

@@ -26,7 +26,7 @@ use depthpilot::lockstep::Lockstep;
 use depthpilot::metrics::error_stats;
 use depthpilot::mission::file::{mission_to_string, MissionFormat};
 use depthpilot::params::ParamStore;
-use depthpilot_sim::link::{FrameEncoder, FrameParser};
+use depthpilot_link::{FrameEncoder, FrameParser};
 use depthpilot_sim::SimConfig;
 use fuzz::{changes_state_for_us, command, fuzz_bytes, gcs_heartbeat, Rng, OURS};
 use mavlink::dialects::ardupilotmega::*;

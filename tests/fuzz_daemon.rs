@@ -22,7 +22,7 @@ use depthpilot::daemon::Daemon;
 use depthpilot::lockstep::Lockstep;
 use depthpilot::metrics::error_stats;
 use depthpilot::params::ParamStore;
-use depthpilot_sim::link::{FrameEncoder, FrameParser, Parsed};
+use depthpilot_link::{FrameEncoder, FrameParser, Parsed};
 use depthpilot_sim::SimConfig;
 use fuzz::{changes_state_for_us, command, fuzz_bytes, gcs_heartbeat, Rng};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};

@@ -46,7 +46,7 @@ use depthpilot::mission::item::{SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT};
 use depthpilot::mission::{load_mission_file, Mission, MissionItem, MissionLimits, MissionProfile};
 use depthpilot::params::file::parse_state;
 use depthpilot::params::ParamStore;
-use depthpilot_sim::link::{FrameEncoder, FrameParser};
+use depthpilot_link::{FrameEncoder, FrameParser};
 use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::*;
 

@@ -53,7 +53,7 @@ use depthpilot::mission::{Mission, MissionItem, MissionLimits};
 use depthpilot::params::file::parse_state;
 use depthpilot::params::{find, ParamStore};
 use depthpilot::persist::{MISSION_FILE, PARAMS_FILE};
-use depthpilot_sim::link::{FrameEncoder, FrameParser};
+use depthpilot_link::{FrameEncoder, FrameParser};
 use mavlink::dialects::ardupilotmega::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -638,7 +638,7 @@ fn send_wire(h: &mut Harness, from: (u8, u8), msg: &MavMessage, wire: &Wire) -> 
             }
         }
         Wire::Unsigned => {
-            depthpilot_sim::link::FrameEncoder::new(from.0, from.1).encode(msg, &mut bytes);
+            depthpilot_link::FrameEncoder::new(from.0, from.1).encode(msg, &mut bytes);
         }
         Wire::Flip { at, bit } => {
             h.encode(from, msg, &mut bytes);

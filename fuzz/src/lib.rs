@@ -31,8 +31,8 @@ use depthpilot::autopilot::Mode;
 use depthpilot::daemon::AUTOPILOT_COMPID;
 use depthpilot::lockstep::Lockstep;
 use depthpilot::params::{self, ParamId, ParamStore, PARAM_COUNT};
-use depthpilot_sim::link::{FrameEncoder, FrameParser, Parsed};
-use depthpilot_sim::signing::{self, Signer, SigningKey, Verifier, TICKS_PER_S};
+use depthpilot_link::{FrameEncoder, FrameParser, Parsed};
+use depthpilot_link::signing::{self, Signer, SigningKey, Verifier, TICKS_PER_S};
 use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::{
     MavCmd, MavMessage, MavMissionResult, MavResult, MavType, MISSION_ITEM_INT_DATA,

@@ -57,7 +57,7 @@ mod full {
     use std::hint::black_box;
     use std::time::Instant;
 
-    use depthpilot_sim::link::FrameEncoder;
+    use depthpilot_link::FrameEncoder;
     use depthpilot_sim::{SimConfig, Simulator};
     use mavlink::dialects::ardupilotmega::{self as apm, MavMessage};
 

@@ -10,9 +10,6 @@
 //! - [`params`]: the one parameter table ([`param_table`]).
 //! - [`faults`]: faults injectable at run time ([`Fault`]).
 //! - [`vehicle`]: [`Simulator`], the lockstep vehicle: bytes in, time advanced, bytes out.
-//! - [`link`]: addresses, the async byte transport, and the MAVLink frame parser / encoder (pure,
-//!   shared by the simulator and the daemon).
-//! - [`signing`]: MAVLink 2 signing of a link: verification, replay refusal, signed output.
 //! - `serve`: the binary's side (sockets, real-time / speed-up clocking).
 
 pub mod althold;
@@ -24,9 +21,7 @@ pub mod sensors;
 pub mod thrusters;
 pub mod vehicle;
 
-pub mod link;
 pub mod serve;
-pub mod signing;
 
 pub use faults::{Fault, FaultError};
 pub use params::{param_table, ParamError, ParamId, ParamKind, ParamSpec, Params};

@@ -5,7 +5,7 @@
 use std::process::ExitCode;
 
 use clap::{CommandFactory, FromArgMatches, Parser};
-use depthpilot_sim::link::{ByteLink, LinkAddress};
+use depthpilot_link::{ByteLink, LinkAddress};
 use depthpilot_sim::serve::{serve, ServeConfig};
 use depthpilot_sim::{param_table, SimConfig, SimVehicle, Simulator};
 

@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use tokio::time::{Instant, MissedTickBehavior};
 
-use crate::link::{ByteLink, LinkAddress, LinkEvent};
+use depthpilot_link::{ByteLink, LinkAddress, LinkEvent};
 
 /// The lockstep face `serve` drives: simulated time goes forward only when told.
 pub trait Lockstep {

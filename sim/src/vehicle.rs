@@ -24,11 +24,11 @@ use mavlink::{MavHeader, MavlinkVersion};
 use crate::althold::{pilot_climb_request, AltHold, AltHoldGains};
 use crate::environment::{pressure_at_depth, Disturbance};
 use crate::faults::{in_window, Fault, FaultError};
-use crate::link::{FrameEncoder, FrameParser, Parsed};
 use crate::params::{param_table, ParamError, ParamId, ParamKind, Params, PARAM_COUNT};
 use crate::plant::{HeaveParams, HeaveState};
 use crate::sensors::{DepthReading, DepthSensor, SampleFaults, SensorParams, SENSOR_HZ};
 use crate::thrusters::{lag_factor, manual_z_to_output, ThrusterParams, Thrusters};
+use depthpilot_link::{FrameEncoder, FrameParser, Parsed};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

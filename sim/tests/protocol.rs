@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::Duration;
 
-use depthpilot_sim::link::{ByteLink, FrameEncoder, FrameParser, FramedLink, LinkAddress};
+use depthpilot_link::{ByteLink, FrameEncoder, FrameParser, FramedLink, LinkAddress};
 use mavlink::dialects::ardupilotmega::{self as apm, MavMessage};
 use tokio::time::timeout;
 

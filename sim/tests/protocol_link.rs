@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use depthpilot_sim::link::{ByteLink, FrameEncoder, FramedLink, LinkAddress, LinkEvent};
+use depthpilot_link::{ByteLink, FrameEncoder, FramedLink, LinkAddress, LinkEvent};
 use mavlink::dialects::ardupilotmega::{self as apm, MavMessage};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream, UdpSocket};

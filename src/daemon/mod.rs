@@ -662,7 +662,7 @@ impl Daemon {
     pub fn on_gcs_undecodable(
         &mut self,
         wall: f64,
-        raw: &depthpilot_sim::link::RawFrame,
+        raw: &depthpilot_link::RawFrame,
         out: &mut Vec<Outgoing>,
     ) -> Option<(u16, (u8, u8))> {
         let sender = (raw.header.system_id.min(255) as u8, raw.header.component_id);

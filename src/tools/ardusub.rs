@@ -24,7 +24,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU16, Ordering};
 use std::time::{Duration, Instant};
 
-use depthpilot_sim::link::{FramedLink, LinkAddress};
+use depthpilot_link::{FramedLink, LinkAddress};
 use mavlink::dialects::ardupilotmega::{
     MavCmd, MavMessage, MavMissionResult, MavMissionType, MavModeFlag, MavResult, MavType,
     MISSION_COUNT_DATA,

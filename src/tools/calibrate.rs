@@ -33,7 +33,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Args;
-use depthpilot_sim::link::{FramedLink, LinkAddress, Parsed};
+use depthpilot_link::{FramedLink, LinkAddress, Parsed};
 use indicatif::{ProgressBar, ProgressStyle};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult, MavType};
 use mavlink::MavHeader;

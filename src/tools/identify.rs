@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use clap::Args;
-use depthpilot_sim::link::{FrameEncoder, FrameParser, FramedLink, LinkAddress};
+use depthpilot_link::{FrameEncoder, FrameParser, FramedLink, LinkAddress};
 use depthpilot_sim::Simulator;
 use mavlink::dialects::ardupilotmega::{
     MavCmd, MavMessage, MavModeFlag, MavParamType, MavType, PARAM_SET_DATA,

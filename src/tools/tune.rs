@@ -22,7 +22,7 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use clap::{Args, ValueEnum};
-use depthpilot_sim::link::LinkAddress;
+use depthpilot_link::LinkAddress;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 

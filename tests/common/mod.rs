@@ -324,7 +324,7 @@ pub fn run_python(script: &str, args: &[&str]) -> (bool, String) {
 /// A simulator served on tcpin as `depthpilot-sim` serves it (one client at a time, reconnects
 /// allowed), in a thread of this test process; returns the bound address.
 pub fn served_sim(config: depthpilot_sim::SimConfig, speedup: f64) -> std::net::SocketAddr {
-    use depthpilot_sim::link::{ByteLink, LinkAddress};
+    use depthpilot_link::{ByteLink, LinkAddress};
     use depthpilot_sim::serve::{serve, ServeConfig};
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {

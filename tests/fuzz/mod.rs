@@ -10,7 +10,7 @@
 //! is the oracle the in-process harness uses to count (and withhold) the rare CRC-valid survivor.
 #![allow(dead_code, deprecated)]
 
-use depthpilot_sim::link::FrameEncoder;
+use depthpilot_link::FrameEncoder;
 use mavlink::dialects::ardupilotmega::*;
 use mavlink::Message;
 

@@ -1,13 +1,30 @@
-//! Links: where MAVLink bytes come from and go to, and how they are framed.
+//! depthpilot-link: where MAVLink bytes come from and go to, and how they are framed.
 //!
-//! Shared by the simulator binary and the daemon (vehicle link and GCS links):
+//! Used by the daemon (vehicle link and GCS links), its tools and the simulator binary:
 //! - [`LinkAddress`]: `udpin:H:P`, `udpout:H:P`, `tcpin:H:P`, `tcpout:H:P` (alias `tcp:H:P`),
 //!   `serial:DEV:BAUD`, `sim:`; parsed with [`str::parse`], printed back canonically.
 //! - [`ByteLink`]: an async raw-byte transport over tokio that survives peers coming and going and
 //!   reports that as [`LinkEvent`]s.
 //! - [`FrameParser`]: splits a byte stream into MAVLink 1/2 frames of the ardupilotmega dialect
-//!   (pure, no I/O); [`FrameEncoder`]: writes MAVLink 2 frames with a per-link sequence counter.
+//!   (pure, no I/O); [`FrameEncoder`]: writes MAVLink 2 frames with a per-link sequence counter;
+//!   [`frame_len`]: a frame's length from its header, the one place it is computed.
 //! - [`FramedLink`]: the three together, message in, message out.
+//! - [`signing`]: MAVLink 2 signing of a link: verification, replay refusal, signed output.
+//!
+//! # Why not rust-mavlink's own reader, connections and `SigningData`
+//! The wire format (CRC, serialisation, the signature's SHA-256) is the mavlink crate's. Its
+//! readers and connections are not used, for behaviours they lack (each pinned by a test here):
+//! - A CRC-valid frame whose payload the dialect cannot decode (COMMAND_LONG of an unknown
+//!   command id) is an error there and its bytes are gone; the daemon must still answer it with
+//!   COMMAND_ACK(UNSUPPORTED) to its sender, so [`FrameParser`] keeps it as [`Parsed::Undecodable`]
+//!   ([`RawFrame`]) (`tests::mavlink_reader_loses_undecodable_frames`).
+//! - A pure push parser: bytes in, frames out, no `Read` behind it, so the daemon's GCS port, the
+//!   lockstep rig and the fuzz targets drive it without sockets or blocking.
+//! - Signing needs an injected clock (replay windows tested deterministically) and a per-type
+//!   filter (unsigned heartbeats and read-only requests accepted); `SigningData` reads
+//!   `SystemTime` inside and accepts or refuses unsigned frames wholesale (see [`signing`]).
+//! - The connections' transports have no reconnect with backoff, no peer events, and no
+//!   serial device hot-plug ([`ByteLink`]).
 
 use std::collections::VecDeque;
 use std::fmt;
@@ -23,6 +40,8 @@ use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream, UdpSocket};
 use tokio::time::Instant;
+
+pub mod signing;
 
 // ---------------------------------------------------------------------------------------------
 // Addresses
@@ -686,7 +705,7 @@ async fn send_datagrams(socket: &UdpSocket, to: SocketAddr, bytes: &[u8]) -> io:
 fn datagram_len(bytes: &[u8]) -> usize {
     let mut end = 0;
     while end < bytes.len() {
-        match frame_len_at(&bytes[end..]) {
+        match frame_len(&bytes[end..]) {
             Some(n) if end + n <= MAX_DATAGRAM && end + n <= bytes.len() => end += n,
             _ => break,
         }
@@ -698,8 +717,9 @@ fn datagram_len(bytes: &[u8]) -> usize {
     }
 }
 
-/// The total length of the frame that starts at `bytes[0]`, read from its header (no CRC check).
-fn frame_len_at(bytes: &[u8]) -> Option<usize> {
+/// The total length of the frame that starts at `bytes[0]`, read from its header (no CRC check);
+/// `None` when `bytes` does not start with a frame's STX or is too short to tell.
+pub fn frame_len(bytes: &[u8]) -> Option<usize> {
     let len = *bytes.get(1)? as usize;
     match bytes[0] {
         mavlink::MAV_STX_V2 => {
@@ -716,11 +736,12 @@ fn frame_len_at(bytes: &[u8]) -> Option<usize> {
 // ---------------------------------------------------------------------------------------------
 
 /// STX plus header bytes of a MAVLink 2 frame (no 32-bit system ids on the wire).
-const V2_HEADER: usize = 10;
+pub(crate) const V2_HEADER: usize = 10;
 /// STX plus header bytes of a MAVLink 1 frame.
 const V1_HEADER: usize = 6;
-const CRC_LEN: usize = 2;
-const SIGNATURE_LEN: usize = 13;
+pub(crate) const CRC_LEN: usize = 2;
+/// Signature of a MAVLink 2 frame: link id + 6 timestamp bytes + 6 signature bytes.
+pub const SIGNATURE_LEN: usize = 13;
 
 /// One decoded frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -1434,7 +1455,7 @@ mod tests {
     #[test]
     fn bad_crc_is_counted_and_the_next_frame_survives() {
         let mut bytes = encode_all(&[heartbeat(), heartbeat()]);
-        let first_len = frame_len_at(&bytes).unwrap();
+        let first_len = frame_len(&bytes).unwrap();
         bytes[first_len - 1] ^= 0xFF; // corrupt the first frame's CRC
         let mut parser = FrameParser::new();
         parser.push(&bytes);
@@ -1472,6 +1493,39 @@ mod tests {
         assert_eq!(parser.next_frame(), None);
         assert_eq!(parser.stats().decode_errors, 2);
         assert_eq!(parser.stats().crc_errors, 0);
+    }
+
+    /// Why the parser is ours: rust-mavlink's reader turns a CRC-valid COMMAND_LONG of an unknown
+    /// command into an error without its bytes, so nobody could answer it UNSUPPORTED.
+    #[test]
+    fn mavlink_reader_loses_undecodable_frames() {
+        let mut bytes = encode_all(&[MavMessage::COMMAND_LONG(apm::COMMAND_LONG_DATA {
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        })]);
+        let len = bytes[1] as usize;
+        bytes[V2_HEADER + 28..V2_HEADER + 30].copy_from_slice(&65000u16.to_le_bytes());
+        let crc = mavlink::calculate_crc(&bytes[1..V2_HEADER + len], MavMessage::extra_crc(76));
+        bytes[V2_HEADER + len..V2_HEADER + len + 2].copy_from_slice(&crc.to_le_bytes());
+        bytes.extend(encode_all(&[heartbeat()]));
+
+        let mut theirs = mavlink::MavlinkReader::new(&bytes[..]);
+        assert!(theirs.read_any_message::<MavMessage>().is_err());
+        assert!(matches!(
+            theirs.read_any_message::<MavMessage>(),
+            Ok((_, MavMessage::HEARTBEAT(_)))
+        ));
+
+        let mut ours = FrameParser::new();
+        ours.push(&bytes);
+        match ours.next_parsed() {
+            Some(Parsed::Undecodable(raw)) => assert_eq!(raw.command(), Some((65000, 1, 1))),
+            other => panic!("{other:?}"),
+        }
+        assert!(
+            matches!(ours.next_parsed(), Some(Parsed::Frame(f)) if matches!(f.message, MavMessage::HEARTBEAT(_)))
+        );
     }
 
     #[test]
@@ -1720,7 +1774,7 @@ mod tests {
     #[test]
     fn datagrams_are_cut_at_frame_boundaries() {
         let bytes = encode_all(&vec![heartbeat(); 200]);
-        let frame = frame_len_at(&bytes).unwrap();
+        let frame = frame_len(&bytes).unwrap();
         let first = datagram_len(&bytes);
         assert!(first > 0 && first <= MAX_DATAGRAM);
         assert_eq!(first / frame * frame, first, "cut inside a frame");

@@ -43,10 +43,9 @@ pub const TICKS_PER_S: u64 = 100_000;
 pub const NEW_STREAM_WINDOW: u64 = 60 * TICKS_PER_S;
 /// 2015-01-01 00:00:00 UTC in Unix microseconds.
 const EPOCH_2015_US: u64 = 1_420_070_400 * 1_000_000;
-const V2_HEADER: usize = 10;
-const CRC_LEN: usize = 2;
 /// Link id + 6 timestamp bytes + 6 signature bytes.
-pub const SIGNATURE_LEN: usize = 13;
+pub use crate::SIGNATURE_LEN;
+use crate::{CRC_LEN, V2_HEADER};
 
 /// Message ids that must be signed when a key is configured.
 pub fn requires_signature(msgid: u32) -> bool {
@@ -323,10 +322,9 @@ impl Signer {
     /// an unsigned MAVLink 2 frame are left alone.
     pub fn sign(&mut self, out: &mut Vec<u8>, start: usize) {
         let frame = &out[start..];
-        if frame.len() < V2_HEADER + CRC_LEN
-            || frame[0] != mavlink::MAV_STX_V2
+        if frame.first() != Some(&mavlink::MAV_STX_V2)
+            || crate::frame_len(frame) != Some(frame.len())
             || frame[2] & IFLAG_SIGNED != 0
-            || frame.len() != V2_HEADER + frame[1] as usize + CRC_LEN
         {
             return;
         }
@@ -348,7 +346,7 @@ impl Signer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::link::FrameEncoder;
+    use crate::FrameEncoder;
     use mavlink::dialects::ardupilotmega as apm;
     use std::sync::atomic::AtomicU64;
 
@@ -407,7 +405,7 @@ mod tests {
         let bytes = frame(&param_set(), Some(&mut signer));
         let mut v = Verifier::new(key(7), clock);
         assert_eq!(v.check(&bytes, 23), Ok(()));
-        let mut parser = crate::link::FrameParser::new();
+        let mut parser = crate::FrameParser::new();
         parser.push(&bytes);
         let f = parser.next_frame().expect("decodes");
         assert!(f.signed);
