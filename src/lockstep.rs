@@ -8,6 +8,7 @@ use depthpilot_sim::{SimConfig, Simulator};
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::MavHeader;
 
+use crate::daemon::port::GcsSide;
 use crate::daemon::{Daemon, Link, Outgoing, PILOT_COMPID};
 use crate::params::ParamStore;
 
@@ -171,5 +172,28 @@ impl Lockstep {
         if self.gcs_messages.len() > 200_000 {
             self.gcs_messages.drain(..100_000);
         }
+    }
+}
+
+/// Behind a [`crate::daemon::port::GcsPort`]: decoded frames go in as [`Lockstep::gcs_receive`]
+/// (replies through [`Lockstep::take_gcs_messages`]), undecodable ones to the daemon.
+impl GcsSide for Lockstep {
+    fn on_gcs(
+        &mut self,
+        wall: f64,
+        header: &MavHeader,
+        message: &MavMessage,
+        _: &mut Vec<Outgoing>,
+    ) {
+        self.gcs_receive(wall, header, message);
+    }
+
+    fn on_gcs_undecodable(
+        &mut self,
+        wall: f64,
+        raw: &depthpilot_link::RawFrame,
+        out: &mut Vec<Outgoing>,
+    ) -> Option<(u16, (u8, u8))> {
+        self.daemon.on_gcs_undecodable(wall, raw, out)
     }
 }

@@ -6,13 +6,14 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use depthpilot_link::signing::{self, RejectCounter, Signer, SigningKey, Verifier};
-use depthpilot_link::{FrameEncoder, FramedLink, LinkAddress, LinkEvent, Parsed, RawFrame};
+use depthpilot_link::signing::{self, SigningKey};
+use depthpilot_link::{ByteLink, FrameEncoder, FrameParser, LinkAddress, LinkEvent, RawFrame};
 use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity};
 use mavlink::MavHeader;
 use tokio::sync::mpsc;
 
+use crate::daemon::port::{GcsPort, GcsSide};
 use crate::daemon::{Daemon, Link, Outgoing, AUTOPILOT_COMPID, PILOT_COMPID};
 use crate::gcs;
 use crate::lockstep::Lockstep;
@@ -44,17 +45,10 @@ pub struct RunOptions {
 }
 
 enum Incoming {
-    Frame {
+    /// Bytes as they came from a link.
+    Bytes {
         link: usize,
-        frame: Box<(MavHeader, MavMessage)>,
-        raw: Vec<u8>,
-        /// The frame carried a signature (verified, on a link with a key).
-        signed: bool,
-    },
-    /// A frame with a valid CRC that the dialect cannot decode (an unknown command id).
-    Undecodable {
-        link: usize,
-        raw: RawFrame,
+        bytes: Vec<u8>,
     },
     Event {
         link: usize,
@@ -65,13 +59,17 @@ enum Incoming {
 /// Index of the vehicle link in [`Incoming`]; GCS links are 1..
 const VEHICLE: usize = 0;
 
+/// A link's task: where to queue bytes for it.
 struct LinkHandle {
     to_link: mpsc::Sender<Vec<u8>>,
-    encoder: FrameEncoder,
     /// The address as bound (port 0 resolved), for the start-up message.
     bound: LinkAddress,
-    /// Frames refused by signing (GCS links with a key), and the total last reported.
-    rejects: Option<(RejectCounter, u64)>,
+}
+
+/// A ground-station link: its task and its port (framing, signing, pacing).
+struct GcsLink {
+    handle: LinkHandle,
+    port: GcsPort,
 }
 
 fn unix_us() -> u64 {
@@ -86,33 +84,23 @@ fn encode_for_log(header: &MavHeader, message: &MavMessage) -> Vec<u8> {
     raw.raw_bytes().to_vec()
 }
 
+/// Opens `address` and moves its bytes: what arrives to `incoming`, what is queued to the wire.
 async fn spawn_link(
     index: usize,
     address: LinkAddress,
-    sysid: u8,
-    compid: u8,
     incoming: mpsc::Sender<Incoming>,
-    signing_key: Option<&SigningKey>,
 ) -> std::io::Result<LinkHandle> {
-    let mut link = FramedLink::open(&address, sysid, compid).await?;
-    let mut encoder = FrameEncoder::new(sysid, compid);
-    let mut rejects = None;
-    if let Some(key) = signing_key {
-        // Link id = the link's index (GCS links 1..), one signing stream per link.
-        let verifier = Verifier::new(key.clone(), signing::wall_clock());
-        rejects = Some((verifier.rejects(), 0));
-        link.parser.set_verifier(verifier);
-        encoder.set_signer(Signer::new(key.clone(), index as u8, signing::wall_clock()));
-    }
-    let bound = match (&address, link.link.local_addr()) {
+    let mut link = ByteLink::open(&address).await?;
+    let bound = match (&address, link.local_addr()) {
         (LinkAddress::UdpIn(_), Some(a)) => LinkAddress::UdpIn(a),
         (LinkAddress::TcpIn(_), Some(a)) => LinkAddress::TcpIn(a),
         _ => address.clone(),
     };
     let (to_link, mut outgoing) = mpsc::channel::<Vec<u8>>(LINK_QUEUE);
     tokio::spawn(async move {
+        let mut buf = vec![0; 4096];
         loop {
-            for event in link.link.take_events() {
+            for event in link.take_events() {
                 if incoming
                     .send(Incoming::Event { link: index, event })
                     .await
@@ -122,21 +110,10 @@ async fn spawn_link(
                 }
             }
             tokio::select! {
-                parsed = link.recv_parsed() => match parsed {
-                    Ok(Parsed::Frame(frame)) => {
-                        let raw = encode_for_log(&frame.header, &frame.message);
-                        let item = Incoming::Frame {
-                            link: index,
-                            frame: Box::new((frame.header, frame.message)),
-                            raw,
-                            signed: frame.signed,
-                        };
+                read = link.recv(&mut buf) => match read {
+                    Ok(n) => {
+                        let item = Incoming::Bytes { link: index, bytes: buf[..n].to_vec() };
                         if incoming.send(item).await.is_err() {
-                            return;
-                        }
-                    }
-                    Ok(Parsed::Undecodable(raw)) => {
-                        if incoming.send(Incoming::Undecodable { link: index, raw }).await.is_err() {
                             return;
                         }
                     }
@@ -147,7 +124,7 @@ async fn spawn_link(
                 },
                 bytes = outgoing.recv() => match bytes {
                     Some(bytes) => {
-                        if let Err(e) = link.link.send(&bytes).await {
+                        if let Err(e) = link.send(&bytes).await {
                             tracing::debug!("link {address}: send failed: {e}");
                         }
                     }
@@ -156,12 +133,7 @@ async fn spawn_link(
             }
         }
     });
-    Ok(LinkHandle {
-        to_link,
-        encoder,
-        bound,
-        rejects,
-    })
+    Ok(LinkHandle { to_link, bound })
 }
 
 /// Moves the embedded vehicle link's captured frames into the tlog.
@@ -209,17 +181,12 @@ enum Core {
     Remote {
         daemon: Box<Daemon>,
         link: LinkHandle,
+        parser: FrameParser,
+        encoder: FrameEncoder,
     },
 }
 
-impl Core {
-    fn daemon(&mut self) -> &mut Daemon {
-        match self {
-            Core::Embedded { rig, .. } => &mut rig.daemon,
-            Core::Remote { daemon, .. } => daemon,
-        }
-    }
-
+impl GcsSide for Core {
     fn on_gcs(
         &mut self,
         wall: f64,
@@ -228,8 +195,29 @@ impl Core {
         out: &mut Vec<Outgoing>,
     ) {
         match self {
-            Core::Embedded { rig, .. } => rig.gcs_receive(wall, header, message),
+            Core::Embedded { rig, .. } => rig.on_gcs(wall, header, message, out),
             Core::Remote { daemon, .. } => daemon.on_gcs(wall, header, message, out),
+        }
+    }
+
+    fn on_gcs_undecodable(
+        &mut self,
+        wall: f64,
+        raw: &RawFrame,
+        out: &mut Vec<Outgoing>,
+    ) -> Option<(u16, (u8, u8))> {
+        match self {
+            Core::Embedded { rig, .. } => rig.on_gcs_undecodable(wall, raw, out),
+            Core::Remote { daemon, .. } => daemon.on_gcs_undecodable(wall, raw, out),
+        }
+    }
+}
+
+impl Core {
+    fn daemon(&mut self) -> &mut Daemon {
+        match self {
+            Core::Embedded { rig, .. } => &mut rig.daemon,
+            Core::Remote { daemon, .. } => daemon,
         }
     }
 
@@ -287,21 +275,18 @@ pub async fn run(
     let (incoming_tx, mut incoming) = mpsc::channel::<Incoming>(4096);
     let mut gcs_links = Vec::new();
     for (i, address) in options.gcs.iter().enumerate() {
-        let handle = spawn_link(
-            i + 1,
-            address.clone(),
-            snapshot.sysid_thismav,
-            AUTOPILOT_COMPID,
-            incoming_tx.clone(),
-            options.signing_key.as_ref(),
-        )
-        .await
-        .map_err(|e| format!("cannot open GCS link {address}: {e}"))?;
+        let handle = spawn_link(i + 1, address.clone(), incoming_tx.clone())
+            .await
+            .map_err(|e| format!("cannot open GCS link {address}: {e}"))?;
         println!(
             "GCS link {} open (a ground station can attach there)",
             handle.bound
         );
-        gcs_links.push(handle);
+        let mut port = GcsPort::new((i + 1) as u8, snapshot.sysid_thismav, AUTOPILOT_COMPID);
+        if let Some(key) = &options.signing_key {
+            port = port.with_signing(key, signing::wall_clock());
+        }
+        gcs_links.push(GcsLink { handle, port });
     }
     let mut core = if options.vehicle == LinkAddress::Sim {
         let mut rig = Lockstep::with_speedup(params, options.sim.clone(), options.speedup);
@@ -318,20 +303,15 @@ pub async fn run(
             started: Instant::now(),
         }
     } else {
-        let link = spawn_link(
-            VEHICLE,
-            options.vehicle.clone(),
-            snapshot.sysid_mygcs,
-            PILOT_COMPID,
-            incoming_tx.clone(),
-            None,
-        )
-        .await
-        .map_err(|e| format!("cannot open vehicle link {}: {e}", options.vehicle))?;
+        let link = spawn_link(VEHICLE, options.vehicle.clone(), incoming_tx.clone())
+            .await
+            .map_err(|e| format!("cannot open vehicle link {}: {e}", options.vehicle))?;
         println!("vehicle link {} open", link.bound);
         Core::Remote {
             daemon: Box::new(Daemon::new(params, 1.0)),
             link,
+            parser: FrameParser::new(),
+            encoder: FrameEncoder::new(snapshot.sysid_mygcs, PILOT_COMPID),
         }
     };
     drop(incoming_tx);
@@ -380,25 +360,27 @@ pub async fn run(
                 let Some(item) = item else { break };
                 let now = wall(Instant::now());
                 match item {
-                    Incoming::Frame { link, frame, raw, signed } => {
-                        let (header, message) = *frame;
-                        if let Some(log) = &log {
-                            if link == VEHICLE {
-                                log.vehicle_frame(unix_us(), &raw);
-                            } else {
-                                log.frame(unix_us(), &raw);
+                    Incoming::Bytes { link: VEHICLE, bytes } => {
+                        if let Core::Remote { daemon, parser, .. } = &mut core {
+                            parser.push(&bytes);
+                            while let Some(frame) = parser.next_frame() {
+                                if let Some(log) = &log {
+                                    log.vehicle_frame(unix_us(), &encode_for_log(&frame.header, &frame.message));
+                                }
+                                daemon.on_vehicle(now, &frame.header, &frame.message, &mut out);
                             }
                         }
-                        if link == VEHICLE {
-                            core.daemon().on_vehicle(now, &header, &message, &mut out);
-                        } else if signing::reaches_daemon(options.signing_key.is_some(), signed, &message) {
-                            core.on_gcs(now, &header, &message, &mut out);
+                    }
+                    Incoming::Bytes { link, bytes } => {
+                        let gcs = &mut gcs_links[link - 1];
+                        let mut log_frame = log.as_ref().map(|log| move |frame: &[u8]| log.frame(unix_us(), frame));
+                        let heard = log_frame.as_mut().map(|f| f as &mut dyn FnMut(&[u8]));
+                        let mut wire = Vec::new();
+                        gcs.port.receive(now, &bytes, &mut core, &mut out, &mut wire, heard);
+                        if !wire.is_empty() {
+                            let _ = gcs.handle.to_link.try_send(wire);
                         }
                     }
-                    Incoming::Undecodable { link, raw } if link != VEHICLE => {
-                        undecodable_from_gcs(&mut core, now, &raw, &mut gcs_links[link - 1], &mut out);
-                    }
-                    Incoming::Undecodable { .. } => {}
                     Incoming::Event { link, event } => {
                         if let Some(text) = link_reports.text(link, &event, now) {
                             println!("{text}");
@@ -516,93 +498,35 @@ impl LinkReports {
     }
 }
 
-/// Frames the dialect cannot decode still get their answer: a command with an unknown id its
-/// COMMAND_ACK(UNSUPPORTED) from the addressed component, a mission item with an unknown command
-/// its specific MISSION_ACK.
-fn undecodable_from_gcs(
-    core: &mut Core,
-    wall: f64,
-    raw: &RawFrame,
-    link: &mut LinkHandle,
-    out: &mut Vec<Outgoing>,
-) {
-    if let Some((command, sender)) = core.daemon().on_gcs_undecodable(wall, raw, out) {
-        let mut bytes = Vec::new();
-        link.encoder.encode_raw_command_ack(
-            command,
-            mavlink::dialects::ardupilotmega::MavResult::MAV_RESULT_UNSUPPORTED as u8,
-            sender,
-            &mut bytes,
-        );
-        let _ = link.to_link.try_send(bytes);
-    }
-}
-
 /// Tells the GCS when signing refused frames: NAMED_VALUE_FLOAT `DP_SIGREJ` (the link's total)
 /// and a STATUSTEXT naming the reasons, once per second while the count grows.
-fn report_signing_rejects(
-    gcs_links: &mut [LinkHandle],
-    daemon: &mut Daemon,
-    out: &mut Vec<Outgoing>,
-) {
-    use depthpilot_link::signing::Reject;
-    for (i, link) in gcs_links.iter_mut().enumerate() {
-        let Some((counter, reported)) = link.rejects.as_mut() else {
-            continue;
-        };
-        let total = counter.total();
-        if total == *reported {
-            continue;
+fn report_signing_rejects(gcs_links: &mut [GcsLink], daemon: &mut Daemon, out: &mut Vec<Outgoing>) {
+    for link in gcs_links {
+        if let Some(report) = link.port.signing_report() {
+            daemon.tell(out, MavSeverity::MAV_SEVERITY_WARNING, &report.text);
+            out.push(Outgoing {
+                link: Link::Gcs,
+                message: gcs::named_value(0, "DP_SIGREJ", report.total as f64),
+            });
         }
-        *reported = total;
-        // "GCS1 sig refused 4: unsig 2 bad 1 replay 1" fits STATUSTEXT's 50 characters.
-        let text = format!(
-            "GCS{} sig refused {total}: unsig {} bad {} replay {}",
-            i + 1,
-            counter.get(Reject::Unsigned),
-            counter.get(Reject::BadSignature),
-            counter.get(Reject::Replay)
-        );
-        daemon.tell(out, MavSeverity::MAV_SEVERITY_WARNING, &text);
-        out.push(Outgoing {
-            link: Link::Gcs,
-            message: gcs::named_value(0, "DP_SIGREJ", total as f64),
-        });
     }
 }
 
 /// Frames queued towards one link.
 const LINK_QUEUE: usize = 8192;
-/// Telemetry frames a GCS link may have queued before more telemetry is shed (replies are
-/// always queued): at 1x a few seconds of streams, so a command's ACK is never far behind.
-const STREAM_BACKLOG: usize = 256;
-
-/// Periodic telemetry, which may be shed when a link falls behind (replies never are).
-fn is_stream(message: &MavMessage) -> bool {
-    matches!(
-        message,
-        MavMessage::GLOBAL_POSITION_INT(_)
-            | MavMessage::VFR_HUD(_)
-            | MavMessage::ALTITUDE(_)
-            | MavMessage::NAMED_VALUE_FLOAT(_)
-            | MavMessage::ATTITUDE(_)
-            | MavMessage::SCALED_PRESSURE2(_)
-            | MavMessage::BATTERY_STATUS(_)
-    )
-}
 
 fn send_all(
     out: &mut Vec<Outgoing>,
     core: &mut Core,
-    gcs_links: &mut [LinkHandle],
+    gcs_links: &mut [GcsLink],
     log: Option<&RunLog>,
 ) {
     let mut bytes = Vec::with_capacity(280);
     for item in out.drain(..) {
         match (item.link, &mut *core) {
-            (Link::Vehicle, Core::Remote { link, .. }) => {
+            (Link::Vehicle, Core::Remote { link, encoder, .. }) => {
                 bytes.clear();
-                link.encoder.encode(&item.message, &mut bytes);
+                encoder.encode(&item.message, &mut bytes);
                 if let Some(log) = log {
                     log.vehicle_frame(unix_us(), &bytes);
                 }
@@ -612,31 +536,18 @@ fn send_all(
             // The embedded rig delivers its vehicle frames itself.
             (Link::Vehicle, Core::Embedded { .. }) => {}
             (Link::Gcs, _) => {
-                let stream = is_stream(&item.message);
                 for (i, link) in gcs_links.iter_mut().enumerate() {
-                    // A slow ground station: shed telemetry, never replies, so that replies
-                    // never wait behind more than STREAM_BACKLOG frames of it.
-                    let shed = stream && LINK_QUEUE - link.to_link.capacity() > STREAM_BACKLOG;
+                    let backlog = LINK_QUEUE - link.handle.to_link.capacity();
+                    let send = link.port.frame(&item.message, backlog, &mut bytes);
                     // The tlog holds each message once (as the first GCS link frames it), sent
                     // or shed, so a slow ground station does not leave holes in the log.
-                    if shed && (i > 0 || log.is_none()) {
-                        continue;
-                    }
-                    bytes.clear();
-                    if shed {
-                        // Framed by a copy: a shed frame must not use up a sequence number,
-                        // or the ground station counts the gap as lost frames.
-                        link.encoder.clone().encode(&item.message, &mut bytes);
-                    } else {
-                        link.encoder.encode(&item.message, &mut bytes);
-                    }
                     if i == 0 {
                         if let Some(log) = log {
                             log.frame(unix_us(), &bytes);
                         }
                     }
-                    if !shed {
-                        let _ = link.to_link.try_send(bytes.clone());
+                    if send {
+                        let _ = link.handle.to_link.try_send(bytes.clone());
                     }
                 }
             }

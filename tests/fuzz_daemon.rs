@@ -10,7 +10,7 @@
 //!   deterministic seed (for long hunts).
 //! - A seeded flight: the daemon flies a mission on the simulator (`Lockstep`) twice, once clean
 //!   and once with 50 fuzz items per 10 ms (300,000 in all) going through the parser into
-//!   `gcs_receive` (undecodable frames as the shell routes them). The
+//!   `gcs_receive` through the shell's GCS port (undecodable frames included). The
 //!   fuzzed run must keep its heartbeats, track within 1.5x + 5 mm of the clean MAE, keep every
 //!   desired depth of the clean run sample for sample, and leave the parameter table and the
 //!   mission untouched.
@@ -18,14 +18,16 @@
 mod fuzz;
 
 use depthpilot::autopilot::Mode;
-use depthpilot::daemon::Daemon;
+use depthpilot::daemon::port::{GcsPort, GcsSide};
+use depthpilot::daemon::{Daemon, Outgoing, AUTOPILOT_COMPID};
 use depthpilot::lockstep::Lockstep;
 use depthpilot::metrics::error_stats;
 use depthpilot::params::ParamStore;
-use depthpilot_link::{FrameEncoder, FrameParser, Parsed};
+use depthpilot_link::{FrameEncoder, FrameParser, Parsed, RawFrame};
 use depthpilot_sim::SimConfig;
 use fuzz::{changes_state_for_us, command, fuzz_bytes, gcs_heartbeat, Rng};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};
+use mavlink::MavHeader;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 
@@ -50,6 +52,53 @@ fn runner(cases: u32) -> TestRunner {
         },
         rng,
     )
+}
+
+/// The daemon side behind a GCS port, withholding the rare CRC-valid survivor that would change
+/// state for us ([`changes_state_for_us`]) and counting what the port handed over.
+struct Strays<'a, S> {
+    side: &'a mut S,
+    frames: u64,
+    withheld: u64,
+    undecodable: u64,
+}
+
+impl<'a, S: GcsSide> Strays<'a, S> {
+    fn new(side: &'a mut S) -> Self {
+        Strays {
+            side,
+            frames: 0,
+            withheld: 0,
+            undecodable: 0,
+        }
+    }
+}
+
+impl<S: GcsSide> GcsSide for Strays<'_, S> {
+    fn on_gcs(
+        &mut self,
+        wall: f64,
+        header: &MavHeader,
+        message: &MavMessage,
+        out: &mut Vec<Outgoing>,
+    ) {
+        self.frames += 1;
+        if changes_state_for_us(message) {
+            self.withheld += 1;
+        } else {
+            self.side.on_gcs(wall, header, message, out);
+        }
+    }
+
+    fn on_gcs_undecodable(
+        &mut self,
+        wall: f64,
+        raw: &RawFrame,
+        out: &mut Vec<Outgoing>,
+    ) -> Option<(u16, (u8, u8))> {
+        self.undecodable += 1;
+        self.side.on_gcs_undecodable(wall, raw, out)
+    }
 }
 
 /// A fingerprint of everything a stray frame must not change.
@@ -105,22 +154,21 @@ fn corpus_frames_mutated_never_change_daemon_state() {
             let target_before = daemon.last_step().map(|s| format!("{s:?}"));
             let mut encoder = FrameEncoder::new(255, 190);
             let (mut scratch, mut bytes, mut out) = (Vec::new(), Vec::new(), Vec::new());
-            let mut parser = FrameParser::new();
+            let mut port = GcsPort::new(1, fuzz::OURS, AUTOPILOT_COMPID);
+            let mut wire = Vec::new();
             for i in 0..items {
                 bytes.clear();
                 fuzz_bytes(&mut rng, &mut encoder, &mut scratch, &mut bytes);
-                parser.push(&bytes);
-                while let Some(parsed) = parser.next_parsed() {
-                    match parsed {
-                        Parsed::Frame(f) if !changes_state_for_us(&f.message) => {
-                            daemon.on_gcs(i as f64 * 0.01, &f.header, &f.message, &mut out);
-                        }
-                        Parsed::Undecodable(raw) => {
-                            daemon.on_gcs_undecodable(i as f64 * 0.01, &raw, &mut out);
-                        }
-                        _ => {}
-                    }
-                }
+                let mut side = Strays::new(&mut daemon);
+                port.receive(
+                    i as f64 * 0.01,
+                    &bytes,
+                    &mut side,
+                    &mut out,
+                    &mut wire,
+                    None,
+                );
+                wire.clear();
                 // Typed messages straight in too (no encoding round trip).
                 let m = fuzz::message(&mut rng);
                 let header = mavlink::MavHeader {
@@ -241,8 +289,9 @@ fn fly(fuzz_seed: Option<u64>) -> Flight {
 
     let mut rng = fuzz_seed.map(Rng::new);
     let mut encoder = FrameEncoder::new(255, 190);
-    let mut parser = FrameParser::new();
-    let (mut scratch, mut bytes, mut out) = (Vec::new(), Vec::new(), Vec::new());
+    let mut port = GcsPort::new(1, fuzz::OURS, AUTOPILOT_COMPID);
+    let (mut scratch, mut bytes, mut out, mut wire) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut f = Flight {
         t: Vec::new(),
         depth: Vec::new(),
@@ -272,27 +321,16 @@ fn fly(fuzz_seed: Option<u64>) -> Flight {
             }
             f.fuzz_items += ITEMS_PER_SLICE as u64;
             f.fuzz_bytes += bytes.len() as u64;
-            parser.push(&bytes);
-            while let Some(parsed) = parser.next_parsed() {
-                f.fuzz_frames += 1;
-                match parsed {
-                    Parsed::Frame(frame) if changes_state_for_us(&frame.message) => {
-                        f.withheld += 1;
-                    }
-                    Parsed::Frame(frame) => {
-                        let wall = rig.time();
-                        rig.gcs_receive(wall, &frame.header, &frame.message);
-                    }
-                    Parsed::Undecodable(raw) => {
-                        // As the shell does (run.rs): unknown commands get UNSUPPORTED, mission
-                        // items with unknown commands their refusal.
-                        f.undecodable += 1;
-                        let wall = rig.time();
-                        rig.daemon.on_gcs_undecodable(wall, &raw, &mut out);
-                        out.clear();
-                    }
-                }
-            }
+            // Unknown commands get UNSUPPORTED (not read here), mission items with unknown
+            // commands their refusal.
+            let wall = rig.time();
+            let mut side = Strays::new(&mut rig);
+            port.receive(wall, &bytes, &mut side, &mut out, &mut wire, None);
+            f.fuzz_frames += side.frames + side.undecodable;
+            f.withheld += side.withheld;
+            f.undecodable += side.undecodable;
+            out.clear();
+            wire.clear();
         }
         rig.advance(SLICE_S);
         let now = rig.time();

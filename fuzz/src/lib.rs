@@ -1,6 +1,6 @@
 //! The rig both libFuzzer targets drive: the daemon flying the simulator (`Lockstep`), fed GCS
-//! frames through the link's `FrameParser` (optionally with a signing `Verifier`) and routed as
-//! the shell (src/run.rs) routes them, with invariant checks after every frame and every tick.
+//! bytes through the shell's own `GcsPort` (optionally keyed: signing filter, raw UNSUPPORTED
+//! answers), with invariant checks after every frame and every tick.
 //!
 //! A broken invariant panics, which libFuzzer reports as a crash with the input saved.
 //!
@@ -16,8 +16,8 @@
 //!   accepted mission uses (depths, holds, speeds) are finite;
 //! - every control step's desired depth, reference and force are finite, the desired depth in
 //!   [-0.5, DP_MAX_DEPTH]; the simulated vehicle's depth stays finite;
-//! - the shell's UNSUPPORTED answer to an undecodable command parses back as a COMMAND_ACK of
-//!   that command id, to its sender.
+//! - the port's UNSUPPORTED answer to each undecodable command it refuses, as sent on the wire,
+//!   parses back as a COMMAND_ACK of that command id, to its sender.
 //!
 //! "Us" is the booted SYSID_THISMAV (1): the parameter applies at restart (README).
 //! DEPTHPILOT_FUZZ_VERBOSE=1 makes the targets print what they send and do (for a crash's
@@ -28,11 +28,12 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use depthpilot::autopilot::Mode;
-use depthpilot::daemon::AUTOPILOT_COMPID;
+use depthpilot::daemon::port::{GcsPort, GcsSide};
+use depthpilot::daemon::{Outgoing, AUTOPILOT_COMPID};
 use depthpilot::lockstep::Lockstep;
 use depthpilot::params::{self, ParamId, ParamStore, PARAM_COUNT};
-use depthpilot_link::{FrameEncoder, FrameParser, Parsed};
-use depthpilot_link::signing::{self, Signer, SigningKey, Verifier, TICKS_PER_S};
+use depthpilot_link::signing::{self, Signer, SigningKey, TICKS_PER_S};
+use depthpilot_link::{FrameEncoder, FrameParser, Parsed, RawFrame};
 use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::{
     MavCmd, MavMessage, MavMissionResult, MavResult, MavType, MISSION_ITEM_INT_DATA,
@@ -74,18 +75,47 @@ struct Due {
 /// The fuzzed daemon, its link and its oracles.
 pub struct Harness {
     pub rig: Lockstep,
-    parser: FrameParser,
+    /// The GCS link's port, as the shell has it (home between pushes).
+    port: Option<GcsPort>,
     /// Signs frames the harness sends when the link has a key (so they pass the verifier).
     signer: Option<Signer>,
     encoder: FrameEncoder,
-    /// The shell's encoder towards this GCS link (answers to undecodable commands).
-    link_encoder: FrameEncoder,
     clock: Arc<AtomicU64>,
-    rejects: Option<signing::RejectCounter>,
+    /// During a push: what the daemon sent the GCS, and the commands the port was asked to
+    /// refuse raw.
+    replies: Vec<MavMessage>,
+    refused: Vec<(u16, (u8, u8))>,
     last_heartbeat: f64,
     due: Vec<Due>,
     /// Frames that reached the daemon (`on_gcs`), for the targets' diagnostics.
     pub delivered: u64,
+}
+
+/// The port hands frames to the harness, which passes them on with its oracles.
+impl GcsSide for Harness {
+    fn on_gcs(&mut self, _: f64, header: &MavHeader, message: &MavMessage, _: &mut Vec<Outgoing>) {
+        let replies = self.deliver(header, message);
+        self.replies.extend(replies);
+    }
+
+    /// The daemon answers mission items itself and returns the commands the port must refuse.
+    fn on_gcs_undecodable(
+        &mut self,
+        wall: f64,
+        raw: &RawFrame,
+        out: &mut Vec<Outgoing>,
+    ) -> Option<(u16, (u8, u8))> {
+        let before = mission_fingerprint(&self.rig);
+        let mut mine = Vec::new();
+        let refuse = self.rig.daemon.on_gcs_undecodable(wall, raw, &mut mine);
+        self.refused.extend(refuse);
+        let replies: Vec<MavMessage> = mine.iter().map(|o| o.message.clone()).collect();
+        self.check_mission_change(&before, &replies);
+        self.observe(&replies);
+        self.replies.extend(replies);
+        out.extend(mine);
+        refuse
+    }
 }
 
 fn mission_fingerprint(rig: &Lockstep) -> String {
@@ -115,26 +145,21 @@ impl Harness {
             let clock = clock.clone();
             Arc::new(move || clock.load(Ordering::Relaxed)) as signing::Clock
         };
-        let mut parser = FrameParser::new();
+        let mut port = GcsPort::new(1, OURS, AUTOPILOT_COMPID);
         let mut signer = None;
-        let mut rejects = None;
-        let mut link_encoder = FrameEncoder::new(OURS, AUTOPILOT_COMPID);
         if signing {
-            let verifier = Verifier::new(SigningKey(KEY), read.clone());
-            rejects = Some(verifier.rejects());
-            parser.set_verifier(verifier);
+            port = port.with_signing(&SigningKey(KEY), read.clone());
             // Link id 7: its own signing stream, apart from the seeds' (link 0).
-            signer = Some(Signer::new(SigningKey(KEY), 7, read.clone()));
-            link_encoder.set_signer(Signer::new(SigningKey(KEY), 1, read));
+            signer = Some(Signer::new(SigningKey(KEY), 7, read));
         }
         let mut h = Harness {
             rig: Lockstep::new(ParamStore::new(), SimConfig::new(seed)),
-            parser,
+            port: Some(port),
             signer,
             encoder: FrameEncoder::new(GCS.0, GCS.1),
-            link_encoder,
             clock,
-            rejects,
+            replies: Vec::new(),
+            refused: Vec::new(),
             last_heartbeat: 0.0,
             due: Vec::new(),
             delivered: 0,
@@ -175,11 +200,12 @@ impl Harness {
     /// What the GCS link's parser has seen, and the signing refusals (unsigned, bad signature,
     /// replay), for diagnostics.
     pub fn parser_stats(&self) -> String {
-        let rejects = self.rejects.as_ref().map(|r| {
+        let port = self.port.as_ref().expect("the port is home between pushes");
+        let rejects = port.rejects().map(|r| {
             use signing::Reject::*;
             (r.get(Unsigned), r.get(BadSignature), r.get(Replay))
         });
-        format!("{:?}, signing rejects {rejects:?}", self.parser.stats())
+        format!("{:?}, signing rejects {rejects:?}", port.parser_stats())
     }
 
     /// Simulated time [s].
@@ -212,65 +238,45 @@ impl Harness {
         }
     }
 
-    /// Bytes from the GCS link: every frame the parser yields goes where the shell sends it.
-    /// Returns what the daemon sent the GCS meanwhile.
+    /// Bytes from the GCS link, through the port into the daemon. Returns what the daemon sent
+    /// the GCS meanwhile.
     pub fn push(&mut self, bytes: &[u8]) -> Vec<MavMessage> {
-        let mut all = Vec::new();
-        self.parser.push(bytes);
-        while let Some(parsed) = self.parser.next_parsed() {
-            match parsed {
-                Parsed::Frame(frame) => {
-                    let keyed = self.signer.is_some();
-                    if signing::reaches_daemon(keyed, frame.signed, &frame.message) {
-                        all.extend(self.deliver(&frame.header, &frame.message));
-                    }
-                }
-                Parsed::Undecodable(raw) => {
-                    // As the shell (run.rs) does: the daemon answers mission items itself and
-                    // returns the commands the shell must refuse with a raw UNSUPPORTED ack.
-                    let before = mission_fingerprint(&self.rig);
-                    let mut out = Vec::new();
-                    let wall = self.time();
-                    let refuse = self.rig.daemon.on_gcs_undecodable(wall, &raw, &mut out);
-                    if let Some((command, sender)) = refuse {
-                        self.check_raw_ack(command, sender);
-                    }
-                    let replies: Vec<MavMessage> = out.into_iter().map(|o| o.message).collect();
-                    self.check_mission_change(&before, &replies);
-                    self.observe(&replies);
-                    all.extend(replies);
-                }
-            }
-        }
-        all
+        let mut port = self.port.take().expect("the port is home between pushes");
+        let (mut out, mut wire) = (Vec::new(), Vec::new());
+        let wall = self.time();
+        port.receive(wall, bytes, self, &mut out, &mut wire, None);
+        self.port = Some(port);
+        self.check_raw_acks(&wire);
+        std::mem::take(&mut self.replies)
     }
 
-    /// The shell's COMMAND_ACK(UNSUPPORTED) to an undecodable command must be a frame that
-    /// parses back as a COMMAND_ACK (id 77) of the same command, to the sender.
-    fn check_raw_ack(&mut self, command: u16, sender: (u8, u8)) {
-        let mut bytes = Vec::new();
-        let result = MavResult::MAV_RESULT_UNSUPPORTED as u8;
-        self.link_encoder
-            .encode_raw_command_ack(command, result, sender, &mut bytes);
+    /// The port's COMMAND_ACK(UNSUPPORTED)s on the wire: one per refused command, in order, each
+    /// a frame that parses back as a COMMAND_ACK (id 77) of that command, to its sender.
+    fn check_raw_acks(&mut self, wire: &[u8]) {
+        let refused = std::mem::take(&mut self.refused);
         let mut back = FrameParser::new();
-        back.push(&bytes);
-        match back.next_parsed() {
-            Some(Parsed::Undecodable(raw)) => {
-                assert_eq!(raw.message_id, 77, "UNSUPPORTED ack is not a COMMAND_ACK");
-                let at = |i: usize| raw.payload.get(i).copied().unwrap_or(0);
-                assert_eq!(u16::from_le_bytes([at(0), at(1)]), command, "ack command");
-                assert_eq!(at(2), result, "ack result");
-                assert_eq!((at(8), at(9)), sender, "ack target");
-            }
-            Some(Parsed::Frame(f)) => match f.message {
-                MavMessage::COMMAND_ACK(a) => {
-                    assert_eq!(a.command as u16, command, "ack command");
-                    assert_eq!(a.result, MavResult::MAV_RESULT_UNSUPPORTED, "ack result");
-                    assert_eq!((a.target_system, a.target_component), sender, "ack target");
+        back.push(wire);
+        let acks: Vec<Parsed> = std::iter::from_fn(|| back.next_parsed()).collect();
+        assert_eq!(acks.len(), refused.len(), "UNSUPPORTED acks {wire:02x?} for {refused:?}");
+        let result = MavResult::MAV_RESULT_UNSUPPORTED as u8;
+        for (ack, (command, sender)) in acks.into_iter().zip(refused) {
+            match ack {
+                Parsed::Undecodable(raw) => {
+                    assert_eq!(raw.message_id, 77, "UNSUPPORTED ack is not a COMMAND_ACK");
+                    let at = |i: usize| raw.payload.get(i).copied().unwrap_or(0);
+                    assert_eq!(u16::from_le_bytes([at(0), at(1)]), command, "ack command");
+                    assert_eq!(at(2), result, "ack result");
+                    assert_eq!((at(8), at(9)), sender, "ack target");
                 }
-                other => panic!("UNSUPPORTED ack decodes as {other:?}"),
-            },
-            None => panic!("UNSUPPORTED ack to command {command} does not parse: {bytes:02x?}"),
+                Parsed::Frame(f) => match f.message {
+                    MavMessage::COMMAND_ACK(a) => {
+                        assert_eq!(a.command as u16, command, "ack command");
+                        assert_eq!(a.result, MavResult::MAV_RESULT_UNSUPPORTED, "ack result");
+                        assert_eq!((a.target_system, a.target_component), sender, "ack target");
+                    }
+                    other => panic!("UNSUPPORTED ack decodes as {other:?}"),
+                },
+            }
         }
     }
 

@@ -10,6 +10,7 @@
 #![allow(deprecated)]
 
 mod commands;
+pub mod port;
 mod telemetry;
 mod throttle_gain;
 
