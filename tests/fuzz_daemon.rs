@@ -17,11 +17,11 @@
 
 mod fuzz;
 
+use depthpilot::analysis::lockstep::Lockstep;
+use depthpilot::analysis::metrics::error_stats;
 use depthpilot::autopilot::Mode;
 use depthpilot::daemon::port::{GcsPort, GcsSide};
 use depthpilot::daemon::{Daemon, Outgoing, AUTOPILOT_COMPID};
-use depthpilot::lockstep::Lockstep;
-use depthpilot::metrics::error_stats;
 use depthpilot::params::ParamStore;
 use depthpilot_link::{FrameEncoder, FrameParser, Parsed, RawFrame};
 use depthpilot_sim::SimConfig;

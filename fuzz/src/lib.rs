@@ -28,9 +28,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use depthpilot::autopilot::Mode;
+use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::daemon::port::{GcsPort, GcsSide};
 use depthpilot::daemon::{Outgoing, AUTOPILOT_COMPID};
-use depthpilot::lockstep::Lockstep;
 use depthpilot::params::{self, ParamId, ParamStore, PARAM_COUNT};
 use depthpilot_link::signing::{self, Signer, SigningKey, TICKS_PER_S};
 use depthpilot_link::{FrameEncoder, FrameParser, Parsed, RawFrame};
@@ -167,23 +167,23 @@ impl Harness {
         match start {
             Start::Cold => {}
             Start::Idle => {
-                h.trusted(&depthpilot::ground_station::heartbeat());
+                h.trusted(&depthpilot::analysis::gcs_client::heartbeat());
                 h.advance(1.0);
             }
             Start::Flying => {
-                h.trusted(&depthpilot::ground_station::heartbeat());
+                h.trusted(&depthpilot::analysis::gcs_client::heartbeat());
                 h.advance(1.0);
                 h.rig.daemon.load_mission(mission());
-                let arm = depthpilot::ground_station::command(
+                let arm = depthpilot::analysis::gcs_client::command(
                     OURS,
                     MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
                     1.0,
                     0.0,
                 );
                 h.trusted(&arm);
-                h.trusted(&depthpilot::ground_station::heartbeat());
+                h.trusted(&depthpilot::analysis::gcs_client::heartbeat());
                 h.advance(0.5);
-                let start = depthpilot::ground_station::command(
+                let start = depthpilot::analysis::gcs_client::command(
                     OURS,
                     MavCmd::MAV_CMD_MISSION_START,
                     0.0,
@@ -479,7 +479,7 @@ impl Harness {
     /// the daemon must still heartbeat.
     pub fn finish(&mut self) {
         for _ in 0..3 {
-            self.trusted(&depthpilot::ground_station::heartbeat());
+            self.trusted(&depthpilot::analysis::gcs_client::heartbeat());
             self.advance(0.8);
         }
         assert!(self.due.is_empty(), "ACKs still due: {:?}", self.due);

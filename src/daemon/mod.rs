@@ -1,5 +1,5 @@
 //! The daemon's core, without sockets: it takes decoded frames from the ground-station and vehicle
-//! links plus the time, and returns the frames to send. The async shell ([`crate::run`]) only moves
+//! links plus the time, and returns the frames to send. The async shell (`depthpilot run`) only moves
 //! bytes, and the experiments drive the very same core in lockstep with the simulator.
 //!
 //! Two clocks come in. `wall` (seconds, monotonic) times link liveness, GCS timeouts and the
@@ -10,9 +10,13 @@
 #![allow(deprecated)]
 
 mod commands;
+pub mod gcs;
 pub mod port;
+pub mod step_record;
+use step_record::StepRecord;
 mod telemetry;
 mod throttle_gain;
+pub mod vehicle;
 
 pub(crate) use throttle_gain::NAME as JS_THR_GAIN;
 
@@ -21,16 +25,14 @@ use mavlink::MavHeader;
 
 use crate::autopilot::force::Step as ForceStep;
 use crate::autopilot::{force_anomaly, ForceMonitor, Latch, LatchEvent, Mode, TargetRamp};
+use crate::control::controller::{ControllerError, DepthController, StepOutcome};
 use crate::control::reference::DepthProfile;
-use crate::controller::{ControllerError, DepthController, StepOutcome};
-use crate::gcs;
-use crate::log::StepRecord;
+use crate::control::thrust::{ThrustMap, NEUTRAL_Z};
 use crate::mission::transfer::{MissionEvent, MissionService, Reply, TransferConfig};
 use crate::mission::{MissionLimits, MissionProfile};
 use crate::params::service::ParamService;
 use crate::params::{GcsFailsafeAction, ParamStore, Params};
-use crate::thrust::{ThrustMap, NEUTRAL_Z};
-use crate::vehicle::{self, DepthSample, DepthSource, PilotSticks, PressureModel, VehicleView};
+use vehicle::{DepthSample, DepthSource, PilotSticks, PressureModel, VehicleView};
 
 /// Which side a frame goes to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -425,8 +427,7 @@ impl Daemon {
     }
 
     fn depth_source(&self) -> DepthSource {
-        DepthSource::from_index(i64::from(self.snapshot.depth_source.value()))
-            .unwrap_or(DepthSource::GlobalPositionInt)
+        self.snapshot.depth_source
     }
 
     /// Rebuilds the controller after a parameter that shapes it changed; limits are refreshed
