@@ -75,6 +75,10 @@ impl<'a, S: GcsSide> Strays<'a, S> {
 }
 
 impl<S: GcsSide> GcsSide for Strays<'_, S> {
+    fn daemon(&mut self) -> &mut Daemon {
+        self.side.daemon()
+    }
+
     fn on_gcs(
         &mut self,
         wall: f64,

@@ -30,7 +30,7 @@ use std::sync::Arc;
 use depthpilot::autopilot::Mode;
 use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::daemon::port::{GcsPort, GcsSide};
-use depthpilot::daemon::{Outgoing, AUTOPILOT_COMPID};
+use depthpilot::daemon::{Daemon, Outgoing, AUTOPILOT_COMPID};
 use depthpilot::params::{self, ParamId, ParamStore, PARAM_COUNT};
 use depthpilot_link::signing::{self, Signer, SigningKey, TICKS_PER_S};
 use depthpilot_link::{FrameEncoder, FrameParser, Parsed, RawFrame};
@@ -93,6 +93,10 @@ pub struct Harness {
 
 /// The port hands frames to the harness, which passes them on with its oracles.
 impl GcsSide for Harness {
+    fn daemon(&mut self) -> &mut Daemon {
+        &mut self.rig.daemon
+    }
+
     fn on_gcs(&mut self, _: f64, header: &MavHeader, message: &MavMessage, _: &mut Vec<Outgoing>) {
         let replies = self.deliver(header, message);
         self.replies.extend(replies);

@@ -178,6 +178,10 @@ impl Lockstep {
 /// Behind a [`crate::daemon::port::GcsPort`]: decoded frames go in as [`Lockstep::gcs_receive`]
 /// (replies through [`Lockstep::take_gcs_messages`]), undecodable ones to the daemon.
 impl GcsSide for Lockstep {
+    fn daemon(&mut self) -> &mut Daemon {
+        &mut self.daemon
+    }
+
     fn on_gcs(
         &mut self,
         wall: f64,
@@ -186,14 +190,5 @@ impl GcsSide for Lockstep {
         _: &mut Vec<Outgoing>,
     ) {
         self.gcs_receive(wall, header, message);
-    }
-
-    fn on_gcs_undecodable(
-        &mut self,
-        wall: f64,
-        raw: &depthpilot_link::RawFrame,
-        out: &mut Vec<Outgoing>,
-    ) -> Option<(u16, (u8, u8))> {
-        self.daemon.on_gcs_undecodable(wall, raw, out)
     }
 }

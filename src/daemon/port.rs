@@ -21,8 +21,12 @@ use super::{Daemon, Outgoing};
 /// always queued): at 1x a few seconds of streams, so a command's ACK is never far behind.
 pub const STREAM_BACKLOG: usize = 256;
 
-/// What the port hands decoded and undecodable frames to: the daemon, or a rig around it.
+/// What the port hands decoded and undecodable frames to: the daemon, or a rig around it
+/// (which overrides what it does around the daemon).
 pub trait GcsSide {
+    /// The daemon behind this side.
+    fn daemon(&mut self) -> &mut Daemon;
+
     /// A frame that passed the signing filter.
     fn on_gcs(
         &mut self,
@@ -30,7 +34,10 @@ pub trait GcsSide {
         header: &MavHeader,
         message: &MavMessage,
         out: &mut Vec<Outgoing>,
-    );
+    ) {
+        self.daemon().on_gcs(wall, header, message, out);
+    }
+
     /// A CRC-valid frame the dialect cannot decode; `Some((command, sender))` asks for a
     /// COMMAND_ACK(UNSUPPORTED) of `command` to `sender` (see [`Daemon::on_gcs_undecodable`]).
     fn on_gcs_undecodable(
@@ -38,27 +45,14 @@ pub trait GcsSide {
         wall: f64,
         raw: &RawFrame,
         out: &mut Vec<Outgoing>,
-    ) -> Option<(u16, (u8, u8))>;
+    ) -> Option<(u16, (u8, u8))> {
+        self.daemon().on_gcs_undecodable(wall, raw, out)
+    }
 }
 
 impl GcsSide for Daemon {
-    fn on_gcs(
-        &mut self,
-        wall: f64,
-        header: &MavHeader,
-        message: &MavMessage,
-        out: &mut Vec<Outgoing>,
-    ) {
-        Daemon::on_gcs(self, wall, header, message, out);
-    }
-
-    fn on_gcs_undecodable(
-        &mut self,
-        wall: f64,
-        raw: &RawFrame,
-        out: &mut Vec<Outgoing>,
-    ) -> Option<(u16, (u8, u8))> {
-        Daemon::on_gcs_undecodable(self, wall, raw, out)
+    fn daemon(&mut self) -> &mut Daemon {
+        self
     }
 }
 
@@ -224,17 +218,12 @@ mod tests {
     }
 
     impl GcsSide for Recorder {
-        fn on_gcs(&mut self, _: f64, _: &MavHeader, message: &MavMessage, _: &mut Vec<Outgoing>) {
-            self.seen.push(message.clone());
+        fn daemon(&mut self) -> &mut Daemon {
+            &mut self.daemon
         }
 
-        fn on_gcs_undecodable(
-            &mut self,
-            wall: f64,
-            raw: &RawFrame,
-            out: &mut Vec<Outgoing>,
-        ) -> Option<(u16, (u8, u8))> {
-            self.daemon.on_gcs_undecodable(wall, raw, out)
+        fn on_gcs(&mut self, _: f64, _: &MavHeader, message: &MavMessage, _: &mut Vec<Outgoing>) {
+            self.seen.push(message.clone());
         }
     }
 

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use depthpilot_link::signing::{self, SigningKey};
-use depthpilot_link::{ByteLink, FrameEncoder, FrameParser, LinkAddress, LinkEvent, RawFrame};
+use depthpilot_link::{ByteLink, FrameEncoder, FrameParser, LinkAddress, LinkEvent};
 use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity};
 use mavlink::MavHeader;
@@ -187,6 +187,13 @@ enum Core {
 }
 
 impl GcsSide for Core {
+    fn daemon(&mut self) -> &mut Daemon {
+        match self {
+            Core::Embedded { rig, .. } => &mut rig.daemon,
+            Core::Remote { daemon, .. } => daemon,
+        }
+    }
+
     fn on_gcs(
         &mut self,
         wall: f64,
@@ -199,28 +206,9 @@ impl GcsSide for Core {
             Core::Remote { daemon, .. } => daemon.on_gcs(wall, header, message, out),
         }
     }
-
-    fn on_gcs_undecodable(
-        &mut self,
-        wall: f64,
-        raw: &RawFrame,
-        out: &mut Vec<Outgoing>,
-    ) -> Option<(u16, (u8, u8))> {
-        match self {
-            Core::Embedded { rig, .. } => rig.on_gcs_undecodable(wall, raw, out),
-            Core::Remote { daemon, .. } => daemon.on_gcs_undecodable(wall, raw, out),
-        }
-    }
 }
 
 impl Core {
-    fn daemon(&mut self) -> &mut Daemon {
-        match self {
-            Core::Embedded { rig, .. } => &mut rig.daemon,
-            Core::Remote { daemon, .. } => daemon,
-        }
-    }
-
     /// Time passes. The embedded simulator catches up with the wall clock times the speed-up in
     /// lockstep slices, so the daemon answers every slice as a remote vehicle's daemon would.
     fn tick(&mut self, now: Instant, wall: f64, out: &mut Vec<Outgoing>, log: Option<&RunLog>) {
