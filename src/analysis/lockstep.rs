@@ -3,11 +3,12 @@
 //! experiments and the integration tests all fly through this rig, so they take the same code
 //! path as a daemon on sockets: frames -> parser -> daemon -> encoder -> frames.
 
-use depthpilot_sim::link::{FrameEncoder, FrameParser};
+use depthpilot_link::{FrameEncoder, FrameParser};
 use depthpilot_sim::{SimConfig, Simulator};
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::MavHeader;
 
+use crate::daemon::port::GcsSide;
 use crate::daemon::{Daemon, Link, Outgoing, PILOT_COMPID};
 use crate::params::ParamStore;
 
@@ -171,5 +172,23 @@ impl Lockstep {
         if self.gcs_messages.len() > 200_000 {
             self.gcs_messages.drain(..100_000);
         }
+    }
+}
+
+/// Behind a [`crate::daemon::port::GcsPort`]: decoded frames go in as [`Lockstep::gcs_receive`]
+/// (replies through [`Lockstep::take_gcs_messages`]), undecodable ones to the daemon.
+impl GcsSide for Lockstep {
+    fn daemon(&mut self) -> &mut Daemon {
+        &mut self.daemon
+    }
+
+    fn on_gcs(
+        &mut self,
+        wall: f64,
+        header: &MavHeader,
+        message: &MavMessage,
+        _: &mut Vec<Outgoing>,
+    ) {
+        self.gcs_receive(wall, header, message);
     }
 }
