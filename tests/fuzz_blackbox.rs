@@ -12,7 +12,6 @@
 //! DEPTHPILOT_FUZZ_SECONDS (default 25 s) so the flood spans ~250 s of the mission.
 
 mod common;
-mod fuzz;
 
 use std::collections::BTreeMap;
 use std::io::{Read, Write};
@@ -20,6 +19,7 @@ use std::net::TcpStream;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use common::fuzz::{changes_state_for_us, command, fuzz_bytes, gcs_heartbeat, Rng, OURS};
 use common::DaemonProcess;
 use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::analysis::metrics::error_stats;
@@ -28,7 +28,6 @@ use depthpilot::mission::file::{mission_to_string, MissionFormat};
 use depthpilot::params::ParamStore;
 use depthpilot_link::{FrameEncoder, FrameParser};
 use depthpilot_sim::SimConfig;
-use fuzz::{changes_state_for_us, command, fuzz_bytes, gcs_heartbeat, Rng, OURS};
 use mavlink::dialects::ardupilotmega::*;
 
 /// Waypoints of the mission: ~17 s each, so it outlasts the flood at 10x.
@@ -179,7 +178,7 @@ fn clean_mae(from: f64, to: f64) -> f64 {
         rig.gcs_send(&gcs_heartbeat());
         rig.advance(1.0);
     }
-    rig.daemon.load_mission(fuzz::mission_of(WAYPOINTS));
+    rig.daemon.load_mission(common::fuzz::mission_of(WAYPOINTS));
     rig.gcs_send(&command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
     rig.advance(1.0);
     rig.gcs_send(&command(MavCmd::MAV_CMD_MISSION_START, 0.0, 0.0));
@@ -212,7 +211,7 @@ fn a_million_fuzzed_frames_at_the_gcs_port_change_nothing() {
     let dir = std::env::temp_dir().join(format!("depthpilot-fuzz-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let plan = dir.join("fuzz.plan");
-    let mission = fuzz::mission_of(WAYPOINTS);
+    let mission = common::fuzz::mission_of(WAYPOINTS);
     std::fs::write(&plan, mission_to_string(&mission, MissionFormat::Plan)).unwrap();
     let mut daemon = DaemonProcess::start(
         "tcpin:127.0.0.1:0",

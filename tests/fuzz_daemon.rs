@@ -15,8 +15,9 @@
 //!   desired depth of the clean run sample for sample, and leave the parameter table and the
 //!   mission untouched.
 
-mod fuzz;
+mod common;
 
+use common::fuzz::{changes_state_for_us, command, fuzz_bytes, gcs_heartbeat, Rng};
 use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::analysis::metrics::error_stats;
 use depthpilot::autopilot::Mode;
@@ -25,7 +26,6 @@ use depthpilot::daemon::{Daemon, Outgoing, AUTOPILOT_COMPID};
 use depthpilot::params::ParamStore;
 use depthpilot_link::{FrameEncoder, FrameParser, Parsed, RawFrame};
 use depthpilot_sim::SimConfig;
-use fuzz::{changes_state_for_us, command, fuzz_bytes, gcs_heartbeat, Rng};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};
 use mavlink::MavHeader;
 use proptest::prelude::*;
@@ -158,7 +158,7 @@ fn corpus_frames_mutated_never_change_daemon_state() {
             let target_before = daemon.last_step().map(|s| format!("{s:?}"));
             let mut encoder = FrameEncoder::new(255, 190);
             let (mut scratch, mut bytes, mut out) = (Vec::new(), Vec::new(), Vec::new());
-            let mut port = GcsPort::new(1, fuzz::OURS, AUTOPILOT_COMPID);
+            let mut port = GcsPort::new(1, common::fuzz::OURS, AUTOPILOT_COMPID);
             let mut wire = Vec::new();
             for i in 0..items {
                 bytes.clear();
@@ -174,7 +174,7 @@ fn corpus_frames_mutated_never_change_daemon_state() {
                 );
                 wire.clear();
                 // Typed messages straight in too (no encoding round trip).
-                let m = fuzz::message(&mut rng);
+                let m = common::fuzz::message(&mut rng);
                 let header = mavlink::MavHeader {
                     system_id: 255,
                     component_id: 190,
@@ -205,14 +205,18 @@ fn addressed_frames_drive_every_service_without_panic_or_bad_state() {
             let mut rig = Lockstep::new(ParamStore::new(), SimConfig::new(seed));
             rig.gcs_send(&gcs_heartbeat());
             rig.advance(1.0);
-            rig.daemon.load_mission(fuzz::mission());
+            rig.daemon.load_mission(common::fuzz::mission());
             rig.gcs_send(&command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
             rig.advance(0.5);
             rig.gcs_send(&command(MavCmd::MAV_CMD_MISSION_START, 0.0, 0.0));
             let mut heartbeats = 0;
             for i in 0..items {
-                let target = if rng.chance(0.8) { fuzz::OURS } else { 0 };
-                let m = fuzz::addressed_to(fuzz::message(&mut rng), target);
+                let target = if rng.chance(0.8) {
+                    common::fuzz::OURS
+                } else {
+                    0
+                };
+                let m = common::fuzz::addressed_to(common::fuzz::message(&mut rng), target);
                 if i % 20 == 0 {
                     rig.gcs_send(&gcs_heartbeat());
                 }
@@ -280,7 +284,7 @@ fn fly(fuzz_seed: Option<u64>) -> Flight {
         rig.gcs_send(&gcs_heartbeat());
         rig.advance(1.0);
     }
-    rig.daemon.load_mission(fuzz::mission());
+    rig.daemon.load_mission(common::fuzz::mission());
     rig.gcs_send(&command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
     rig.gcs_send(&gcs_heartbeat());
     rig.advance(1.0);
@@ -293,7 +297,7 @@ fn fly(fuzz_seed: Option<u64>) -> Flight {
 
     let mut rng = fuzz_seed.map(Rng::new);
     let mut encoder = FrameEncoder::new(255, 190);
-    let mut port = GcsPort::new(1, fuzz::OURS, AUTOPILOT_COMPID);
+    let mut port = GcsPort::new(1, common::fuzz::OURS, AUTOPILOT_COMPID);
     let (mut scratch, mut bytes, mut out, mut wire) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut f = Flight {

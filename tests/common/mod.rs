@@ -1,6 +1,7 @@
 //! Helpers for the black-box tests of the root crate: the venv python and a running daemon.
 #![allow(dead_code)]
 
+pub mod fuzz;
 pub mod python;
 
 use std::io::{BufRead, BufReader};

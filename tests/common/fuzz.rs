@@ -8,7 +8,7 @@
 //! that only read (PARAM_REQUEST_READ, MISSION_REQUEST_LIST, FTP, HEARTBEAT) may be addressed to
 //! us. Byte mutations break the CRC in all but ~1/65536 of the cases; [`changes_state_for_us`]
 //! is the oracle the in-process harness uses to count (and withhold) the rare CRC-valid survivor.
-#![allow(dead_code, deprecated)]
+#![allow(deprecated)]
 
 use depthpilot_link::FrameEncoder;
 use mavlink::dialects::ardupilotmega::*;
