@@ -116,8 +116,19 @@ enum Prediction {
     Augmented(Box<AugmentedPrediction>),
 }
 
+/// Heave speeds [m/s] at which the step response is linearised when there is quadratic drag
+/// (MDL_DRAGQ): each step uses the MPC of the one nearest the estimated speed.
+const DRAG_SPEEDS: [f64; 7] = [0.0, 0.1, 0.2, 0.35, 0.5, 0.7, 1.0];
+
 struct AugmentedPrediction {
     model: AugmentedModel,
+    /// Quadratic drag [N s^2/m^2], taken out of the force the estimator sees so that its
+    /// disturbance is not the drag of the moment.
+    drag_q: f64,
+    /// With quadratic drag, the MPC of each of [`DRAG_SPEEDS`]; the active one is moved out to
+    /// `DepthController::mpc` (None here). Empty without drag.
+    bands: Vec<Option<Mpc>>,
+    active: usize,
     /// The thrust acting on the vehicle, from the commands sent.
     tracker: ThrustTracker,
     /// Scratch: commands in flight over the dead time.
@@ -164,11 +175,31 @@ impl DepthController {
                 (Mpc::new(&discrete, cfg)?, Prediction::Paper)
             }
             PredictionKind::Augmented => {
-                let aug =
-                    AugmentedModel::new(&model, params.mdl_lag, params.mdl_delay, params.mpc_tc)
-                        .map_err(|e| ControllerError::Model(e.to_string()))?;
+                let build = |v_lin: f64| {
+                    AugmentedModel::with_quadratic_drag(
+                        &model,
+                        params.mdl_dragq,
+                        v_lin,
+                        params.mdl_lag,
+                        params.mdl_delay,
+                        params.mpc_tc,
+                    )
+                    .map_err(|e| ControllerError::Model(e.to_string()))
+                };
+                let aug = build(0.0)?;
                 let mpc = Mpc::from_step_response(&aug.step_response(cfg.p), cfg)?;
+                let mut bands = Vec::new();
+                if params.mdl_dragq > 0.0 {
+                    bands.push(None);
+                    for &v_lin in &DRAG_SPEEDS[1..] {
+                        let response = build(v_lin)?.step_response(cfg.p);
+                        bands.push(Some(Mpc::from_step_response(&response, cfg)?));
+                    }
+                }
                 let prediction = Prediction::Augmented(Box::new(AugmentedPrediction {
+                    drag_q: params.mdl_dragq,
+                    bands,
+                    active: 0,
                     tracker: ThrustTracker::new(aug.lag(), aug.delay_steps() as f64 * aug.tc()),
                     in_flight: vec![0.0; aug.delay_steps()],
                     free: vec![0.0; cfg.p],
@@ -230,6 +261,11 @@ impl DepthController {
     pub fn set_limits(&mut self, params: &Params, u_limit: f64) -> Result<(), ControllerError> {
         let cfg = mpc_config(params, u_limit);
         self.mpc.set_limits(cfg.u_max, cfg.du_max, cfg.max_depth)?;
+        if let Prediction::Augmented(aug) = &mut self.prediction {
+            for mpc in aug.bands.iter_mut().flatten() {
+                mpc.set_limits(cfg.u_max, cfg.du_max, cfg.max_depth)?;
+            }
+        }
         Ok(())
     }
 
@@ -290,7 +326,10 @@ impl DepthController {
         // paper's model, the lagged and delayed thrust for the augmented one.
         let force = match &mut self.prediction {
             Prediction::Paper => self.u,
-            Prediction::Augmented(aug) => aug.tracker.advance(t),
+            Prediction::Augmented(aug) => {
+                let v = self.estimate.map_or(0.0, |e| e.speed);
+                aug.tracker.advance(t) - aug.drag_q * v * v.abs()
+            }
         };
         let e = self.estimator.as_dyn().update(t, depth, force)?;
         self.estimate = Some(Estimate {
@@ -397,6 +436,17 @@ impl DepthController {
                     .step([estimate.depth, estimate.speed], &self.reference, alpha)?
             }
             Prediction::Augmented(aug) => {
+                if !aug.bands.is_empty() {
+                    let band = nearest_speed_band(estimate.speed);
+                    if band != aug.active {
+                        if let Some(next) = aug.bands[band].take() {
+                            aug.bands[aug.active] = Some(std::mem::replace(&mut self.mpc, next));
+                            aug.active = band;
+                            // Finite: the estimator refuses non-finite samples.
+                            let _ = self.mpc.reset([estimate.depth, estimate.speed], self.u);
+                        }
+                    }
+                }
                 let state = PredictionState {
                     depth: estimate.depth,
                     speed: estimate.speed,
@@ -436,6 +486,18 @@ impl DepthController {
             other => other.with_lookahead(n),
         }
     }
+}
+
+/// Index of the entry of [`DRAG_SPEEDS`] nearest to |speed|.
+fn nearest_speed_band(speed: f64) -> usize {
+    let s = speed.abs();
+    let mut best = 0;
+    for (i, v) in DRAG_SPEEDS.iter().enumerate() {
+        if (v - s).abs() < (DRAG_SPEEDS[best] - s).abs() {
+            best = i;
+        }
+    }
+    best
 }
 
 fn mpc_config(params: &Params, u_limit: f64) -> MpcConfig {

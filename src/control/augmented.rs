@@ -17,6 +17,11 @@
 //! the commands in flight, the last command held and the estimated disturbance held constant over
 //! the horizon (offset-free MPC); the effect of the free increments is the step response, which
 //! is what [`crate::control::mpc::Mpc::from_step_response`] turns into the QP.
+//!
+//! A vehicle with quadratic drag (`(f + c|v|) v`, a BlueROV2: most of its drag at 0.5-1 m/s) gets
+//! [`AugmentedModel::with_quadratic_drag`]: the free response integrates the drag as it is, so
+//! the prediction knows how soon the vehicle stops, and the step response is the tangent model
+//! at a given speed (the controller keeps one per speed band).
 
 use nalgebra::{DMatrix, DVector};
 
@@ -24,6 +29,16 @@ use super::model::{HeaveModel, ModelError};
 
 /// A lag below this is no lag: the thrust acts at once [s].
 const MIN_LAG: f64 = 1e-4;
+/// Integration steps per control period of the free response with quadratic drag.
+const DRAG_SUBSTEPS: usize = 8;
+
+/// The drag the free response integrates: `m_z v' = F + w - (f + c|v|) v`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct QuadraticDrag {
+    m_z: f64,
+    f: f64,
+    c: f64,
+}
 
 /// The discrete augmented model for one control period.
 #[derive(Debug, Clone, PartialEq)]
@@ -40,6 +55,8 @@ pub struct AugmentedModel {
     lag: f64,
     /// Control period [s].
     tc: f64,
+    /// Quadratic drag integrated by the free response (None: the linear matrices).
+    drag: Option<QuadraticDrag>,
 }
 
 /// The state a prediction starts from.
@@ -113,7 +130,44 @@ impl AugmentedModel {
             delay_steps: (delay.max(0.0) / tc).round() as usize,
             lag: if lagged { lag } else { 0.0 },
             tc,
+            drag: None,
         })
+    }
+
+    /// The model with drag `(f + drag_q |v|) v`: its step response is the tangent model at heave
+    /// speed `v_lin` (damping `f + 2 drag_q |v_lin|`), its free response integrates the drag.
+    /// `drag_q = 0` is [`AugmentedModel::new`].
+    pub fn with_quadratic_drag(
+        heave: &HeaveModel,
+        drag_q: f64,
+        v_lin: f64,
+        lag: f64,
+        delay: f64,
+        tc: f64,
+    ) -> Result<Self, ModelError> {
+        if !drag_q.is_finite() {
+            return Err(ModelError::NonFinite("drag_q"));
+        }
+        if !v_lin.is_finite() {
+            return Err(ModelError::NonFinite("v_lin"));
+        }
+        if drag_q < 0.0 {
+            return Err(ModelError::NegativeDamping(drag_q));
+        }
+        if drag_q == 0.0 {
+            return Self::new(heave, lag, delay, tc);
+        }
+        let tangent = HeaveModel {
+            f: heave.f + 2.0 * drag_q * v_lin.abs(),
+            ..*heave
+        };
+        let mut model = Self::new(&tangent, lag, delay, tc)?;
+        model.drag = Some(QuadraticDrag {
+            m_z: heave.m_z,
+            f: heave.f,
+            c: drag_q,
+        });
+        Ok(model)
     }
 
     /// Dead time in control periods.
@@ -165,6 +219,10 @@ impl AugmentedModel {
         u_prev: f64,
         out: &mut [f64],
     ) {
+        if let Some(drag) = self.drag {
+            self.free_response_with_drag(&drag, state, in_flight, u_prev, out);
+            return;
+        }
         let n = self.states();
         let mut x = [state.depth, state.speed, state.thrust];
         let mut next = [0.0; 3];
@@ -179,6 +237,46 @@ impl AugmentedModel {
             }
             x[..n].copy_from_slice(&next[..n]);
             *o = x[0];
+        }
+    }
+
+    /// The free response with quadratic drag: the lagged thrust exactly, the speed semi-implicitly
+    /// (stable however strong the drag), [`DRAG_SUBSTEPS`] per period.
+    fn free_response_with_drag(
+        &self,
+        drag: &QuadraticDrag,
+        state: &PredictionState,
+        in_flight: &[f64],
+        u_prev: f64,
+        out: &mut [f64],
+    ) {
+        let h = self.tc / DRAG_SUBSTEPS as f64;
+        let decay = if self.lag > 0.0 {
+            (-h / self.lag).exp()
+        } else {
+            0.0
+        };
+        // Mean of the lagged thrust over a substep, as a fraction of (thrust - u).
+        let mean_rest = if self.lag > 0.0 {
+            self.lag / h * (1.0 - decay)
+        } else {
+            0.0
+        };
+        let (mut z, mut v) = (state.depth, state.speed);
+        // Without lag `decay` and `mean_rest` are 0: the command acts at once.
+        let mut thrust = state.thrust;
+        for (i, o) in out.iter_mut().enumerate() {
+            let u = in_flight.get(i).copied().unwrap_or(u_prev);
+            for _ in 0..DRAG_SUBSTEPS {
+                let force = u + (thrust - u) * mean_rest;
+                thrust = u + (thrust - u) * decay;
+                let damping = drag.f + drag.c * v.abs();
+                let v_new = (v + h * (force + state.disturbance) / drag.m_z)
+                    / (1.0 + h * damping / drag.m_z);
+                z += 0.5 * h * (v + v_new);
+                v = v_new;
+            }
+            *o = z;
         }
     }
 }
@@ -367,6 +465,84 @@ mod tests {
                 f += (u - f) / lag * h;
             }
             assert!((o - z).abs() < 1e-5, "step {i}: {o} vs {z}");
+        }
+    }
+
+    #[test]
+    fn free_response_with_quadratic_drag_matches_a_fine_simulation() {
+        // BlueROV2-like: light, almost all drag quadratic, moving fast with a lagging thrust.
+        let heave = HeaveModel {
+            m_z: 6.0,
+            f: 2.0,
+            f_q: 0.0,
+        };
+        let (c, lag, tc) = (66.0, 0.05, 0.05);
+        // Linearised at 0.5 m/s for the QP; the free response must not depend on that.
+        let aug = AugmentedModel::with_quadratic_drag(&heave, c, 0.5, lag, 0.1, tc).unwrap();
+        assert_eq!(aug.delay_steps(), 2);
+        let start = PredictionState {
+            depth: 1.2,
+            speed: 0.9,
+            thrust: 60.0,
+            disturbance: -0.6,
+        };
+        let in_flight = [40.0, -20.0];
+        let mut out = vec![0.0; 40];
+        aug.free_response(&start, &in_flight, -5.0, &mut out);
+        let (mut z, mut v, mut f) = (start.depth, start.speed, start.thrust);
+        let h = 1e-5;
+        let per = (tc / h).round() as usize;
+        for (i, o) in out.iter().enumerate() {
+            let u = in_flight.get(i).copied().unwrap_or(-5.0);
+            for _ in 0..per {
+                let acc = (f + start.disturbance - (heave.f + c * v.abs()) * v) / heave.m_z;
+                z += v * h;
+                v += acc * h;
+                f += (u - f) / lag * h;
+            }
+            assert!((o - z).abs() < 1e-3, "step {i}: {o} vs {z}");
+        }
+        // The linear model at rest thinks the vehicle coasts much further.
+        let linear = AugmentedModel::new(&heave, lag, 0.1, tc).unwrap();
+        let mut coast = vec![0.0; 40];
+        linear.free_response(&start, &in_flight, -5.0, &mut coast);
+        assert!(coast[39] - out[39] > 0.3, "{} vs {}", coast[39], out[39]);
+    }
+
+    #[test]
+    fn quadratic_drag_linearises_the_step_response_at_the_given_speed() {
+        let heave = HeaveModel {
+            m_z: 6.0,
+            f: 2.0,
+            f_q: 0.0,
+        };
+        let at_rest = AugmentedModel::with_quadratic_drag(&heave, 66.0, 0.0, 0.05, 0.1, 0.05);
+        let plain = AugmentedModel::new(&heave, 0.05, 0.1, 0.05).unwrap();
+        assert_eq!(
+            at_rest.unwrap().step_response(30),
+            plain.step_response(30),
+            "no drag at rest: the linear model"
+        );
+        let fast = AugmentedModel::with_quadratic_drag(&heave, 66.0, -0.8, 0.05, 0.1, 0.05)
+            .unwrap()
+            .step_response(30);
+        let tangent = AugmentedModel::new(
+            &HeaveModel {
+                f: 2.0 + 2.0 * 66.0 * 0.8,
+                ..heave
+            },
+            0.05,
+            0.1,
+            0.05,
+        )
+        .unwrap()
+        .step_response(30);
+        assert_eq!(fast, tangent, "the tangent at |v|, whichever the sign");
+        // Without drag it is exactly the linear model, free response included.
+        let none = AugmentedModel::with_quadratic_drag(&heave, 0.0, 0.7, 0.05, 0.1, 0.05);
+        assert_eq!(none.unwrap(), plain);
+        for (c, v) in [(-1.0, 0.0), (f64::NAN, 0.0), (66.0, f64::INFINITY)] {
+            assert!(AugmentedModel::with_quadratic_drag(&heave, c, v, 0.05, 0.1, 0.05).is_err());
         }
     }
 

@@ -275,4 +275,6 @@ param_table! {
         "Thrust curve above the deadband: 0 linear, 1 quadratic F = THR_FMAX t|t| (ArduSub SITL: THR_EXPO 1, THR_FMAX 103, THR_DEADBAND 0.0625)." }
     REF_STREAM => ref_stream: bool { Int32, default 1, range 0, 1, units "", Reference, rebuild false,
         "1: setpoints streamed along a line (GUIDED/ALT_HOLD, a few Hz) are continued along it for 1 s, so preview sees where the stream goes; 0: each setpoint is a step." }
+    MDL_DRAGQ => mdl_dragq: f64 { Real32, default 0.0, range 0.0, 10000.0, units "N s^2/m^2", Model, rebuild true,
+        "Quadratic drag c of MPC_MODEL 1: drag force (MDL_F + c|v|) v, integrated in the free response and linearised at the estimated speed (BlueROV2 on ArduSub SITL: ~66); 0 = linear drag only." }
 }
