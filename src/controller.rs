@@ -517,6 +517,15 @@ mod tests {
     use crate::params::ParamStore;
 
     #[test]
+    fn the_speed_band_is_the_nearest_linearisation_speed_either_way() {
+        assert_eq!(nearest_speed_band(0.0), 0);
+        assert_eq!(nearest_speed_band(0.04), 0);
+        assert_eq!(nearest_speed_band(-0.8), 5);
+        assert_eq!(nearest_speed_band(0.8), 5);
+        assert_eq!(nearest_speed_band(3.0), DRAG_SPEEDS.len() - 1);
+    }
+
+    #[test]
     fn spikes_are_refused_but_a_lasting_jump_is_taken() {
         let params = ParamStore::new().snapshot();
         let mut c = DepthController::new(&params, 30.0).unwrap();

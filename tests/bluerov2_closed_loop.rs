@@ -94,18 +94,19 @@ const LINEAR_DRAG: [(&str, f64); 16] = [
     ("MPC_DU_MAX", 15.0),
 ];
 
-/// What changes with the quadratic drag in the prediction (README "Running against ArduSub SITL").
+/// What changes with the quadratic drag in the prediction: README's ArduSub settings, except
+/// the lag, which is the preset's 0.05 s here (SITL did best with 0.02 s).
 const QUADRATIC_DRAG: [(&str, f64); 10] = [
     ("MDL_DRAGQ", 66.0),
     ("MDL_MZ", 6.0),
     ("MDL_F", 2.0),
     ("MDL_LAG", 0.05),
+    ("MPC_TC", 0.02),
     ("MPC_M", 20.0),
     ("MPC_HORIZON", 1.5),
     ("MPC_ALPHA", 0.01),
     ("MPC_U_MAX", 100.0),
-    ("MPC_DU_MAX", 30.0),
-    ("MPC_ALPHA_MODE", 0.0),
+    ("MPC_DU_MAX", 12.0),
 ];
 
 /// A GUIDED 1 m step (1 -> 2 m) on the BlueROV2 preset, scored in the frame the daemon holds
@@ -143,12 +144,21 @@ fn step_1_to_2_m(settings: &[&[(&str, f64)]]) -> (f64, f64, f64) {
 fn quadratic_drag_in_the_prediction_steps_fast_without_overshoot() {
     let (settle_lin, over_lin, std_lin) = step_1_to_2_m(&[&LINEAR_DRAG]);
     let (settle, over, std) = step_1_to_2_m(&[&LINEAR_DRAG, &QUADRATIC_DRAG]);
+    // The same settings with the drag taken out of the prediction (linear drag at its value at
+    // 0.5 m/s instead).
+    let no_drag = [("MDL_DRAGQ", 0.0), ("MDL_F", 35.0)];
+    let (settle_nd, over_nd, std_nd) = step_1_to_2_m(&[&LINEAR_DRAG, &QUADRATIC_DRAG, &no_drag]);
+    eprintln!("same without MDL_DRAGQ: {settle_nd:.2} s, {over_nd:.3} m, {std_nd:.4} m");
     eprintln!(
         "linear drag: settled in {settle_lin:.2} s, overshoot {over_lin:.3} m, hold std {std_lin:.4} m; \
          quadratic drag: {settle:.2} s, {over:.3} m, {std:.4} m"
     );
     assert!(settle < 2.0, "settling {settle} s");
     assert!(settle < 0.7 * settle_lin, "{settle} vs {settle_lin} s");
+    assert!(
+        settle < 0.7 * settle_nd,
+        "{settle} vs {settle_nd} s without the drag"
+    );
     assert!(over < 0.03, "overshoot {over} m");
     assert!(std < 0.01, "no limit cycle: std {std} m");
 }
