@@ -452,20 +452,39 @@ mod tests {
         let in_flight = [6.0, -2.0];
         let mut out = vec![0.0; 30];
         aug.free_response(&start, &in_flight, 1.5, &mut out);
-        // Euler at 10 us.
+        let fine = euler(&heave, 0.0, lag, tc, &start, &in_flight, 1.5, out.len());
+        for (i, (o, z)) in out.iter().zip(&fine).enumerate() {
+            assert!((o - z).abs() < 1e-5, "step {i}: {o} vs {z}");
+        }
+    }
+
+    /// Depth at the end of each period, by Euler at 10 us, with drag `(f + c|v|) v`.
+    #[allow(clippy::too_many_arguments)]
+    fn euler(
+        heave: &HeaveModel,
+        c: f64,
+        lag: f64,
+        tc: f64,
+        start: &PredictionState,
+        in_flight: &[f64],
+        u_prev: f64,
+        steps: usize,
+    ) -> Vec<f64> {
         let (mut z, mut v, mut f) = (start.depth, start.speed, start.thrust);
         let h = 1e-5;
         let per = (tc / h).round() as usize;
-        for (i, o) in out.iter().enumerate() {
-            let u = in_flight.get(i).copied().unwrap_or(1.5);
-            for _ in 0..per {
-                let acc = (f + start.disturbance - heave.f * v) / heave.m_z;
-                z += v * h;
-                v += acc * h;
-                f += (u - f) / lag * h;
-            }
-            assert!((o - z).abs() < 1e-5, "step {i}: {o} vs {z}");
-        }
+        (0..steps)
+            .map(|i| {
+                let u = in_flight.get(i).copied().unwrap_or(u_prev);
+                for _ in 0..per {
+                    let acc = (f + start.disturbance - (heave.f + c * v.abs()) * v) / heave.m_z;
+                    z += v * h;
+                    v += acc * h;
+                    f += (u - f) / lag * h;
+                }
+                z
+            })
+            .collect()
     }
 
     #[test]
@@ -489,17 +508,8 @@ mod tests {
         let in_flight = [40.0, -20.0];
         let mut out = vec![0.0; 40];
         aug.free_response(&start, &in_flight, -5.0, &mut out);
-        let (mut z, mut v, mut f) = (start.depth, start.speed, start.thrust);
-        let h = 1e-5;
-        let per = (tc / h).round() as usize;
-        for (i, o) in out.iter().enumerate() {
-            let u = in_flight.get(i).copied().unwrap_or(-5.0);
-            for _ in 0..per {
-                let acc = (f + start.disturbance - (heave.f + c * v.abs()) * v) / heave.m_z;
-                z += v * h;
-                v += acc * h;
-                f += (u - f) / lag * h;
-            }
+        let fine = euler(&heave, c, lag, tc, &start, &in_flight, -5.0, out.len());
+        for (i, (o, z)) in out.iter().zip(&fine).enumerate() {
             assert!((o - z).abs() < 1e-3, "step {i}: {o} vs {z}");
         }
         // The linear model at rest thinks the vehicle coasts much further.
