@@ -167,7 +167,7 @@ impl DepthController {
             f_q: params.mdl_fq,
         };
         let cfg = mpc_config(params, u_limit);
-        let (mpc, prediction) = match params.mpc_model {
+        let (mut mpc, prediction) = match params.mpc_model {
             PredictionKind::Paper => {
                 let discrete: DiscreteModel = model
                     .discretize(params.mpc_tc, 0.0)
@@ -193,7 +193,9 @@ impl DepthController {
                     bands.push(None);
                     for &v_lin in &DRAG_SPEEDS[1..] {
                         let response = build(v_lin)?.step_response(cfg.p);
-                        bands.push(Some(Mpc::from_step_response(&response, cfg)?));
+                        let mut band = Mpc::from_step_response(&response, cfg)?;
+                        band.set_qp_iteration_limit(qp_iteration_limit(params, &band));
+                        bands.push(Some(band));
                     }
                 }
                 let prediction = Prediction::Augmented(Box::new(AugmentedPrediction {
@@ -208,6 +210,7 @@ impl DepthController {
                 (mpc, prediction)
             }
         };
+        mpc.set_qp_iteration_limit(qp_iteration_limit(params, &mpc));
         let schedule = AlphaSchedule::from_params(
             params.mpc_alpha_scheduled,
             params.mpc_alpha,
@@ -257,15 +260,37 @@ impl DepthController {
         })
     }
 
-    /// Updates limits that need no rebuild (thrust limit after a pilot-gain change, envelope).
-    pub fn set_limits(&mut self, params: &Params, u_limit: f64) -> Result<(), ControllerError> {
+    /// Applies the parameters that need no rebuild, keeping the estimator's state and the MPC's
+    /// prediction: thrust and slew limits (also after a pilot-gain change moves `u_limit`), the
+    /// depth envelope, the QP iteration bound, the weight schedule and the reference mode. Every
+    /// other parameter the controller reads is flagged `rebuild` in the table. On an error
+    /// nothing is changed.
+    pub fn retune(&mut self, params: &Params, u_limit: f64) -> Result<(), ControllerError> {
+        let schedule = AlphaSchedule::from_params(
+            params.mpc_alpha_scheduled,
+            params.mpc_alpha,
+            params.mpc_e1,
+            params.mpc_e2,
+        )?;
         let cfg = mpc_config(params, u_limit);
         self.mpc.set_limits(cfg.u_max, cfg.du_max, cfg.max_depth)?;
+        self.mpc
+            .set_qp_iteration_limit(qp_iteration_limit(params, &self.mpc));
         if let Prediction::Augmented(aug) = &mut self.prediction {
             for mpc in aug.bands.iter_mut().flatten() {
                 mpc.set_limits(cfg.u_max, cfg.du_max, cfg.max_depth)?;
+                mpc.set_qp_iteration_limit(qp_iteration_limit(params, mpc));
             }
         }
+        self.schedule = schedule;
+        let reference_mode = ReferenceMode::from_params(params.ref_preview, params.ref_lookahead_n);
+        if reference_mode.lookahead_steps() != self.reference_mode.lookahead_steps() {
+            // A look-ahead set from the ground station restarts the online adaptation there.
+            if let Some(adapter) = &mut self.adapter {
+                adapter.reset(reference_mode.lookahead_steps());
+            }
+        }
+        self.reference_mode = reference_mode;
         Ok(())
     }
 
@@ -500,6 +525,14 @@ fn nearest_speed_band(speed: f64) -> usize {
     best
 }
 
+/// MPC_QP_ITER, or the solver's own bound for this problem size when it is 0.
+fn qp_iteration_limit(params: &Params, mpc: &Mpc) -> u32 {
+    match params.mpc_qp_iter {
+        0 => mpc.solver().default_iteration_limit(),
+        n => n as u32,
+    }
+}
+
 fn mpc_config(params: &Params, u_limit: f64) -> MpcConfig {
     let u_max = params.mpc_u_max.min(u_limit).max(0.1);
     MpcConfig {
@@ -523,6 +556,30 @@ mod tests {
         assert_eq!(nearest_speed_band(-0.8), 5);
         assert_eq!(nearest_speed_band(0.8), 5);
         assert_eq!(nearest_speed_band(3.0), DRAG_SPEEDS.len() - 1);
+    }
+
+    #[test]
+    fn the_qp_iteration_bound_comes_from_mpc_qp_iter_and_retunes_in_place() {
+        let mut store = ParamStore::new();
+        let mut c = DepthController::new(&store.snapshot(), 30.0).unwrap();
+        let automatic = c.mpc.solver().default_iteration_limit();
+        assert_eq!(c.mpc.solver().max_iter, automatic);
+        store.set("MPC_QP_ITER", 7.0).unwrap();
+        store.set("MPC_ALPHA_MODE", 0.0).unwrap();
+        c.retune(&store.snapshot(), 30.0).unwrap();
+        assert_eq!(c.mpc.solver().max_iter, 7);
+        assert!(matches!(
+            c.schedule.mode(),
+            crate::control::weight::AlphaMode::Fixed { .. }
+        ));
+        assert_eq!(
+            DepthController::new(&store.snapshot(), 30.0)
+                .unwrap()
+                .mpc
+                .solver()
+                .max_iter,
+            7
+        );
     }
 
     #[test]
