@@ -765,7 +765,10 @@ pub fn problems(fit: &HeaveFit, speed: f64, opts: &FitOptions) -> Vec<String> {
     }
     let damping_low = fit.f;
     let damping_high = fit.f - fit.f_q * speed;
-    if !(damping_low > 0.0 && damping_high > 0.0) {
+    // Pure quadratic drag (f = 0, f_q < 0: a propeller-driven body) fits with f a little either
+    // side of zero; only a clearly negative damping at rest is unphysical.
+    let at_rest_floor = -0.02 * damping_high.abs();
+    if !(damping_low > at_rest_floor && damping_high > 0.0) {
         out.push(format!(
             "damping f - f_q|v| is not positive over the speeds flown (0..{speed:.2} m/s: {damping_low:.3} .. {damping_high:.3})"
         ));

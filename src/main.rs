@@ -3,7 +3,7 @@
 
 use clap::{Parser, Subcommand};
 use depthpilot::cli::{run_command, Exit, RunArgs};
-use depthpilot::tools::{analyze, calibrate, experiment, identify, stability, tune};
+use depthpilot::tools::{analyze, autotune, calibrate, experiment, identify, stability, tune};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -28,6 +28,8 @@ enum Command {
     Identify(Box<identify::IdentifyArgs>),
     /// Sweep e1, e2, N and alpha in the lockstep simulator.
     Tune(tune::TuneArgs),
+    /// Identify, tune in simulation, verify on the vehicle and write the settings, in one command.
+    Autotune(Box<autotune::AutotuneArgs>),
     /// The paper's metrics and a plot for a CSV log or tlog.
     Analyze(analyze::AnalyzeArgs),
     /// Closed-loop eigenvalues of the unconstrained MPC per alpha (paper eq. 12-13, Fig. 2).
@@ -51,6 +53,7 @@ fn main() {
         Some(Command::Calibrate(args)) => calibrate::run(args),
         Some(Command::Identify(args)) => identify::run(*args),
         Some(Command::Tune(args)) => tune::run(args),
+        Some(Command::Autotune(args)) => autotune::run(*args),
         Some(Command::Analyze(args)) => analyze::run(args),
         Some(Command::Stability(args)) => stability::run(args),
     };

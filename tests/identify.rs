@@ -484,3 +484,47 @@ fn excitation_waits_for_arming_and_shows_the_vehicle_refusal() {
         "{err}"
     );
 }
+
+/// The excitation fixture flown on ArduSub SITL, whose thrusters are quadratic (2 x 51.48 N
+/// o|o|, 25 us deadband) and whose body has quadratic drag. Through that curve (`--expo 1`, as
+/// THR_EXPO 1 flies it) the fit finds the drag and a short thruster lag, explains the force
+/// better than through the linear curve, and recommends the curve with the model; through the
+/// linear curve the curve's misfit goes into a slow body (m_z/f plus lag ~0.3 s), the model that
+/// limit-cycles on SITL.
+#[test]
+fn excite_fixture_through_the_quadratic_curve_finds_the_drag_and_a_short_lag() {
+    let path = fixture("identify-excite.tlog.gz");
+    let path = path.to_str().unwrap();
+    let thrust = ["--fmax", "103", "--deadband", "0.0625"];
+    let mut args = vec!["identify", path, "--json", "--expo", "1"];
+    args.extend(thrust);
+    let q = json_of(&args);
+    let mut args = vec!["identify", path, "--json", "--expo", "0"];
+    args.extend(thrust);
+    let l = json_of(&args);
+    let num = |j: &serde_json::Value, k: &str| j[k].as_f64().unwrap_or_else(|| panic!("{k}: {j}"));
+    assert_eq!(q["model"], "quadratic", "{q}");
+    assert_eq!(q["thrust"]["expo"], 1.0, "{q}");
+    // Quadratic drag: f_q < 0 in the paper's form, f about zero, mass near the preset's.
+    assert!(num(&q, "f_q") < -30.0, "{q}");
+    assert!(num(&q, "f").abs() < 5.0, "{q}");
+    assert!((4.0..15.0).contains(&num(&q, "m_z")), "{q}");
+    // Lag plus dead time near SITL's (about 0.1 s), not the 0.3 s of the linear curve.
+    let q_delay = num(&q, "lag_s") + num(&q, "delay_s");
+    assert!((0.03..0.2).contains(&q_delay), "{q}");
+    let l_delay = num(&l, "lag_s") + num(&l, "delay_s") + num(&l, "m_z") / num(&l, "f");
+    assert!(l_delay > 0.25, "{l}");
+    // The force equation is explained better through the curve SITL has.
+    assert!(num(&q, "r2") > num(&l, "r2") + 0.01, "{q}\n{l}");
+    assert!(num(&q, "depth_r2") > 0.97, "{q}");
+    // Recommended: the curve with the model, the drag as its linear slope (MDL_FQ cannot be < 0).
+    let rec = &q["recommended"];
+    assert_eq!(rec["THR_EXPO"], 1.0, "{q}");
+    assert_eq!(rec["MDL_FQ"], 0.0, "{q}");
+    assert!((5.0..60.0).contains(&rec["MDL_F"].as_f64().unwrap()), "{q}");
+    assert!(rec["MDL_LAG"].as_f64().unwrap() < 0.2, "{q}");
+    // A curve outside 0..1 is refused with a reason.
+    let (code, _, err) = depthpilot_text(&["identify", path, "--expo", "2"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--expo 2"), "{err}");
+}

@@ -607,11 +607,11 @@ pub fn gcs_heartbeat() -> MavMessage {
     crate::ground_station::heartbeat()
 }
 
-fn command(sysid: u8, command: MavCmd, p1: f32, p2: f32) -> MavMessage {
+pub(crate) fn command(sysid: u8, command: MavCmd, p1: f32, p2: f32) -> MavMessage {
     crate::ground_station::command(sysid, command, p1, p2)
 }
 
-fn depth_target(sysid: u8, depth: f64) -> MavMessage {
+pub(crate) fn depth_target(sysid: u8, depth: f64) -> MavMessage {
     crate::ground_station::depth_target(sysid, depth)
 }
 
@@ -626,7 +626,7 @@ pub fn param_set(sysid: u8, id: ParamId, value: f64) -> MavMessage {
 }
 
 /// The value a PARAM_VALUE for `id` among `messages` carries, if any.
-fn echo_of(messages: &[MavMessage], id: ParamId) -> Option<f64> {
+pub(crate) fn echo_of(messages: &[MavMessage], id: ParamId) -> Option<f64> {
     messages.iter().rev().find_map(|m| match m {
         MavMessage::PARAM_VALUE(v) if decode_param_id(&v.param_id) == Some(id.name()) => {
             Some(f64::from(v.param_value))
@@ -636,7 +636,7 @@ fn echo_of(messages: &[MavMessage], id: ParamId) -> Option<f64> {
 }
 
 /// Whether an echoed value is the one asked for (as the table stores it).
-fn echo_matches(id: ParamId, asked: f64, echoed: f64) -> bool {
+pub(crate) fn echo_matches(id: ParamId, asked: f64, echoed: f64) -> bool {
     let stored = validate(id, asked).unwrap_or(asked);
     (f64::from(encode_value(stored)) - echoed).abs() <= 1e-6 * stored.abs().max(1.0)
 }
@@ -742,7 +742,7 @@ fn ack_for(messages: &[MavMessage], cmd: MavCmd) -> Option<MavResult> {
     })
 }
 
-fn last_statustext(messages: &[MavMessage]) -> Option<String> {
+pub(crate) fn last_statustext(messages: &[MavMessage]) -> Option<String> {
     messages.iter().rev().find_map(|m| match m {
         MavMessage::STATUSTEXT(s) => {
             let text = s.text.to_str().unwrap_or("");
@@ -753,7 +753,7 @@ fn last_statustext(messages: &[MavMessage]) -> Option<String> {
 }
 
 /// Sends a command and waits (flying `wait` s at most) for its ACK.
-fn command_and_wait(
+pub(crate) fn command_and_wait(
     rig: &mut dyn Rig,
     sysid: u8,
     cmd: MavCmd,
@@ -802,7 +802,7 @@ fn pump(
     Ok(new)
 }
 
-fn abort(rig: &mut dyn Rig, sysid: u8, why: String) -> Exit {
+pub(crate) fn abort(rig: &mut dyn Rig, sysid: u8, why: String) -> Exit {
     rig.send(&command(sysid, MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 19.0));
     let _ = rig.advance(0.5);
     rig.shutdown();
@@ -953,7 +953,7 @@ pub fn fly(
 // The command
 // ---------------------------------------------------------------------------------------------
 
-fn default_state_dir() -> Option<PathBuf> {
+pub(crate) fn default_state_dir() -> Option<PathBuf> {
     if let Some(dir) = std::env::var_os("XDG_STATE_HOME").filter(|d| !d.is_empty()) {
         return Some(PathBuf::from(dir).join("depthpilot"));
     }

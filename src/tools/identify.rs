@@ -74,6 +74,11 @@ pub struct IdentifyArgs {
     /// Thruster deadband in normalised thrust.
     #[arg(long, default_value_t = 0.06)]
     pub deadband: f64,
+    /// Thrust curve the stick is mapped through, as THR_EXPO: 0 linear, 1 quadratic
+    /// F = THR_FMAX t|t| (ArduSub SITL: --expo 1 --fmax 103 --deadband 0.0625). Give the map the
+    /// daemon flies with: a fit through another curve puts its misfit into lag and mass.
+    #[arg(long, value_name = "X", default_value_t = 0.0)]
+    pub expo: f64,
     /// Fit linear damping only (f_q = 0).
     #[arg(long)]
     pub linear: bool,
@@ -253,6 +258,8 @@ pub struct StickForce {
     pub gain: Option<f64>,
     /// Deadband.
     pub deadband: f64,
+    /// Thrust curve (THR_EXPO).
+    pub expo: f64,
 }
 
 /// The (t, depth, u) record of a tlog.
@@ -290,7 +297,7 @@ pub fn record_from_tlog(
         pilot_gain: gain,
         deadband: stick.deadband,
         throttle_gain: 1.0,
-        expo: 0.0,
+        expo: stick.expo,
     };
     // JS_THR_GAIN as the vehicle reported it at each stick sample (THR_FULL changes it).
     let throttle_gain = tlog.vehicle_param(crate::daemon::JS_THR_GAIN);
@@ -361,10 +368,11 @@ pub fn record_from_tlog(
         u,
         window: (w0, w1),
         description: format!(
-            "{name}: depth {} ({source_note}), u from MANUAL_CONTROL.z with THR_FMAX {} N (assumed), gain {gain}, deadband {}",
+            "{name}: depth {} ({source_note}), u from MANUAL_CONTROL.z with THR_FMAX {} N (assumed), gain {gain}, deadband {}, expo {}",
             source.name(),
             stick.fmax,
-            stick.deadband
+            stick.deadband,
+            stick.expo
         ),
         force_is_newtons: false,
         source: Some(source),
@@ -530,6 +538,7 @@ pub fn identify_record(
         quadratic: false,
         ..*opts
     };
+    let drag_curve = record.thrust.is_some_and(|t| t.expo > 0.0);
     let (fit, problems, fallback) = if opts.quadratic {
         let quadratic = fit_and_check(&data, opts, speed);
         let why = match &quadratic {
@@ -537,7 +546,10 @@ pub fn identify_record(
             Ok((_, p)) if !p.is_empty() => {
                 Some(format!("the quadratic fit is unphysical: {}", p.join("; ")))
             }
-            Ok((f, _)) if f.f_q < 0.0 => Some(format!(
+            // Through a quadratic thrust curve a negative f_q is the body's quadratic drag (a
+            // BlueROV2 fits f ~ 0, f_q ~ -63) and the MPC gets its linearisation; through a
+            // linear curve it is mostly that curve's misfit to a quadratic thruster.
+            Ok((f, _)) if f.f_q < 0.0 && !drag_curve => Some(format!(
                 "the quadratic fit has f_q {:.3} < 0 (damping growing with speed), which MDL_FQ cannot hold",
                 f.f_q
             )),
@@ -609,10 +621,17 @@ pub fn recommendation(record: &Record, r: &Identified) -> Result<Vec<(&'static s
         return Err(why);
     }
     let f = &r.fit;
+    // Quadratic drag (f_q < 0), which MDL_FQ cannot hold, goes in as the slope of the drag
+    // force at a quarter of the top speed flown, where steps and holds spend their time.
+    let (mdl_f, mdl_fq) = if f.f_q < 0.0 {
+        (f.f - 2.0 * f.f_q * 0.25 * r.speed, 0.0)
+    } else {
+        (f.f, f.f_q)
+    };
     let mut out: Vec<(&'static str, f64)> = vec![
         ("MDL_MZ", f.m_z),
-        ("MDL_F", f.f),
-        ("MDL_FQ", f.f_q.max(0.0)),
+        ("MDL_F", mdl_f),
+        ("MDL_FQ", mdl_fq),
         ("MDL_LAG", f.tau),
         ("MDL_DELAY", f.delay),
     ];
@@ -625,6 +644,7 @@ pub fn recommendation(record: &Record, r: &Identified) -> Result<Vec<(&'static s
         out.push(("THR_FMAX", t.fmax));
         out.push(("THR_GAIN", t.gain.unwrap_or(0.5)));
         out.push(("THR_DEADBAND", t.deadband));
+        out.push(("THR_EXPO", t.expo));
     }
     out.retain(|(name, _)| crate::params::find(name).is_some());
     for &(name, v) in &out {
@@ -681,10 +701,14 @@ fn stick_force(args: &IdentifyArgs) -> Result<StickForce, Exit> {
             args.deadband
         )));
     }
+    if !(0.0..=1.0).contains(&args.expo) {
+        return Err(bad(format!("--expo {}: must be in [0, 1]", args.expo)));
+    }
     Ok(StickForce {
         fmax: args.fmax,
         gain: args.gain,
         deadband: args.deadband,
+        expo: args.expo,
     })
 }
 
@@ -816,7 +840,7 @@ fn report_json(
     let f = &r.fit;
     let thrust = record
         .thrust
-        .map(|t| json!({"fmax": t.fmax, "gain": t.gain.unwrap_or(0.5), "deadband": t.deadband}));
+        .map(|t| json!({"fmax": t.fmax, "gain": t.gain.unwrap_or(0.5), "deadband": t.deadband, "expo": t.expo}));
     json!({
         "source": record.description,
         "depth_source": record.source.map(|s| s.name()),
@@ -1244,6 +1268,13 @@ impl Exciter {
                     self.next_setup = now + 1.0;
                     out.push(set_message_interval(target, 33, 10_000.0));
                     out.push(set_message_interval(target, 0, 1_000_000.0));
+                    // ALT_HOLD's own depth frame at a rate worth fitting, and the throttle gain
+                    // the stick is scaled by, so the log has what the fit needs.
+                    out.push(set_message_interval(target, 32, 20_000.0));
+                    out.push(crate::ground_station::param_request_read(
+                        target,
+                        crate::daemon::JS_THR_GAIN,
+                    ));
                     if self.mode != Some(19) {
                         out.push(set_manual_mode(target));
                     }

@@ -3,6 +3,7 @@
 
 pub mod analyze;
 pub mod ardusub;
+pub mod autotune;
 pub mod calibrate;
 pub mod experiment;
 pub mod identify;

@@ -310,10 +310,17 @@ pub fn load_model(path: &std::path::Path, quick: bool) -> Result<Model, Exit> {
             .ok_or_else(|| bad(format!("--model {name}: {k} is not a number")))?;
         params.push((id, v));
     }
-    let (m, f, fq) = (num("m_z")?, num("f")?, num("f_q")?.max(0.0));
+    // A negative f_q is quadratic drag, which the simulator takes as it is; f then may sit a
+    // hair below zero.
+    let (m, fq) = (num("m_z")?, num("f_q")?);
+    let f = if fq < 0.0 {
+        num("f")?.max(0.0)
+    } else {
+        num("f")?
+    };
     let (lag, delay) = (num("lag_s")?, num("delay_s")?);
     let (buoy, noise) = (num("offset_force")?, num("depth_noise").unwrap_or(0.003));
-    if !(m > 0.0 && f > 0.0 && lag >= 0.0 && delay >= 0.0) {
+    if !(m > 0.0 && (f > 0.0 || fq < 0.0) && lag >= 0.0 && delay >= 0.0) {
         return Err(bad(format!("--model {name}: unphysical model")));
     }
     // A force in the assumed THR_FMAX unit: the simulated thrusters have that full force at the
@@ -323,6 +330,11 @@ pub fn load_model(path: &std::path::Path, quick: bool) -> Result<Model, Exit> {
     if let (Some(fmax), Some(gain)) = (j["thrust"]["fmax"].as_f64(), j["thrust"]["gain"].as_f64()) {
         thrust.push(("SIM_THR_MAX", fmax));
         thrust.push(("JS_GAIN", gain));
+    }
+    // The simulated thrusters have the curve the force was identified through (they know only
+    // linear and quadratic).
+    if let Some(expo) = j["thrust"]["expo"].as_f64() {
+        thrust.push(("SIM_THR_CURVE", if expo >= 0.5 { 1.0 } else { 0.0 }));
     }
     let db = deadband.unwrap_or(ParamId::THR_DEADBAND.def().default);
     let plant = |label: String, km: f64, kf: f64, kl: f64, kd: f64| {
@@ -367,7 +379,13 @@ pub fn load_model(path: &std::path::Path, quick: bool) -> Result<Model, Exit> {
             kd,
         ));
     }
-    let loop_delay_s = lag + delay + m / f;
+    // The body's time constant from the damping the controller is given (quadratic drag has
+    // none at rest, so its linear slope from identify's recommendation).
+    let f_lin = params
+        .iter()
+        .find(|(id, _)| *id == ParamId::MDL_F)
+        .map_or(f, |p| p.1);
+    let loop_delay_s = lag + delay + m / f_lin;
     Ok(Model {
         params,
         plants,

@@ -1,0 +1,168 @@
+//! `depthpilot autotune`: the whole chain on the bundled simulator's BlueROV2 preset (checks,
+//! excitation, identification through the quadratic thrust curve, tuning in simulation, the
+//! verification flight, the written config and the state `--apply` saves), and each refusal.
+
+mod common;
+
+use common::{assert_refused, depthpilot_text, persisted_params, tempdir};
+use depthpilot::params::ParamId;
+
+/// The thrust map of the BlueROV2 preset (ArduSub SITL's thrusters), as the user's config has it.
+const THRUST: [&str; 6] = [
+    "--param",
+    "THR_EXPO=1",
+    "--param",
+    "THR_FMAX=103",
+    "--param",
+    "THR_DEADBAND=0.0625",
+];
+
+fn autotune(extra: &[&str]) -> (i32, String, String) {
+    let mut args = vec![
+        "autotune",
+        "--vehicle",
+        "sim:",
+        "--sim-vehicle",
+        "bluerov2",
+        "--duration",
+        "60",
+    ];
+    args.extend(THRUST);
+    args.extend(extra);
+    depthpilot_text(&args)
+}
+
+fn value(text: &str, name: &str) -> Option<f64> {
+    text.lines().find_map(|l| {
+        let (k, v) = l.split_once('=')?;
+        (k.trim() == name).then(|| v.trim().parse().ok())?
+    })
+}
+
+#[test]
+fn whole_chain_on_the_bluerov2_preset_writes_a_verified_config() {
+    let dir = tempdir("autotune-write");
+    let config = dir.join("bluerov2.toml");
+    let (code, out, err) = autotune(&["--write", config.to_str().unwrap(), "--no-state", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let j: serde_json::Value =
+        serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
+    // The preset: 5.5 kg, quadratic drag 66 N s^2/m^2, 0.05 s lag, 0.1 s sensor delay.
+    let m = &j["model"];
+    let num = |k: &str| m[k].as_f64().unwrap_or_else(|| panic!("{k}: {j}"));
+    assert!((4.0..8.0).contains(&num("m_z")), "{j}");
+    assert!(num("f_q") < -40.0, "{j}");
+    assert!(
+        (0.08..0.25).contains(&(num("lag_s") + num("delay_s"))),
+        "{j}"
+    );
+    assert_eq!(j["depth_source"], "LOCAL_POSITION_NED", "{j}");
+    // Verified inside the stated bounds.
+    let v = &j["verification"];
+    assert!(v["settling_s"].as_f64().unwrap() <= 10.0, "{j}");
+    assert!(v["sine_mae_m"].as_f64().unwrap() <= 0.03, "{j}");
+    // Every stage reported its wall time.
+    for stage in [
+        "excite_wall_s",
+        "identify_wall_s",
+        "tune_wall_s",
+        "verify_wall_s",
+    ] {
+        assert!(j["stages"][stage].as_f64().is_some(), "{stage}: {j}");
+    }
+    // The config loads as `depthpilot run --config` loads it and carries the vehicle's settings.
+    let text = std::fs::read_to_string(&config).unwrap();
+    let loaded = depthpilot::params::file::load_config(&config, &[])
+        .unwrap_or_else(|e| panic!("{e}: {text}"));
+    let get = |id: ParamId| {
+        loaded
+            .params
+            .iter()
+            .find(|(i, _)| *i == id)
+            .map(|(_, v)| *v)
+            .unwrap_or_else(|| panic!("{}: {text}", id.name()))
+    };
+    assert_eq!(get(ParamId::DEPTH_SOURCE), 3.0, "{text}");
+    assert_eq!(get(ParamId::THR_EXPO), 1.0, "{text}");
+    assert_eq!(get(ParamId::MPC_MODEL), 1.0, "{text}");
+    assert!(value(&text, "MDL_MZ").is_some(), "{text}");
+}
+
+#[test]
+fn apply_saves_the_settings_in_the_state_directory_run_loads() {
+    let dir = tempdir("autotune-apply");
+    let (code, out, err) = autotune(&["--apply", "--state-dir", dir.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("params.state"), "{out}");
+    let store = persisted_params(&dir).unwrap_or_else(|| panic!("no params.state: {err}"));
+    let p = store.snapshot();
+    assert_eq!(p.thr_expo, 1.0);
+    assert!(p.mdl_mz > 3.0 && p.mdl_mz < 9.0, "{}", p.mdl_mz);
+}
+
+/// A verification bound the flight cannot meet: refused after the flight, nothing written.
+#[test]
+fn a_verification_worse_than_the_bound_writes_nothing() {
+    let dir = tempdir("autotune-bound");
+    let config = dir.join("never.toml");
+    let (code, _, err) = autotune(&[
+        "--write",
+        config.to_str().unwrap(),
+        "--no-state",
+        "--max-mae",
+        "0.0001",
+    ]);
+    assert_eq!(code, 1, "{err}");
+    let last = err.trim().lines().last().unwrap_or_default();
+    assert!(
+        last.contains("verification worse than the bound") && last.contains("--max-mae"),
+        "{err}"
+    );
+    assert!(!config.exists());
+}
+
+#[test]
+fn a_vehicle_that_will_not_arm_is_refused_with_its_reason() {
+    let dir = tempdir("autotune-arm");
+    let config = dir.join("never.toml");
+    let (code, _, err) = autotune(&[
+        "--write",
+        config.to_str().unwrap(),
+        "--no-state",
+        "--sim-param",
+        "SIM_ARM_WAIT=600",
+        "--arm-timeout",
+        "2",
+    ]);
+    assert_eq!(code, 1, "{err}");
+    let last = err.trim().lines().last().unwrap_or_default();
+    assert!(
+        last.contains("autotune")
+            && last.contains("not armed")
+            && last.contains("vehicle says: Arm:"),
+        "{err}"
+    );
+    assert!(!config.exists());
+}
+
+#[test]
+fn bad_arguments_exit_2_with_one_line() {
+    let w = ["--write", "/tmp/dp-autotune-never.toml"];
+    for extra in [
+        vec![],
+        vec!["--write", "/tmp/x.toml", "--apply"],
+        vec!["--apply", "--no-state"],
+        vec![w[0], w[1], "--band", "0.2:2"],
+        vec![w[0], w[1], "--band", "1:12"],
+        vec![w[0], w[1], "--band", "2:1"],
+        vec![w[0], w[1], "--max-mae", "nan"],
+        vec![w[0], w[1], "--duration", "5"],
+        vec![w[0], w[1], "--sim-vehicle", "submarine"],
+        vec![w[0], w[1], "--param", "THR_EXPO=3"],
+    ] {
+        let mut args = vec!["autotune", "--vehicle", "sim:"];
+        args.extend(extra);
+        assert_refused(&args);
+    }
+    assert!(!std::path::Path::new(w[1]).exists());
+}
