@@ -168,3 +168,73 @@ fn bad_arguments_exit_2_with_one_line() {
     }
     assert!(!std::path::Path::new(w[1]).exists());
 }
+
+/// The vehicle's HEARTBEAT custom_mode, read as a ground station on `address` (tcp).
+fn vehicle_mode(address: &str) -> Option<u32> {
+    use depthpilot_sim::link::{FramedLink, LinkAddress};
+    use mavlink::dialects::ardupilotmega::{MavMessage, MavType};
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    runtime.block_on(async {
+        let addr: LinkAddress = format!("tcpout:{address}").parse().unwrap();
+        let mut link = FramedLink::open(&addr, 254, 190).await.ok()?;
+        let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs(10);
+        while tokio::time::Instant::now() < deadline {
+            let Ok(Ok(frame)) =
+                tokio::time::timeout(std::time::Duration::from_secs(1), link.recv()).await
+            else {
+                continue;
+            };
+            if let MavMessage::HEARTBEAT(hb) = frame.message {
+                if hb.mavtype != MavType::MAV_TYPE_GCS {
+                    return Some(hb.custom_mode);
+                }
+            }
+        }
+        None
+    })
+}
+
+/// Ctrl-C during the excitation of a vehicle on a real link (`depthpilot-sim` serving the
+/// BlueROV2 preset): exit 1 saying so, nothing written, the vehicle left in MANUAL.
+#[test]
+fn ctrl_c_during_the_excitation_leaves_the_vehicle_in_manual_and_writes_nothing() {
+    let sim = common::SimProcess::start(&["--vehicle", "bluerov2"]);
+    let dir = tempdir("autotune-int");
+    let config = dir.join("never.toml");
+    let vehicle = format!("tcpout:{}", sim.address);
+    let mut args = vec![
+        "autotune",
+        "--vehicle",
+        &vehicle,
+        "--write",
+        config.to_str().unwrap(),
+        "--no-state",
+        "--quiet",
+    ];
+    args.extend(THRUST);
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_depthpilot"))
+        .args(&args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Connected, armed and exciting by now (the excitation lasts 90 s).
+    std::thread::sleep(std::time::Duration::from_secs(12));
+    let status = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("interrupted") && err.contains("neutral"),
+        "{err}"
+    );
+    assert!(!config.exists());
+    assert_eq!(vehicle_mode(&sim.address), Some(19), "{err}");
+}

@@ -488,6 +488,7 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
         seed: args.seed,
         arm: true,
         arm_timeout: args.arm_timeout,
+        wait_local: 90.0,
     };
     let t = Instant::now();
     let (tlog, window) = match &sim_config {

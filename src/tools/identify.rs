@@ -1001,6 +1001,9 @@ pub struct ExciteConfig {
     pub arm: bool,
     /// How long to keep asking a refusing vehicle to arm [s].
     pub arm_timeout: f64,
+    /// Wait this long [s] for LOCAL_POSITION_NED before exciting (0 = do not wait): ArduSub
+    /// streams it once its EKF has an origin, and a fit in that frame needs it from the start.
+    pub wait_local: f64,
 }
 
 fn excite_config(args: &IdentifyArgs) -> Result<ExciteConfig, Exit> {
@@ -1041,6 +1044,7 @@ fn excite_config(args: &IdentifyArgs) -> Result<ExciteConfig, Exit> {
         seed: args.seed,
         arm: !args.no_arm,
         arm_timeout: args.arm_timeout,
+        wait_local: 0.0,
     })
 }
 
@@ -1094,6 +1098,8 @@ pub struct Exciter {
     notices: Vec<String>,
     /// The latest of them, for the failure message.
     last_refusal: Option<String>,
+    /// Whether the vehicle has sent LOCAL_POSITION_NED.
+    local_seen: bool,
 }
 
 const GCS_SYSID: u8 = 255;
@@ -1124,6 +1130,7 @@ impl Exciter {
             sequence: 0,
             notices: Vec::new(),
             last_refusal: None,
+            local_seen: false,
         }
     }
 
@@ -1183,6 +1190,9 @@ impl Exciter {
             {
                 self.notices
                     .push(format!("arm command refused ({:?})", m.result));
+            }
+            MavMessage::LOCAL_POSITION_NED(_) if Some(header.system_id as u8) == self.sysid => {
+                self.local_seen = true;
             }
             MavMessage::GLOBAL_POSITION_INT(m) if Some(header.system_id as u8) == self.sysid => {
                 self.depth = Some((
@@ -1294,8 +1304,17 @@ impl Exciter {
                 } else {
                     5.0
                 };
-                if self.armed && self.mode == Some(19) && fresh_depth.is_some() {
+                let ready = self.armed && self.mode == Some(19) && fresh_depth.is_some();
+                let local_missing = self.cfg.wait_local > 0.0 && !self.local_seen;
+                if ready && !local_missing {
                     self.phase = Phase::Approach { since: now };
+                } else if ready {
+                    if now - since > timeout + self.cfg.wait_local {
+                        self.fail(now, format!(
+                            "refusing to start: no LOCAL_POSITION_NED (the vehicle's EKF depth, the frame ALT_HOLD holds) after {:.0} s; ArduSub streams it once the EKF has an origin",
+                            self.cfg.wait_local
+                        ));
+                    }
                 } else if now - since > timeout {
                     let why = if !self.armed {
                         let mut why = if self.cfg.arm {
@@ -1479,6 +1498,8 @@ pub fn excite_link(address: &LinkAddress, cfg: &ExciteConfig) -> Result<(Tlog, (
         let mut pilot = Exciter::new(*cfg, unix_now());
         let ctrl_c = tokio::signal::ctrl_c();
         tokio::pin!(ctrl_c);
+        // A completed future must not be polled again (it panics), so once is enough.
+        let mut interrupted = false;
         while !pilot.done() {
             tokio::select! {
                 frame = link.recv() => {
@@ -1487,7 +1508,8 @@ pub fn excite_link(address: &LinkAddress, cfg: &ExciteConfig) -> Result<(Tlog, (
                     }
                 }
                 _ = tokio::time::sleep(Duration::from_millis(10)) => {}
-                _ = &mut ctrl_c => {
+                _ = &mut ctrl_c, if !interrupted => {
+                    interrupted = true;
                     pilot.fail(unix_now(), "identify --excite: interrupted; neutral thrust sent".into());
                 }
             }
