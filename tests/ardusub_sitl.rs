@@ -151,3 +151,107 @@ fn depthpilot_flies_an_uploaded_sinusoid_mission_in_auto_on_ardusub_sitl() {
     assert!(mae < 0.03, "MAE {mae} m");
     let _ = std::fs::remove_dir_all(&out_dir);
 }
+
+/// A fresh ArduSub SITL boot on its own instance, killed on drop.
+struct Sitl {
+    child: std::process::Child,
+    port: u16,
+}
+
+impl Sitl {
+    fn boot(run_sh: &str, speedup: &str) -> Sitl {
+        let instance = 40 + std::process::id() % 50;
+        let dir = tempdir(&format!("ardusub-autotune-{instance}"));
+        let child = Command::new(run_sh)
+            .args(["-I", &instance.to_string(), "--speedup", speedup, "--dir"])
+            .arg(dir.join("sitl"))
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("start ArduSub SITL");
+        Sitl {
+            child,
+            port: 5760 + 10 * instance as u16,
+        }
+    }
+}
+
+impl Drop for Sitl {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// autotune on ArduSub SITL: right after boot ArduSub refuses to arm and autotune says why
+/// (exit 1, nothing written); then the whole run: it waits for the EKF's LOCAL_POSITION_NED,
+/// excites, identifies through the quadratic thrust curve, tunes, verifies and writes a config
+/// in ArduSub's own depth frame.
+#[test]
+fn autotune_checks_and_tunes_on_ardusub_sitl() {
+    let Some(run_sh) = sitl() else {
+        return;
+    };
+    // The excitation's holds run on the wall clock: real time.
+    let sitl = Sitl::boot(&run_sh, "1");
+    let vehicle = format!("tcpout:127.0.0.1:{}", sitl.port);
+    let dir = tempdir("ardusub-autotune");
+    let config = dir.join("ardusub.toml");
+    let thrust = [
+        "--param",
+        "THR_EXPO=1",
+        "--param",
+        "THR_FMAX=103",
+        "--param",
+        "THR_DEADBAND=0.0625",
+    ];
+    let mut args = vec![
+        "autotune",
+        "--vehicle",
+        &vehicle,
+        "--write",
+        config.to_str().unwrap(),
+        "--no-state",
+        "--arm-timeout",
+        "1",
+        "--quiet",
+    ];
+    args.extend(thrust);
+    let (mut code, _, mut err) = depthpilot_text(&args);
+    if err.contains("no vehicle heartbeat") {
+        // A boot slow under load: once more.
+        (code, _, err) = depthpilot_text(&args);
+    }
+    eprintln!("{err}");
+    assert_eq!(code, 1, "{err}");
+    let last = err.trim().lines().last().unwrap_or_default();
+    assert!(last.contains("not armed"), "{err}");
+    assert!(!config.exists());
+    // The whole run.
+    let mut args = vec![
+        "autotune",
+        "--vehicle",
+        &vehicle,
+        "--write",
+        config.to_str().unwrap(),
+        "--no-state",
+        "--duration",
+        "60",
+        "--json",
+    ];
+    args.extend(thrust);
+    let (code, out, err) = depthpilot_text(&args);
+    eprintln!("{err}\n{out}");
+    assert_eq!(code, 0, "{err}");
+    let j: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(j["depth_source"], "LOCAL_POSITION_NED", "{j}");
+    let m = &j["model"];
+    let delay = m["lag_s"].as_f64().unwrap() + m["delay_s"].as_f64().unwrap();
+    assert!(delay < 0.25, "{j}");
+    assert!(m["f_q"].as_f64().unwrap() < 0.0, "{j}");
+    assert!(j["verification"]["settling_s"].as_f64().is_some(), "{j}");
+    let text = std::fs::read_to_string(&config).unwrap();
+    assert!(text.contains("DEPTH_SOURCE = 3"), "{text}");
+    assert!(text.contains("THR_EXPO = 1"), "{text}");
+}
