@@ -491,11 +491,23 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
         wait_local: 90.0,
     };
     let t = Instant::now();
-    let (tlog, window) = match &sim_config {
+    let spinner = if args.quiet || args.json {
+        ProgressBar::hidden()
+    } else {
+        let s = ProgressBar::new_spinner();
+        s.set_message(format!(
+            "autotune: checks and {:.0} s of excitation ({}..{} m)",
+            args.duration, excite.band.0, excite.band.1
+        ));
+        s.enable_steady_tick(std::time::Duration::from_millis(200));
+        s
+    };
+    let excited = match &sim_config {
         Some(c) => excite_sim(Simulator::new(c.clone()), &excite),
         None => excite_link(&args.vehicle, &excite),
-    }
-    .map_err(|e| Exit {
+    };
+    spinner.finish_and_clear();
+    let (tlog, window) = excited.map_err(|e| Exit {
         code: e.code,
         message: format!("autotune: {}", e.message),
     })?;
