@@ -31,13 +31,14 @@ use depthpilot_sim::{SimVehicle, Simulator};
 use indicatif::{ProgressBar, ProgressStyle};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavResult};
 
-use crate::cli::{bad, failed, Exit, ADDRESS_HELP};
-use crate::identify::FitOptions;
-use crate::lockstep::Lockstep;
-use crate::log::StepRecord;
+use crate::analysis::heave_fit::FitOptions;
+use crate::analysis::lockstep::Lockstep;
+use crate::analysis::tlog::Pressure;
+use crate::daemon::step_record::StepRecord;
+use crate::daemon::vehicle::DepthSource;
 use crate::params::{ParamId, ParamStore};
-use crate::persist::{Persistence, PARAMS_FILE};
-use crate::tlog::Pressure;
+use crate::shell::cli::{bad, failed, Exit, ADDRESS_HELP};
+use crate::shell::persist::{Persistence, PARAMS_FILE};
 use crate::tools::calibrate::{
     abort, command, command_and_wait, default_state_dir, depth_target, echo_matches, echo_of,
     gcs_heartbeat, last_statustext, param_set, startup_params, RemoteRig, Rig, SimRig,
@@ -46,7 +47,6 @@ use crate::tools::identify::{
     excite_link, excite_sim, identify_record, recommendation, ExciteConfig, Signal, StickForce,
 };
 use crate::tools::tune::{self, Objective, TuneArgs};
-use crate::vehicle::DepthSource;
 
 /// `depthpilot autotune` arguments.
 #[derive(Debug, Clone, Args)]
@@ -434,7 +434,7 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
             .map(|(name, value)| format!("{name}={value}"))
             .collect();
         list.extend(args.sim_params.iter().cloned());
-        let config = crate::cli::sim_config(args.seed, &list)?;
+        let config = crate::shell::cli::sim_config(args.seed, &list)?;
         Some(config)
     } else {
         None
@@ -455,8 +455,7 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
             args.band, band.1, p.dp_max_depth
         )));
     }
-    let base_source = DepthSource::from_index(i64::from(p.depth_source.value()))
-        .unwrap_or(DepthSource::GlobalPositionInt);
+    let base_source = p.depth_source;
     let stick = StickForce {
         fmax: p.thr_fmax,
         gain: None,
@@ -625,7 +624,7 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
             .map_err(|e| failed(format!("autotune: {}: {e}", id.name())))?;
     }
     // The same flight on the identified (nominal) plant first: what the vehicle should do.
-    let mut plant = crate::cli::sim_config(args.seed, &[])?;
+    let mut plant = crate::shell::cli::sim_config(args.seed, &[])?;
     for &(name, v) in &grid.plants[0].sim {
         plant
             .set_param(name, v)
@@ -759,7 +758,7 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
             "written": destination,
             "stages": stages,
         });
-        crate::cli::print_out(&format!("{value}\n"));
+        crate::shell::cli::print_out(&format!("{value}\n"));
     } else {
         println!(
             "autotune: wrote {destination} ({} parameters); {total:.0} s wall",
