@@ -236,8 +236,8 @@ fn autotune_checks_and_tunes_on_ardusub_sitl() {
         "--write",
         config.to_str().unwrap(),
         "--no-state",
-        "--duration",
-        "60",
+        "--record",
+        dir.join("excitation.tlog").to_str().unwrap(),
         "--json",
     ];
     args.extend(thrust);

@@ -106,6 +106,9 @@ pub struct AutotuneArgs {
     /// Worker threads of the simulation stage [default: all cores].
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Also write the excitation run as a tlog (for `identify LOG` and a second look).
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -511,6 +514,10 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
         message: format!("autotune: {}", e.message),
     })?;
     stages.insert("excite_wall_s".into(), t.elapsed().as_secs_f64().into());
+    if let Some(path) = &args.record {
+        crate::tools::identify::write_tlog(path, &tlog)
+            .map_err(|e| failed(format!("--record {}: {e}", path.display())))?;
+    }
     if stop.load(Ordering::SeqCst) {
         return Err(failed("autotune: interrupted; neutral thrust, MANUAL"));
     }
