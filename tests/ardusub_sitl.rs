@@ -229,6 +229,7 @@ fn autotune_checks_and_tunes_on_ardusub_sitl() {
     assert!(last.contains("not armed"), "{err}");
     assert!(!config.exists());
     // The whole run.
+    let record = dir.join("excitation.tlog");
     let mut args = vec![
         "autotune",
         "--vehicle",
@@ -237,7 +238,7 @@ fn autotune_checks_and_tunes_on_ardusub_sitl() {
         config.to_str().unwrap(),
         "--no-state",
         "--record",
-        dir.join("excitation.tlog").to_str().unwrap(),
+        record.to_str().unwrap(),
         "--json",
     ];
     args.extend(thrust);
