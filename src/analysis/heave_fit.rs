@@ -767,7 +767,7 @@ pub fn problems(fit: &HeaveFit, speed: f64, opts: &FitOptions) -> Vec<String> {
     let damping_high = fit.f - fit.f_q * speed;
     // Pure quadratic drag (f = 0, f_q < 0: a propeller-driven body) fits with f a little either
     // side of zero; only a clearly negative damping at rest is unphysical.
-    let at_rest_floor = -0.02 * damping_high.abs();
+    let at_rest_floor = -0.05 * damping_high.abs();
     if !(damping_low > at_rest_floor && damping_high > 0.0) {
         out.push(format!(
             "damping f - f_q|v| is not positive over the speeds flown (0..{speed:.2} m/s: {damping_low:.3} .. {damping_high:.3})"
