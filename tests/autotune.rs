@@ -171,7 +171,7 @@ fn bad_arguments_exit_2_with_one_line() {
 
 /// The vehicle's HEARTBEAT custom_mode, read as a ground station on `address` (tcp).
 fn vehicle_mode(address: &str) -> Option<u32> {
-    use depthpilot_sim::link::{FramedLink, LinkAddress};
+    use depthpilot_link::{FramedLink, LinkAddress};
     use mavlink::dialects::ardupilotmega::{MavMessage, MavType};
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()

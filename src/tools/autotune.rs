@@ -26,7 +26,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use clap::Args;
-use depthpilot_sim::link::LinkAddress;
+use depthpilot_link::LinkAddress;
 use depthpilot_sim::{SimVehicle, Simulator};
 use indicatif::{ProgressBar, ProgressStyle};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavResult};
