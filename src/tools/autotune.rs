@@ -40,8 +40,11 @@ use crate::params::{ParamId, ParamStore};
 use crate::shell::cli::{bad, failed, Exit, ADDRESS_HELP};
 use crate::shell::persist::{Persistence, PARAMS_FILE};
 use crate::tools::calibrate::{
-    abort, command, command_and_wait, default_state_dir, depth_target, echo_matches, echo_of,
-    gcs_heartbeat, last_statustext, param_set, startup_params, RemoteRig, Rig, SimRig,
+    abort, command_and_wait, default_state_dir, last_statustext, startup_params, RemoteRig, Rig,
+    SimRig,
+};
+use crate::tools::client::{
+    command, depth_target, echo_matches, echo_of, gcs_heartbeat, param_set,
 };
 use crate::tools::identify::{
     excite_link, excite_sim, identify_record, recommendation, ExciteConfig, Signal, StickForce,

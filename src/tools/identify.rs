@@ -16,14 +16,12 @@
 //! the PARAM_VALUE echoes.
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use clap::Args;
 use depthpilot_link::{FrameEncoder, FrameParser, FramedLink, LinkAddress};
 use depthpilot_sim::Simulator;
-use mavlink::dialects::ardupilotmega::{
-    MavCmd, MavMessage, MavModeFlag, MavParamType, MavType, PARAM_SET_DATA,
-};
+use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavModeFlag, MavType};
 use mavlink::MavHeader;
 use serde_json::json;
 
@@ -37,7 +35,8 @@ use crate::daemon::vehicle::{
     command, gcs_heartbeat, manual_control, set_manual_mode, set_message_interval, DepthSource,
     PilotSticks,
 };
-use crate::shell::cli::{bad, Exit};
+use crate::shell::cli::{bad, failed, Exit};
+use crate::tools::client::{apply_over_mavlink, GCS_COMPID, GCS_SYSID};
 
 /// `depthpilot identify` arguments.
 #[derive(Debug, Clone, Args)]
@@ -152,13 +151,6 @@ pub struct IdentifyArgs {
     /// --excite: also write the recorded run as a tlog.
     #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
-}
-
-fn failure(message: impl Into<String>) -> Exit {
-    Exit {
-        code: 1,
-        message: message.into(),
-    }
 }
 
 fn parse_pair(name: &str, s: &str) -> Result<(f64, f64), Exit> {
@@ -511,7 +503,7 @@ fn fit_and_check(
     opts: &FitOptions,
     speed: f64,
 ) -> Result<(HeaveFit, Vec<String>), Exit> {
-    let f = fit(data, opts).map_err(|e| failure(format!("identify: {e}")))?;
+    let f = fit(data, opts).map_err(|e| failed(format!("identify: {e}")))?;
     let problems = crate::analysis::heave_fit::problems(&f, speed, opts);
     Ok((f, problems))
 }
@@ -532,7 +524,7 @@ pub fn identify_record(
         window,
         opts.dt,
     )
-    .map_err(|e| failure(format!("identify: {e}")))?;
+    .map_err(|e| failed(format!("identify: {e}")))?;
     let speed = speed_flown(&data, opts.speed_half_width);
     let linear_opts = FitOptions {
         quadratic: false,
@@ -762,7 +754,7 @@ pub fn run(args: IdentifyArgs) -> Result<(), Exit> {
                 other => excite_link(other, &config)?,
             };
             if let Some(path) = &args.record {
-                write_tlog(path, &tlog).map_err(|e| failure(format!("{}: {e}", path.display())))?;
+                write_tlog(path, &tlog).map_err(|e| failed(format!("{}: {e}", path.display())))?;
             }
             let source = args
                 .depth_source
@@ -787,7 +779,7 @@ pub fn run(args: IdentifyArgs) -> Result<(), Exit> {
     let result = match identify_record(&record, window, &opts) {
         // Closed-loop data often cannot be fitted at all: say why.
         Err(e) => match &record.closed_loop {
-            Some(why) => return Err(failure(format!("{}; {why}", e.message))),
+            Some(why) => return Err(failed(format!("{}; {why}", e.message))),
             None => return Err(e),
         },
         Ok(r) => r,
@@ -801,10 +793,10 @@ pub fn run(args: IdentifyArgs) -> Result<(), Exit> {
     }
     if let Some(path) = &args.write_model {
         std::fs::write(path, format!("{out:#}\n"))
-            .map_err(|e| failure(format!("--write-model {}: {e}", path.display())))?;
+            .map_err(|e| failed(format!("--write-model {}: {e}", path.display())))?;
     }
     if let Some(path) = &args.svg {
-        validation_svg(path, &result).map_err(|e| failure(e.to_string()))?;
+        validation_svg(path, &result).map_err(|e| failed(e.to_string()))?;
     }
     if let Some(target) = &args.apply {
         let address = if target.is_empty() {
@@ -817,14 +809,22 @@ pub fn run(args: IdentifyArgs) -> Result<(), Exit> {
                 .map_err(|e| bad(format!("--apply {target}: {e}")))?
         };
         let params = recommended.map_err(|why| {
-            failure(format!(
+            failed(format!(
                 "identify --apply: refusing to write this fit: {why}"
             ))
         })?;
-        let echoes = apply_params(&address, &params)?;
+        let writes = params
+            .iter()
+            .map(|&(name, value)| {
+                crate::params::find(name)
+                    .map(|id| (id, value))
+                    .ok_or_else(|| failed(format!("--apply: {name} is not a parameter")))
+            })
+            .collect::<Result<Vec<_>, Exit>>()?;
+        let echoes = apply_over_mavlink(&address, &writes, Duration::from_secs(10))?;
         if !args.json {
-            for (name, value) in echoes {
-                println!("  applied {name} = {value} (echo checked)");
+            for (id, value) in echoes {
+                println!("  applied {} = {value} (echo checked)", id.name());
             }
         }
     }
@@ -1104,9 +1104,6 @@ pub struct Exciter {
     /// Whether the vehicle has sent LOCAL_POSITION_NED.
     local_seen: bool,
 }
-
-const GCS_SYSID: u8 = 255;
-const GCS_COMPID: u8 = 190;
 
 impl Exciter {
     /// A pilot for `cfg`, starting at wall time `now`.
@@ -1439,7 +1436,7 @@ impl Exciter {
 
     fn finish(self) -> Result<(Tlog, (f64, f64)), Exit> {
         if let Some(why) = self.failure {
-            return Err(failure(why));
+            return Err(failed(why));
         }
         Ok((
             Tlog {
@@ -1475,7 +1472,7 @@ pub fn excite_sim(mut sim: Simulator, cfg: &ExciteConfig) -> Result<(Tlog, (f64,
             sim.receive_bytes(&bytes);
         }
         if now > limit {
-            return Err(failure("identify --excite: the run did not finish"));
+            return Err(failed("identify --excite: the run did not finish"));
         }
     }
     pilot.finish()
@@ -1493,11 +1490,11 @@ pub fn excite_link(address: &LinkAddress, cfg: &ExciteConfig) -> Result<(Tlog, (
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
-        .map_err(|e| failure(format!("identify: {e}")))?;
+        .map_err(|e| failed(format!("identify: {e}")))?;
     runtime.block_on(async {
         let mut link = FramedLink::open(address, GCS_SYSID, GCS_COMPID)
             .await
-            .map_err(|e| failure(format!("identify --excite: cannot open {address}: {e}")))?;
+            .map_err(|e| failed(format!("identify --excite: cannot open {address}: {e}")))?;
         let mut pilot = Exciter::new(*cfg, unix_now());
         let ctrl_c = tokio::signal::ctrl_c();
         tokio::pin!(ctrl_c);
@@ -1544,88 +1541,4 @@ pub fn write_tlog(path: &Path, tlog: &Tlog) -> std::io::Result<()> {
         out.write_all(&bytes)?;
     }
     out.flush()
-}
-
-/// Writes parameters to a running depthpilot over MAVLink (PARAM_SET) and checks every
-/// PARAM_VALUE echo; returns the echoed values.
-pub fn apply_params(
-    address: &LinkAddress,
-    params: &[(&str, f64)],
-) -> Result<Vec<(String, f32)>, Exit> {
-    if *address == LinkAddress::Sim {
-        return Err(bad(
-            "--apply sim: is not a depthpilot ground-station address",
-        ));
-    }
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(|e| failure(format!("identify: {e}")))?;
-    runtime.block_on(async {
-        let mut link = FramedLink::open(address, GCS_SYSID, GCS_COMPID)
-            .await
-            .map_err(|e| failure(format!("--apply: cannot open {address}: {e}")))?;
-        // A heartbeat first so a udpin/udpout peer learns our address.
-        let _ = link.send(&gcs_heartbeat()).await;
-        let deadline = Instant::now() + Duration::from_secs(10);
-        let target = loop {
-            let remaining = deadline.saturating_duration_since(Instant::now());
-            if remaining.is_zero() {
-                return Err(failure(format!(
-                    "--apply: no depthpilot heartbeat on {address} in 10 s"
-                )));
-            }
-            match tokio::time::timeout(remaining.min(Duration::from_millis(500)), link.recv()).await
-            {
-                Ok(Ok(frame)) => {
-                    if let MavMessage::HEARTBEAT(hb) = &frame.message {
-                        if hb.mavtype != MavType::MAV_TYPE_GCS {
-                            break (frame.header.system_id as u8, frame.header.component_id);
-                        }
-                    }
-                }
-                Ok(Err(_)) => tokio::time::sleep(Duration::from_millis(50)).await,
-                Err(_) => {
-                    let _ = link.send(&gcs_heartbeat()).await;
-                }
-            }
-        };
-        let mut echoes = Vec::new();
-        for &(name, value) in params {
-            let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
-                param_value: value as f32,
-                target_system: target.0,
-                target_component: target.1,
-                param_id: name.into(),
-                param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
-            });
-            let mut echoed = None;
-            'tries: for _ in 0..3 {
-                let _ = link.send(&set).await;
-                let until = Instant::now() + Duration::from_secs(1);
-                while Instant::now() < until {
-                    let left = until.saturating_duration_since(Instant::now());
-                    let Ok(Ok(frame)) = tokio::time::timeout(left, link.recv()).await else {
-                        continue;
-                    };
-                    if let MavMessage::PARAM_VALUE(pv) = &frame.message {
-                        if crate::params::service::decode_param_id(&pv.param_id) == Some(name) {
-                            echoed = Some(pv.param_value);
-                            break 'tries;
-                        }
-                    }
-                }
-            }
-            let Some(echo) = echoed else {
-                return Err(failure(format!("--apply: no PARAM_VALUE echo for {name}")));
-            };
-            if (f64::from(echo) - f64::from(value as f32)).abs() > 1e-6 * value.abs().max(1.0) {
-                return Err(failure(format!(
-                    "--apply: {name} refused: sent {value}, vehicle holds {echo}"
-                )));
-            }
-            echoes.push((name.to_string(), echo));
-        }
-        Ok(echoes)
-    })
 }

@@ -5,6 +5,7 @@ pub mod analyze;
 pub mod ardusub;
 pub mod autotune;
 pub mod calibrate;
+pub mod client;
 pub mod experiment;
 pub mod identify;
 pub mod stability;

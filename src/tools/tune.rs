@@ -30,7 +30,7 @@ use crate::analysis::scenario::{self, Profile, Scenario};
 use crate::params::file::{load_config, parse_param_arg, write_atomic};
 use crate::params::{ParamId, ParamStore};
 use crate::shell::cli::{bad, failed, Exit};
-use crate::tools::calibrate::apply_over_mavlink;
+use crate::tools::client::apply_over_mavlink;
 
 /// Which setting `--write` / `--apply` use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
