@@ -199,10 +199,17 @@ impl Scenario {
     /// The paper's controller: fixed (`scheduled = false`, MPC_ALPHA) or error-scheduled weight,
     /// look-ahead `n` as one point held over the horizon (REF_PREVIEW 0), no online adaptation,
     /// differencing speed estimate (EST_MODE 0), and thrust/slew limits as the only constraints
-    /// (MPC_ENVELOPE 0: the paper has no depth envelope). Every parameter the daemon defaults
-    /// differently is set explicitly.
+    /// (MPC_ENVELOPE 0: the paper has no depth envelope), at the paper's 6 Hz with its model (no
+    /// lag, no dead time) and alpha = 1. Every parameter the daemon defaults differently is set
+    /// explicitly, so the paper cases do not move when the defaults do.
     pub fn paper(profile: Profile, scheduled: bool, n: usize) -> Scenario {
         Scenario::new(profile)
+            .param("MPC_TC", 0.166667)
+            .param("MPC_MODEL", 0.0)
+            .param("MDL_LAG", 0.0)
+            .param("MDL_DELAY", 0.0)
+            .param("MPC_ALPHA", 1.0)
+            .param("EST_DIST_NOISE", 1.0)
             .param("MPC_ENVELOPE", 0.0)
             .param("MPC_ALPHA_MODE", if scheduled { 1.0 } else { 0.0 })
             .param("REF_LOOKAHEAD_N", n as f64)

@@ -172,11 +172,11 @@ param_table! {
         "Prediction horizon p, in control periods (paper: 80)." }
     MPC_M => mpc_m: usize { Int32, default 8, range 1, 20, units "steps", Mpc, rebuild true,
         "Control horizon m = number of QP variables (paper: 8); must be <= MPC_P." }
-    MPC_TC => mpc_tc: f64 { Real32, default 0.166667, range 0.02, 2.0, units "s", Mpc, rebuild true,
-        "Control period Tc; a step runs when vehicle time has advanced by Tc (paper: 1/6 s)." }
-    MPC_ALPHA_MODE => mpc_alpha_scheduled: bool { Int32, default 1, range 0, 1, units "", Mpc, rebuild false,
-        "Control-increment weight: 0 fixed (MPC_ALPHA), 1 scheduled on the depth error (paper eq. 11)." }
-    MPC_ALPHA => mpc_alpha: f64 { Real32, default 1.0, range 0.0, 100.0, units "", Mpc, rebuild false,
+    MPC_TC => mpc_tc: f64 { Real32, default 0.05, range 0.02, 2.0, units "s", Mpc, rebuild true,
+        "Control period Tc; a step runs when vehicle time has advanced by Tc (paper: 1/6 s; the default 50 ms was chosen by `experiment fair`)." }
+    MPC_ALPHA_MODE => mpc_alpha_scheduled: bool { Int32, default 0, range 0, 1, units "", Mpc, rebuild false,
+        "Control-increment weight: 0 fixed (MPC_ALPHA, the default), 1 scheduled on the depth error (paper eq. 11)." }
+    MPC_ALPHA => mpc_alpha: f64 { Real32, default 0.02, range 0.0, 100.0, units "", Mpc, rebuild false,
         "Weight alpha (Gu = alpha I): the fixed value in mode 0, the small-error value in mode 1 (paper: 1)." }
     MPC_E1 => mpc_e1: f64 { Real32, default 0.05, range 0.001, 10.0, units "m", Mpc, rebuild false,
         "Depth error at or below which the scheduled weight is MPC_ALPHA; must be < MPC_E2." }
@@ -258,15 +258,15 @@ param_table! {
     TEL_NVF => tel_nvf: bool { Int32, default 1, range 0, 1, units "", Telemetry, rebuild false,
         "1: NAMED_VALUE_FLOAT DP_ZD, DP_ZREF, DP_Z, DP_VZ, DP_U, DP_ALPHA, DP_N, DP_SOLVE every control step." }
     // --- Prediction model of a real vehicle (appended: indices above stay as they were) ---
-    MPC_MODEL => mpc_model: PredictionKind { Int32, default 0, range 0, 1, units "", Mpc, rebuild true,
+    MPC_MODEL => mpc_model: PredictionKind { Int32, default 1, range 0, 1, units "", Mpc, rebuild true,
         "Prediction model: 0 the paper's (no lag), 1 with thruster lag MDL_LAG, dead time MDL_DELAY and the estimated disturbance force (offset-free; needs EST_MODE 1 for the force)." }
     MPC_HORIZON => mpc_horizon: f64 { Real32, default 0.0, range 0.0, 60.0, units "s", Mpc, rebuild true,
         "Prediction horizon in seconds, so a faster MPC_TC keeps it: p = MPC_HORIZON / MPC_TC (at least MPC_M, at most 400); 0 = MPC_P steps." }
-    MDL_LAG => mdl_lag: f64 { Real32, default 0.0, range 0.0, 2.0, units "s", Model, rebuild true,
+    MDL_LAG => mdl_lag: f64 { Real32, default 0.2, range 0.0, 2.0, units "s", Model, rebuild true,
         "Thruster/ESC first-order lag time constant (MPC_MODEL 1; identify measures it); 0 = thrust acts at once." }
-    MDL_DELAY => mdl_delay: f64 { Real32, default 0.0, range 0.0, 1.0, units "s", Model, rebuild true,
+    MDL_DELAY => mdl_delay: f64 { Real32, default 0.1, range 0.0, 1.0, units "s", Model, rebuild true,
         "Dead time from command to thrust, incl. sensor delay (MPC_MODEL 1), rounded to control periods." }
-    EST_DIST_NOISE => est_dist_noise: f64 { Real32, default 1.0, range 0.0, 1000.0, units "N/s^0.5", Estimator, rebuild false,
+    EST_DIST_NOISE => est_dist_noise: f64 { Real32, default 20.0, range 0.0, 1000.0, units "N/s^0.5", Estimator, rebuild false,
         "Kalman disturbance random walk: how fast the estimated disturbance force (buoyancy, tether) may change." }
     // --- Thrust authority ---
     THR_FULL => thr_full: bool { Int32, default 1, range 0, 1, units "", Thrust, rebuild false,
