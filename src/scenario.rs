@@ -9,7 +9,8 @@
 //!
 //! [`run_pid_baseline`] flies the same profile with the simulator's own ArduSub-style PID depth
 //! hold (sim mode ALT_HOLD 2) and no daemon: the rig sends SET_POSITION_TARGET_GLOBAL_INT at 6 Hz
-//! following z_d(t), MANUAL_CONTROL z = 500 at 10 Hz (stick centred: hold) and a 1 Hz heartbeat.
+//! (or `pid_target_hz`) following z_d(t) (or z_d(t + `pid_lookahead`)), MANUAL_CONTROL z = 500
+//! at 10 Hz (stick centred: hold) and a 1 Hz heartbeat.
 //!
 //! Both return a [`ScenarioRun`]: per-control-step records with time re-zeroed at profile start
 //! (`t = 0` when MISSION_START / the setpoint was sent) and the simulator's true depth beside
@@ -180,6 +181,11 @@ pub struct Scenario {
     /// Place the vehicle at the start depth when the rig is built (it still arms, enters GUIDED
     /// and holds there for `lead_in`); false dives from the surface (add ~30 s of lead-in).
     pub place_at_start: bool,
+    /// PID baseline only: its targets are z_d(t + `pid_lookahead`) [s], the look-ahead the MPC
+    /// has, so the baseline is not judged without the future it could be given.
+    pub pid_lookahead: f64,
+    /// PID baseline only: rate of its depth targets [Hz].
+    pub pid_target_hz: f64,
 }
 
 impl Scenario {
@@ -193,6 +199,8 @@ impl Scenario {
             seed: 1,
             lead_in: DEFAULT_LEAD_IN_S,
             place_at_start: true,
+            pid_lookahead: 0.0,
+            pid_target_hz: BASELINE_TARGET_HZ,
         }
     }
 
@@ -307,8 +315,8 @@ pub enum ScenarioError {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ScenarioRun {
     /// Control steps from profile start (`t` re-zeroed: 0 = MISSION_START / setpoint sent) to
-    /// `duration`. For the PID baseline: one record per 6 Hz target, `u` the simulator's
-    /// thrust force, `alpha` NaN, `n` 0, `mode` "PID", `z_ref` the target sent.
+    /// `duration`. For the PID baseline: one record per target (`pid_target_hz`), `u` the
+    /// simulator's thrust force, `alpha` NaN, `n` 0, `mode` "PID", `z_ref` the target sent.
     pub steps: Vec<StepRecord>,
     /// The simulator's true depth [m] at each record.
     pub truth: Vec<f64>,
@@ -520,13 +528,20 @@ impl DirectGcs {
 
 /// Flies `case.profile` with the simulator's own PID depth hold (ALT_HOLD), no daemon: the
 /// baseline users have today. Daemon parameters of `case` are ignored; simulator parameters,
-/// buoyancy step, seed, lead-in and placement apply as in [`run`].
+/// buoyancy step, seed, lead-in and placement apply as in [`run`]; targets are sent at
+/// `pid_target_hz` and lead z_d by `pid_lookahead`.
 pub fn run_pid_baseline(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
     let cfg = case.sim_config()?;
     let desired = case.profile.desired_fn()?;
     let duration = case.profile.duration();
     if !(duration.is_finite() && duration > 0.0) {
         return Err(ScenarioError::Setup(format!("bad duration {duration}")));
+    }
+    let (lookahead, rate) = (case.pid_lookahead, case.pid_target_hz);
+    if !(lookahead.is_finite() && lookahead >= 0.0 && rate.is_finite() && rate > 0.0) {
+        return Err(ScenarioError::Setup(format!(
+            "bad PID look-ahead {lookahead} s or target rate {rate} Hz"
+        )));
     }
     let mut sim = Simulator::new(cfg);
     // ALT_HOLD holds the EKF frame.
@@ -540,14 +555,14 @@ pub fn run_pid_baseline(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
         target: 1,
         ..Default::default()
     });
-    // Helper: advance `seconds` with heartbeat 1 Hz, sticks 10 Hz, and `target(t)` at 6 Hz.
-    let target_period = 1.0 / BASELINE_TARGET_HZ;
+    // Helper: advance `seconds` with heartbeat 1 Hz, sticks 10 Hz, and `target(t)` at the rate.
+    let target_period = 1.0 / rate;
     let mut out = Vec::new();
     let mut run_for = |sim: &mut Simulator,
                        gcs: &mut DirectGcs,
                        seconds: f64,
                        t0: Option<f64>,
-                       record: &mut dyn FnMut(&Simulator, f64, f64)| {
+                       record: &mut dyn FnMut(&Simulator, f64, f64, f64)| {
         let end = sim.time_s() + seconds;
         let mut next_beat = sim.time_s();
         let mut next_stick = sim.time_s();
@@ -566,8 +581,8 @@ pub fn run_pid_baseline(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
                 if now >= next_target - 1e-9 {
                     let t = now - t0;
                     let z_d = desired(t);
-                    gcs.send(sim, &depth_target(z_d));
-                    record(sim, t, z_d);
+                    gcs.send(sim, &depth_target(desired(t + lookahead)));
+                    record(sim, t, z_d, desired(t + lookahead));
                     next_target += target_period;
                 }
             }
@@ -577,7 +592,7 @@ pub fn run_pid_baseline(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
             sim.drain_output_into(&mut out);
         }
     };
-    let mut ignore = |_: &Simulator, _: f64, _: f64| {};
+    let mut ignore = |_: &Simulator, _: f64, _: f64, _: f64| {};
     run_for(&mut sim, &mut gcs, PRE_ARM_S, None, &mut ignore);
     gcs.send(
         &mut sim,
@@ -598,18 +613,18 @@ pub fn run_pid_baseline(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
         run_for(&mut sim, &mut gcs, case.lead_in.max(0.0), None, &mut ignore);
     }
     let t0 = sim.time_s();
-    let expected = (duration * BASELINE_TARGET_HZ) as usize + 8;
+    let expected = (duration * rate) as usize + 8;
     let mut steps = Vec::with_capacity(expected);
     let mut truth = Vec::with_capacity(expected);
     let mut tracked = Vec::with_capacity(expected);
-    let mut record = |sim: &Simulator, t: f64, z_d: f64| {
+    let mut record = |sim: &Simulator, t: f64, z_d: f64, z_ref: f64| {
         let z = sim.truth().z;
         steps.push(StepRecord {
             t,
             depth: sim.depth_reading().depth + offset,
             speed: sim.depth_reading().speed,
             z_d,
-            z_ref: z_d,
+            z_ref,
             u: sim.thrust_force(),
             alpha: f64::NAN,
             n: 0,

@@ -32,7 +32,8 @@ use crate::tools::ardusub;
 /// `depthpilot experiment` arguments.
 #[derive(Debug, Clone, Args)]
 pub struct ExperimentArgs {
-    /// Experiment to run: `paper` (the paper's Tables 1-4 and beyond) or `ardusub` (ALT_HOLD
+    /// Experiment to run: `paper` (the paper's Tables 1-4 and beyond), `fair` (the daemon's
+    /// defaults against fair PID baselines, both vehicles, many seeds) or `ardusub` (ALT_HOLD
     /// and depthpilot on ArduSub SITL).
     #[arg(value_name = "NAME")]
     pub name: String,
@@ -42,9 +43,15 @@ pub struct ExperimentArgs {
     /// Print one JSON object instead of tables.
     #[arg(long)]
     pub json: bool,
-    /// Seed of the simulator (noise, disturbance) for the main runs.
+    /// Seed of the simulator (noise, disturbance) for the main runs (fair: the first seed).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// fair: number of seeds [default: 10].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=1000))]
+    pub seeds: Option<u64>,
+    /// fair: a small PID grid, for tests and a first look.
+    #[arg(long)]
+    pub quick: bool,
     /// ardusub: ArduSub SITL's run.sh [default: $DEPTHPILOT_ARDUSUB].
     #[arg(long, value_name = "PATH")]
     pub sitl: Option<PathBuf>,
@@ -70,7 +77,7 @@ pub struct ExperimentArgs {
 }
 
 /// Experiments `depthpilot experiment` knows.
-pub const EXPERIMENTS: [&str; 2] = ["paper", "ardusub"];
+pub const EXPERIMENTS: [&str; 3] = ["paper", "fair", "ardusub"];
 
 /// Extra seeds Table 1 is averaged over (settling times of single runs scatter with the noise).
 pub const TABLE1_SEEDS: u64 = 5;
@@ -412,6 +419,31 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
         || !args.params.is_empty()
         || args.duration.is_some()
         || args.depthpilot_mode.is_some();
+    let fair_only = args.seeds.is_some() || args.quick;
+    if fair_only && args.name != "fair" {
+        return Err(Exit {
+            code: 2,
+            message: format!(
+                "experiment {}: --seeds and --quick apply to experiment fair only",
+                args.name
+            ),
+        });
+    }
+    if args.name == "fair" {
+        if ardusub_only {
+            return Err(Exit {
+                code: 2,
+                message: "experiment fair: --sitl, --speedup, --profiles, --controllers, --param, --duration and --depthpilot-mode apply to experiment ardusub only".to_string(),
+            });
+        }
+        return crate::tools::fair::run(&crate::tools::fair::FairOptions {
+            seeds: args.seeds.unwrap_or(crate::tools::fair::DEFAULT_SEEDS),
+            first_seed: args.seed,
+            quick: args.quick,
+            out: args.out,
+            json: args.json,
+        });
+    }
     if args.name == "ardusub" {
         return ardusub::run(&ardusub::ArdusubOptions::new(
             args.sitl,

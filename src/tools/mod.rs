@@ -5,6 +5,7 @@ pub mod analyze;
 pub mod ardusub;
 pub mod calibrate;
 pub mod experiment;
+pub mod fair;
 pub mod identify;
 pub mod stability;
 pub mod tune;
