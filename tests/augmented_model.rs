@@ -15,7 +15,9 @@ fn mean_mae(augmented: bool) -> f64 {
                 .param("MPC_ALPHA_MODE", 0.0)
                 .param("MPC_ALPHA", 0.03)
                 .param("MPC_TC", 0.05)
-                .param("MPC_HORIZON", 10.0);
+                .param("MPC_HORIZON", 10.0)
+                .param("EST_DIST_NOISE", 1.0)
+                .param("MPC_MODEL", 0.0);
             if augmented {
                 case = case
                     .param("MPC_MODEL", 1.0)

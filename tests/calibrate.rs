@@ -2,9 +2,9 @@
 //! a simulator served over TCP (the real-vehicle path, in real time at a speed-up), and written to
 //! a running daemon with `--apply --gcs`.
 //!
-//! Measured on the bundled simulator (default sensor noise and lags, Kalman estimator, seed 1):
-//! dt ~ 8.6 s (100 s period) and ~ 8.9 s (200 s period), N = 53 at Tc = 1/6 s. The tests accept
-//! dt in 7.5..10.5 s and N in 45..63 (+-1.5 s around the measured lag).
+//! Measured on the bundled simulator with the daemon's defaults (default sensor noise and lags,
+//! seed 1): dt ~ 1.6 s (both periods), N = 32 at Tc = 0.05 s. The tests accept dt in 1.0..2.5 s
+//! and N in 20..50.
 
 mod common;
 
@@ -20,7 +20,7 @@ use depthpilot::scenario::{self, Profile, Scenario};
 use depthpilot::tools::calibrate::{analyze, CalibrationPlan};
 use depthpilot_sim::SimConfig;
 
-const N_RANGE: std::ops::RangeInclusive<u64> = 45..=63;
+const N_RANGE: std::ops::RangeInclusive<u64> = 20..=50;
 
 fn state_n(dir: &Path) -> Option<f64> {
     persisted_params(dir).map(|store| store.value(ParamId::REF_LOOKAHEAD_N))
@@ -47,7 +47,7 @@ fn sim_calibration_measures_the_lag_deterministically_and_applies_n() {
     let dt = first["dt"].as_f64().unwrap();
     let tc = first["tc"].as_f64().unwrap();
     assert!(N_RANGE.contains(&n), "N = {n}");
-    assert!((7.5..=10.5).contains(&dt), "dt = {dt}");
+    assert!((1.0..=2.5).contains(&dt), "dt = {dt}");
     assert_eq!(n, (dt / tc).round() as u64);
     let periods = first["periods"].as_array().unwrap();
     assert_eq!(periods.len(), 2);
@@ -118,7 +118,7 @@ fn the_estimate_agrees_with_true_depth_through_scenario_runner() {
     .param("REF_LOOKAHEAD_N", 0.0)
     .seed(2);
     let run = scenario::run(&case).unwrap();
-    let tc = 0.166667;
+    let tc = depthpilot::params::ParamStore::new().get("MPC_TC").unwrap();
     let estimated = analyze(&run.steps, &plan, tc).unwrap();
     let mut truth_steps = run.steps.clone();
     for (s, z) in truth_steps.iter_mut().zip(&run.tracked) {

@@ -13,9 +13,10 @@ fn contract_names_exist_with_their_defaults() {
     let expect = [
         ("MPC_P", 80.0),
         ("MPC_M", 8.0),
-        ("MPC_TC", f64::from(0.166667f32)),
-        ("MPC_ALPHA_MODE", 1.0),
-        ("MPC_ALPHA", 1.0),
+        // Chosen by `experiment fair` (README, "Fair evaluation"), not the paper's 6 Hz / alpha 1.
+        ("MPC_TC", f64::from(0.05f32)),
+        ("MPC_ALPHA_MODE", 0.0),
+        ("MPC_ALPHA", f64::from(0.02f32)),
         ("MPC_E1", f64::from(0.05f32)),
         ("MPC_E2", 0.5),
         ("REF_LOOKAHEAD_N", 0.0),
@@ -165,7 +166,7 @@ fn snapshot_is_typed_and_generations_count_changes() {
     let p = s.snapshot();
     assert_eq!(p, params::Params::default());
     assert_eq!(p.mpc_p, 80usize);
-    assert!(p.mpc_alpha_scheduled);
+    assert!(!p.mpc_alpha_scheduled);
     assert_eq!(p.est_mode, params::EstimatorKind::Kalman);
     assert_eq!(p.sysid_mygcs, 255u8);
 
@@ -226,7 +227,7 @@ fn markdown_table_lists_every_parameter() {
     for d in TABLE.iter() {
         assert!(t.contains(&format!("| `{}` |", d.name)), "{}", d.name);
     }
-    assert!(t.contains("| `MPC_TC` | REAL32 | 0.166667 | 0.02 .. 2 | s |"));
+    assert!(t.contains("| `MPC_TC` | REAL32 | 0.05 | 0.02 .. 2 | s |"));
 }
 
 #[test]

@@ -13,6 +13,10 @@
 
 /// Time constant with which the trim follows the disturbance estimate [s].
 pub const TRIM_TIME_CONSTANT: f64 = 30.0;
+/// The estimate is smoothed with this time constant before it is compared with the trim: a
+/// fast disturbance estimate (the controller's offset-free input) carries newtons of noise
+/// that are not a change of force [s].
+pub const SMOOTHING_TIME_CONSTANT: f64 = 2.0;
 /// After a reset the trim just follows the estimate for this long (estimator settling) [s].
 pub const WARM_UP: f64 = 10.0;
 /// The target moving faster than this is a manoeuvre [m/s]. The paper's slow profiles (0.016 m/s
@@ -57,6 +61,8 @@ struct Pause {
 pub struct ForceMonitor {
     /// (time of the first sample since reset, time of the last sample, trim [N]).
     state: Option<(f64, f64, f64)>,
+    /// (time of the last sample, the smoothed estimate [N]).
+    smoothed: Option<(f64, f64)>,
     /// The previous step's time, desired depth and first reference value.
     last_target: Option<(f64, f64, f64)>,
     pause: Option<Pause>,
@@ -72,6 +78,7 @@ impl ForceMonitor {
     /// target still followed, so a manoeuvre that started there is one when the watch starts.
     pub fn unwatched(&mut self, step: Step) {
         self.state = None;
+        self.smoothed = None;
         if step.t.is_finite() && step.z_d.is_finite() && step.depth.is_finite() {
             self.manoeuvring(&step);
         }
@@ -100,6 +107,13 @@ impl ForceMonitor {
         if self.last_target.is_some_and(|(last, _, _)| t <= last) {
             return None;
         }
+        let smoothed = match self.smoothed {
+            Some((last, s)) if t > last => {
+                s + (1.0 - (-(t - last) / SMOOTHING_TIME_CONSTANT).exp()) * (d - s)
+            }
+            _ => d,
+        };
+        self.smoothed = Some((t, smoothed));
         if self.manoeuvring(&step) {
             // The trim is kept (its clock moves on, so it does not jump on resuming); a warm-up
             // under way starts again after the manoeuvre.
@@ -120,10 +134,9 @@ impl ForceMonitor {
             self.state = Some((first, t, d));
             return None;
         }
-        let deviation = d - trim;
         let follow = 1.0 - (-(t - last) / TRIM_TIME_CONSTANT).exp();
-        self.state = Some((first, t, trim + follow * deviation));
-        Some(deviation)
+        self.state = Some((first, t, trim + follow * (d - trim)));
+        Some(smoothed - trim)
     }
 
     /// Whether this step is part of a manoeuvre (the target moves, or the depth has not yet
@@ -215,19 +228,25 @@ mod tests {
             assert!(hold(&mut m, t, 2.0).is_none_or(|d| d.abs() < 1e-9));
             t += 0.1;
         }
+        // Smoothed: one step shows a twentieth of it, 2 s most of it.
         let first = hold(&mut m, t, 12.0).unwrap();
-        assert!((first - 10.0).abs() < 1e-9, "{first}");
+        assert!(first > 0.0 && first < 1.0, "{first}");
         let mut tripped_for = 0.0;
+        let mut peak = 0.0f64;
         let mut active = false;
         for _ in 0..1200 {
             t += 0.1;
-            active = force_anomaly(hold(&mut m, t, 12.0), 6.0, active);
+            let d = hold(&mut m, t, 12.0);
+            peak = peak.max(d.unwrap_or(0.0));
+            active = force_anomaly(d, 6.0, active);
             if active {
                 tripped_for += 0.1;
             }
         }
-        // 10 N decays below 3 N after 30 ln(10/3) = 36 s.
-        assert!((tripped_for - 36.1_f64).abs() < 0.5, "{tripped_for}");
+        // The deviation is about 10 (exp(-t/30) - exp(-t/2)): it peaks near 7.7 N, trips at 2.2 s
+        // and clears below 3 N at 30 ln(10/3) = 36.1 s.
+        assert!(peak > 7.0, "{peak}");
+        assert!((tripped_for - 33.9_f64).abs() < 1.0, "{tripped_for}");
         assert!((m.trim().unwrap() - 12.0).abs() < 0.2);
     }
 
@@ -288,7 +307,8 @@ mod tests {
         assert!(t - arrived < SETTLED_FOR + 1.0, "{}", t - arrived);
         t += TC;
         let d = at(&mut m, t, -4.5, 2.05, 2.0, &[2.0; 10]).unwrap();
-        assert!((d + 0.5).abs() < 0.01, "{d}");
+        // The smoothing still holds e^-5 of the travel's 12 N extra.
+        assert!((d + 0.5).abs() < 0.1, "{d}");
         // A buoyancy change during a manoeuvre shows once the depth settles.
         t += TC;
         at(&mut m, t, -4.5, 2.0, 1.0, &[1.0; 10]);

@@ -31,7 +31,7 @@ from pymavlink import mavutil  # noqa: E402
 
 HEADER = "t,depth,speed,z_d,z_ref,u,alpha,n,solve_us,mode"
 MODES = {"MANUAL", "ALT_HOLD", "GUIDED", "AUTO", "SURFACE"}
-TC = 1.0 / 6.0
+TC = 0.05  # the daemon's default MPC_TC
 SAMPLE_PERIOD = 1.0 / 50.0  # DEPTH_RATE default
 NEUTRAL_Z = 500
 
@@ -199,7 +199,7 @@ def check_csv(path, target, killed):
     )
     span = t[-1] - t[0]
     per_s = (len(rows) - 1) / span
-    check(5.8 < per_s < 6.2, f"{len(rows)} rows over {span:.1f} simulated s: {per_s:.3f} per s (one per control step)")
+    check(abs(per_s * TC - 1.0) < 0.035, f"{len(rows)} rows over {span:.1f} simulated s: {per_s:.3f} per s (one per control step)")
     if killed:
         check(len(rows) >= 30, "what was flushed before SIGKILL is there")
         return {"rows": len(rows)}
