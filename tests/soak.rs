@@ -898,12 +898,13 @@ fn mission(k: usize) -> Mission {
     Mission::new(items, &MissionLimits::default()).expect("a valid mission")
 }
 
-/// The parameter values of cycle `k`: (name, value, INT32?).
+/// The parameter values of cycle `k`: (name, value, INT32?). Cycle 0's are the defaults, so the
+/// last mission flies what the lockstep reference flies.
 fn params_of(k: usize) -> [(&'static str, f32, bool); 3] {
     [
         ("REF_LOOKAHEAD_N", [0.0, 30.0, 57.0][k % 3], true),
-        ("MPC_ALPHA_MODE", [1.0, 0.0][k % 2], true),
-        ("MPC_ALPHA", [1.0, 0.5, 2.0, 1.5][k % 4], false),
+        ("MPC_ALPHA_MODE", [0.0, 1.0][k % 2], true),
+        ("MPC_ALPHA", [0.02, 0.5, 2.0, 1.5][k % 4], false),
     ]
 }
 

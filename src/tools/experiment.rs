@@ -14,8 +14,6 @@
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 use std::time::Instant;
 
 use clap::Args;
@@ -309,31 +307,14 @@ fn run_jobs(
     workers: usize,
     bar: &ProgressBar,
 ) -> Result<Vec<(CaseKey, ScenarioRun)>, Exit> {
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<ScenarioRun, String>>>> =
-        Mutex::new(vec![None; jobs.len()]);
-    std::thread::scope(|s| {
-        for _ in 0..workers.max(1) {
-            s.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some(job) = jobs.get(i) else { break };
-                let result = if job.key.mode == Mode::Pid {
-                    scenario::run_pid_baseline(&job.scenario)
-                } else {
-                    scenario::run(&job.scenario)
-                }
-                .map_err(|e| format!("{}: {e}", job.key.name()));
-                if let Ok(mut r) = results.lock() {
-                    r[i] = Some(result);
-                }
-                bar.inc(1);
-            });
+    let results = crate::tools::parallel_map(jobs, workers, bar, |job| {
+        if job.key.mode == Mode::Pid {
+            scenario::run_pid_baseline(&job.scenario)
+        } else {
+            scenario::run(&job.scenario)
         }
+        .map_err(|e| format!("{}: {e}", job.key.name()))
     });
-    let results = results.into_inner().map_err(|_| Exit {
-        code: 1,
-        message: "experiment: a worker panicked".to_string(),
-    })?;
     jobs.iter()
         .zip(results)
         .map(|(job, r)| match r {

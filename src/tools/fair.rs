@@ -19,8 +19,6 @@
 //! Spread is the sample standard deviation over seeds (n - 1); with one seed it is 0.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -417,26 +415,7 @@ fn fly_all(
     workers: usize,
     bar: &ProgressBar,
 ) -> Result<Vec<ScenarioRun>, Exit> {
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<ScenarioRun, String>>>> =
-        Mutex::new(vec![None; jobs.len()]);
-    std::thread::scope(|s| {
-        for _ in 0..workers.max(1) {
-            s.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some(job) = jobs.get(i) else { break };
-                let result = job.fly(vehicles);
-                if let Ok(mut r) = results.lock() {
-                    r[i] = Some(result);
-                }
-                bar.inc(1);
-            });
-        }
-    });
-    let results = results
-        .into_inner()
-        .map_err(|_| failed("experiment fair: a worker panicked"))?;
-    results
+    crate::tools::parallel_map(jobs, workers, bar, |job| job.fly(vehicles))
         .into_iter()
         .map(|r| match r {
             Some(Ok(run)) => Ok(run),

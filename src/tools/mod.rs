@@ -11,8 +11,40 @@ pub mod stability;
 pub mod tune;
 
 use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+use indicatif::ProgressBar;
 
 use crate::cli::{bad, Exit};
+
+/// `f` of every item on `workers` threads, each taking the next item when done, `bar` ticked
+/// per item; the results in item order. None where an item did not run (a worker panicked).
+pub fn parallel_map<T: Sync, R: Send>(
+    items: &[T],
+    workers: usize,
+    bar: &ProgressBar,
+    f: impl Fn(&T) -> R + Sync,
+) -> Vec<Option<R>> {
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<R>>> = Mutex::new((0..items.len()).map(|_| None).collect());
+    std::thread::scope(|s| {
+        for _ in 0..workers.max(1) {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(item) = items.get(i) else { break };
+                let result = f(item);
+                if let Ok(mut r) = results.lock() {
+                    r[i] = Some(result);
+                }
+                bar.inc(1);
+            });
+        }
+    });
+    results
+        .into_inner()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
 
 /// Numeric columns of a CSV log, read by header name: one `Vec` per `required` name (in order),
 /// then one per `optional` name (NaN where the column is missing or a cell is not a number).
