@@ -1,22 +1,22 @@
 //! The daemon core flying the real simulator in lockstep, through encoded MAVLink frames:
 //! modes, arming through the vehicle, depth setpoints, bumpless entry and the failsafes.
 
+use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::autopilot::Mode;
-use depthpilot::lockstep::Lockstep;
 use depthpilot::params::ParamStore;
 use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult};
 
 fn gcs_heartbeat() -> MavMessage {
-    depthpilot::ground_station::heartbeat()
+    depthpilot::analysis::gcs_client::heartbeat()
 }
 
 fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    depthpilot::ground_station::command(1, command, p1, p2)
+    depthpilot::analysis::gcs_client::command(1, command, p1, p2)
 }
 
 fn depth_target(depth: f32) -> MavMessage {
-    depthpilot::ground_station::depth_target(1, f64::from(depth))
+    depthpilot::analysis::gcs_client::depth_target(1, f64::from(depth))
 }
 
 /// The ACK results for `cmd` among the messages the GCS received.
@@ -319,7 +319,7 @@ fn a_new_sysid_thismav_applies_at_restart_for_every_service() {
     // parameters and missions (and the links' framing) kept the old one.
     let mut rig = rig();
     fly(&mut rig, 2.0);
-    rig.gcs_send(&depthpilot::ground_station::param_set(
+    rig.gcs_send(&depthpilot::analysis::gcs_client::param_set(
         1,
         "SYSID_THISMAV",
         5.0,
@@ -329,7 +329,7 @@ fn a_new_sysid_thismav_applies_at_restart_for_every_service() {
     assert_eq!(rig.daemon.params().snapshot().sysid_thismav, 5, "stored");
     assert_eq!(rig.daemon.system_id(), 1, "in use until a restart");
     rig.take_gcs_messages();
-    rig.gcs_send(&depthpilot::ground_station::command(
+    rig.gcs_send(&depthpilot::analysis::gcs_client::command(
         5,
         MavCmd::MAV_CMD_REQUEST_MESSAGE,
         0.0,
@@ -353,4 +353,56 @@ fn a_new_sysid_thismav_applies_at_restart_for_every_service() {
         Mode::AltHold,
         "modes still answer to sysid 1"
     );
+}
+
+/// A GCS changing a parameter the controller does not depend on (a failsafe timeout) in flight
+/// must not rebuild the controller: a rebuild drops the Kalman filter's disturbance estimate,
+/// which is what holds a heavy vehicle up, and it has to be learnt again.
+#[test]
+fn an_unrelated_parameter_change_in_flight_keeps_the_controller_state() {
+    let mut store = ParamStore::new();
+    // A slow disturbance model: at the default EST_DIST_NOISE 20 the estimate wanders by a few N
+    // in 0.2 s on its own, which would hide a reset.
+    for (name, value) in [
+        ("MPC_MODEL", 1.0),
+        ("MPC_TC", 0.05),
+        ("MPC_HORIZON", 4.0),
+        ("EST_DIST_NOISE", 1.0),
+    ] {
+        store.set(name, value).unwrap();
+    }
+    let mut sim = SimConfig::new(7);
+    sim.set_param("SIM_BUOY", 12.0).unwrap();
+    let mut rig = Lockstep::new(store, sim);
+    fly(&mut rig, 3.0);
+    rig.gcs_send(&command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
+    fly(&mut rig, 1.0);
+    rig.gcs_send(&command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 4.0));
+    rig.gcs_send(&depth_target(2.0));
+    fly(&mut rig, 120.0);
+    let disturbance = |rig: &Lockstep| {
+        let step = rig.daemon.last_step().expect("the MPC is flying");
+        step.estimate
+            .disturbance
+            .expect("the Kalman filter estimates a disturbance")
+    };
+    let before = disturbance(&rig);
+    assert!(
+        before.abs() > 5.0,
+        "a heavy vehicle: disturbance {before:.1} N"
+    );
+    for timeout in [4.0f32, 3.0, 5.0] {
+        rig.gcs_send(&depthpilot::analysis::gcs_client::param_set(
+            1,
+            "FS_GCS_TIMEOUT",
+            timeout,
+            mavlink::dialects::ardupilotmega::MavParamType::MAV_PARAM_TYPE_REAL32,
+        ));
+        rig.advance(0.2);
+        let after = disturbance(&rig);
+        assert!(
+            (after - before).abs() < 1.0,
+            "FS_GCS_TIMEOUT {timeout}: the disturbance estimate went from {before:.1} to {after:.1} N"
+        );
+    }
 }

@@ -1,10 +1,10 @@
-//! The parameter table, the store's validation and the README table.
+//! The parameter table, the store's validation and the generated table in docs/parameters.md.
 
 use proptest::prelude::*;
 
 use depthpilot::params::{
-    self, find, markdown_table, validate, Group, ParamError, ParamId, ParamKind, ParamStore,
-    Source, PARAM_COUNT, TABLE,
+    self, find, markdown_table, validate, ParamError, ParamId, ParamKind, ParamStore, Source,
+    PARAM_COUNT, TABLE,
 };
 
 #[test]
@@ -161,7 +161,7 @@ fn cross_parameter_rules_are_enforced() {
 }
 
 #[test]
-fn snapshot_is_typed_and_generations_count_changes() {
+fn snapshot_is_typed_and_rebuild_generation_counts_structural_changes() {
     let mut s = ParamStore::new();
     let p = s.snapshot();
     assert_eq!(p, params::Params::default());
@@ -170,22 +170,27 @@ fn snapshot_is_typed_and_generations_count_changes() {
     assert_eq!(p.est_mode, params::EstimatorKind::Kalman);
     assert_eq!(p.sysid_mygcs, 255u8);
 
-    let (g_mpc, g_fs, rb) = (
-        s.generation(Group::Mpc),
-        s.generation(Group::Failsafe),
-        s.rebuild_generation(),
-    );
+    let (revision, rb) = (s.revision(), s.rebuild_generation());
     s.set("MPC_ALPHA", 0.5).unwrap();
-    assert_eq!(s.generation(Group::Mpc), g_mpc + 1);
+    assert_eq!(s.revision(), revision + 1);
     assert_eq!(s.rebuild_generation(), rb, "alpha needs no rebuild");
     s.set("MPC_P", 60.0).unwrap();
     assert_eq!(s.rebuild_generation(), rb + 1);
     // Writing the same value is not a change.
     s.set("MPC_P", 60.0).unwrap();
-    assert_eq!(s.rebuild_generation(), rb + 1);
-    assert_eq!(s.generation(Group::Failsafe), g_fs);
+    assert_eq!(s.revision(), revision + 2);
     s.set("FS_GCS_ENABLE", 4.0).unwrap();
-    assert_eq!(s.generation(Group::Failsafe), g_fs + 1);
+    assert_eq!(
+        s.rebuild_generation(),
+        rb + 1,
+        "a failsafe action shapes no controller"
+    );
+    s.set("EST_DIST_NOISE", 3.0).unwrap();
+    assert_eq!(
+        s.rebuild_generation(),
+        rb + 2,
+        "the Kalman filter is rebuilt"
+    );
     let p = s.snapshot();
     assert_eq!(p.mpc_p, 60);
     assert_eq!(p.fs_gcs_enable, params::GcsFailsafeAction::Surface);
@@ -209,11 +214,12 @@ fn real32_values_are_stored_as_the_wire_carries_them() {
 const BEGIN: &str = "<!-- params:begin -->";
 const END: &str = "<!-- params:end -->";
 
+/// The generated parameter reference.
 fn readme_path() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md")
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/parameters.md")
 }
 
-/// The README section between the markers, if present.
+/// The section between the markers, if present.
 fn readme_section(readme: &str) -> Option<&str> {
     let start = readme.find(BEGIN)? + BEGIN.len();
     let end = readme[start..].find(END)? + start;
@@ -227,38 +233,34 @@ fn markdown_table_lists_every_parameter() {
     for d in TABLE.iter() {
         assert!(t.contains(&format!("| `{}` |", d.name)), "{}", d.name);
     }
-    assert!(t.contains("| `MPC_TC` | REAL32 | 0.05 | 0.02 .. 2 | s |"));
+    assert!(t.contains("| `MPC_TC` | mpc | REAL32 | 0.05 | 0.02 .. 2 | s |"));
 }
 
 #[test]
-fn readme_holds_the_generated_parameter_table() {
+fn docs_hold_the_generated_parameter_table() {
     let table = markdown_table();
-    let readme = std::fs::read_to_string(readme_path()).expect("README.md");
+    let readme = std::fs::read_to_string(readme_path()).expect("docs/parameters.md");
     let section = readme_section(&readme);
     if section != Some(table.trim_end_matches('\n')) {
         println!("{BEGIN}\n{table}{END}");
         panic!(
-            "README.md parameter table is missing or stale; paste the table printed above \
+            "docs/parameters.md parameter table is missing or stale; paste the table printed above \
              between the markers, or run: cargo test --test params_table -- --ignored regenerate"
         );
     }
 }
 
-/// Rewrites README.md between the markers (appends a Parameters section if there are none).
+/// Rewrites docs/parameters.md between the markers (appends the table if there are none).
 #[test]
 #[ignore]
-fn regenerate_readme_param_table() {
+fn regenerate_docs_param_table() {
     let table = markdown_table();
     let path = readme_path();
-    let readme = std::fs::read_to_string(&path).expect("README.md");
+    let readme = std::fs::read_to_string(&path).expect("docs/parameters.md");
     let new = match (readme.find(BEGIN), readme.find(END)) {
-        (Some(b), Some(e)) if b < e => format!(
-            "{}{BEGIN}\n{table}{}",
-            &readme[..b],
-            &readme[e..]
-        ),
+        (Some(b), Some(e)) if b < e => format!("{}{BEGIN}\n{table}{}", &readme[..b], &readme[e..]),
         _ => format!(
-            "{}\n## Parameters\n\nGenerated from `src/params/table.rs` (the one table); the MAVLink \
+            "{}\n# Parameters\n\nGenerated from `src/params/table.rs` (the one table); the MAVLink \
              parameter service, the `--config` TOML file and `--param NAME=VALUE` use the same \
              names, types and ranges.\n\n{BEGIN}\n{table}{END}\n",
             readme.trim_end_matches('\n').to_string() + "\n"

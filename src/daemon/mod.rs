@@ -1,5 +1,5 @@
 //! The daemon's core, without sockets: it takes decoded frames from the ground-station and vehicle
-//! links plus the time, and returns the frames to send. The async shell ([`crate::run`]) only moves
+//! links plus the time, and returns the frames to send. The async shell (`depthpilot run`) only moves
 //! bytes, and the experiments drive the very same core in lockstep with the simulator.
 //!
 //! Two clocks come in. `wall` (seconds, monotonic) times link liveness, GCS timeouts and the
@@ -10,8 +10,12 @@
 #![allow(deprecated)]
 
 mod commands;
+pub mod gcs;
+pub mod step_record;
+use step_record::StepRecord;
 mod telemetry;
 mod throttle_gain;
+pub mod vehicle;
 
 pub(crate) use throttle_gain::NAME as JS_THR_GAIN;
 
@@ -20,16 +24,14 @@ use mavlink::MavHeader;
 
 use crate::autopilot::force::Step as ForceStep;
 use crate::autopilot::{force_anomaly, ForceMonitor, Latch, LatchEvent, Mode, TargetRamp};
+use crate::control::controller::{ControllerError, DepthController, StepOutcome};
 use crate::control::reference::DepthProfile;
-use crate::controller::{ControllerError, DepthController, StepOutcome};
-use crate::gcs;
-use crate::log::StepRecord;
+use crate::control::thrust::{ThrustMap, NEUTRAL_Z};
 use crate::mission::transfer::{MissionEvent, MissionService, Reply, TransferConfig};
 use crate::mission::{MissionLimits, MissionProfile};
 use crate::params::service::ParamService;
 use crate::params::{GcsFailsafeAction, ParamStore, Params};
-use crate::thrust::{ThrustMap, NEUTRAL_Z};
-use crate::vehicle::{self, DepthSample, DepthSource, PilotSticks, PressureModel, VehicleView};
+use vehicle::{DepthSample, DepthSource, PilotSticks, PressureModel, VehicleView};
 
 /// Which side a frame goes to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -148,7 +150,9 @@ pub struct Daemon {
     mission_run: Option<MissionRun>,
     controller: Option<DepthController>,
     controller_error: Option<String>,
+    /// `rebuild_generation` the controller was built at, and `revision` it was last tuned at.
     built_generation: u64,
+    tuned_revision: u64,
     pilot: PilotSticks,
     pilot_wall: Option<f64>,
     last_pilot_vehicle_t: f64,
@@ -216,6 +220,7 @@ impl Daemon {
             controller: None,
             controller_error: None,
             built_generation: u64::MAX,
+            tuned_revision: u64::MAX,
             pilot: PilotSticks::NEUTRAL,
             pilot_wall: None,
             last_pilot_vehicle_t: f64::NEG_INFINITY,
@@ -424,20 +429,29 @@ impl Daemon {
     }
 
     fn depth_source(&self) -> DepthSource {
-        DepthSource::from_index(i64::from(self.snapshot.depth_source.value()))
-            .unwrap_or(DepthSource::GlobalPositionInt)
+        self.snapshot.depth_source
     }
 
-    /// Rebuilds the controller after a parameter that shapes it changed; limits are refreshed
-    /// every time. A refused parameter set keeps the old controller.
+    /// Rebuilds the controller after a parameter that shapes it changed, and retunes it in place
+    /// (keeping the estimator's state) after any other change. A refused rebuild or retune keeps
+    /// the old controller.
     fn rebuild_controller_if_needed(&mut self) {
         self.snapshot = self.params.snapshot();
         let u_limit = self.thrust_map().max_force();
-        let generation = self.params.revision();
+        let (generation, revision) = (self.params.rebuild_generation(), self.params.revision());
         if generation == self.built_generation {
+            if revision != self.tuned_revision {
+                self.tuned_revision = revision;
+                if let Some(c) = &mut self.controller {
+                    if let Err(e) = c.retune(&self.snapshot, u_limit) {
+                        tracing::warn!("controller not retuned: {e}");
+                    }
+                }
+            }
             return;
         }
         self.built_generation = generation;
+        self.tuned_revision = revision;
         match DepthController::new(&self.snapshot, u_limit) {
             Ok(mut fresh) => {
                 if let Some(old) = &self.controller {
@@ -869,7 +883,7 @@ impl Daemon {
         if self.thrust_map().max_force() != limit_before {
             let (params, u_limit) = (self.snapshot, self.thrust_map().max_force());
             if let Some(c) = &mut self.controller {
-                let _ = c.set_limits(&params, u_limit);
+                let _ = c.retune(&params, u_limit);
             }
         }
         if let Some(sample) = sample {

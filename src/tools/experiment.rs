@@ -1,14 +1,14 @@
 //! `depthpilot experiment paper [--out DIR] [--json] [--seed N]`: the paper's Tables 1-4 in the
 //! bundled simulator, and beyond them, every case flown through the real control path
-//! ([`crate::scenario`]: daemon core + simulator in lockstep, real MAVLink frames).
+//! ([`crate::analysis::scenario`]: daemon core + simulator in lockstep, real MAVLink frames).
 //!
 //! Phases: (1) every case that needs no calibration, in parallel on the available cores;
 //! (2) N from the N = 0 sinusoid run (paper section 4.2, [`estimate_lag`]) and the cases that
 //! use it. Then tables (with the paper's numbers and the change in percent), CSVs and SVG
 //! figures shaped like the paper's Figures 8-11 in `--out` (default `out/experiment`), or one
-//! JSON object with `--json` (keys documented in README, "Experiments").
+//! JSON object with `--json` (keys documented in docs/experiments.md).
 //!
-//! Metrics are [`crate::metrics`] on the true depth in the depth source's frame
+//! Metrics are [`crate::analysis::metrics`] on the true depth in the depth source's frame
 //! ([`ScenarioRun::tracked`]), sampled at every control step from profile start.
 
 use std::collections::BTreeMap;
@@ -20,11 +20,11 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde_json::{json, Value};
 
-use crate::cli::Exit;
+use crate::analysis::figures::{tracking_svg, FigureError, TrackingRun};
+use crate::analysis::metrics::{self, change_percent};
+use crate::analysis::scenario::{self, Profile, Scenario, ScenarioRun};
 use crate::control::reference::{estimate_lag, LagOptions, Sinusoid};
-use crate::figures::{tracking_svg, FigureError, TrackingRun};
-use crate::metrics::{self, change_percent};
-use crate::scenario::{self, Profile, Scenario, ScenarioRun};
+use crate::shell::cli::Exit;
 use crate::tools::ardusub;
 
 /// `depthpilot experiment` arguments.
@@ -92,7 +92,7 @@ pub const BAND: f64 = 0.05;
 /// leaving the band of this one.
 pub const STEP_WINDOW_S: f64 = 85.0;
 
-/// The paper's numbers (NOTES.md section 5).
+/// The paper's numbers (Yao et al. 2018, Tables 1-4).
 mod paper {
     /// Table 1 per step (0->1, 1->2, 2->1): fixed, scheduled [s].
     pub const T1_FIXED: [f64; 3] = [27.00, 27.00, 26.50];
@@ -770,7 +770,7 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
             "cases": case_json,
             "targets": targets.iter().map(|(n, t, m, ok)| json!({"name": n, "target": t, "measured": m, "met": ok})).collect::<Vec<_>>(),
         });
-        crate::cli::print_out(&format!("{object}\n"));
+        crate::shell::cli::print_out(&format!("{object}\n"));
         return Ok(());
     }
 
@@ -786,7 +786,7 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
         "depthpilot experiment paper: seed {seed}, lockstep daemon + simulator, real MAVLink frames"
     ),
     );
-    line(&mut o, "Metrics on the true depth in the depth source's frame at every control step (metrics.rs); paper numbers from NOTES.md.".to_string());
+    line(&mut o, "Metrics on the true depth in the depth source's frame at every control step (metrics.rs); paper numbers from Yao et al. 2018, Tables 1-4.".to_string());
     line(&mut o, String::new());
     line(&mut o, format!(
         "Calibration (paper 4.2) on the N=0 sinusoid run: dt = {:.3} s over {} peaks -> N = {ncal} (paper: 5 s, N = 30)",

@@ -24,9 +24,9 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::Serialize;
 
-use crate::cli::{failed, Exit};
-use crate::figures::{time_series_svg, Panel, Series};
-use crate::scenario::{self, Profile, Scenario, ScenarioRun};
+use crate::analysis::figures::{time_series_svg, Panel, Series};
+use crate::analysis::scenario::{self, Profile, Scenario, ScenarioRun};
+use crate::shell::cli::{failed, Exit};
 use depthpilot_sim::SimVehicle;
 
 /// Seeds flown by default.
@@ -180,10 +180,11 @@ struct Vehicle {
     settings: Vec<(&'static str, f64)>,
 }
 
-/// depthpilot's settings for the BlueROV2 preset: its thrust chain (README's ArduSub settings:
-/// LOCAL_POSITION_NED, quadratic curve, 103 N, deadband), its own mass, lag and sensor delay, and
-/// a damping, weight and disturbance noise picked by a short sweep on the sinusoid (seed 1). The
-/// ArduSub SITL settings in README (m_z 10, f 20, alpha 0.05) limit-cycle on this plant.
+/// depthpilot's settings for the BlueROV2 preset: its thrust chain (the ArduSub settings of
+/// docs/ardusub.md: LOCAL_POSITION_NED, quadratic curve, 103 N, deadband), its own mass, lag and
+/// sensor delay, and a damping, weight and disturbance noise picked by a short sweep on the
+/// sinusoid (seed 1). The ArduSub SITL settings there (m_z 10, f 20, alpha 0.05) limit-cycle on
+/// this plant.
 const BLUEROV2_SETTINGS: [(&str, f64); 14] = [
     ("DEPTH_SOURCE", 3.0),
     ("THR_EXPO", 1.0),
@@ -913,9 +914,9 @@ fn write_figures(
                 continue;
             };
             let t = mpc.times();
-            let field = |r: &ScenarioRun, f: fn(&crate::log::StepRecord) -> f64| -> Vec<f64> {
-                r.steps.iter().map(f).collect()
-            };
+            let field = |r: &ScenarioRun,
+                         f: fn(&crate::daemon::step_record::StepRecord) -> f64|
+             -> Vec<f64> { r.steps.iter().map(f).collect() };
             let band = |sign: f64| -> Vec<f64> {
                 t.iter()
                     .zip(mpc.desired())

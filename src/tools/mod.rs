@@ -16,7 +16,7 @@ use std::sync::Mutex;
 
 use indicatif::ProgressBar;
 
-use crate::cli::{bad, Exit};
+use crate::shell::cli::{bad, Exit};
 
 /// `f` of every item on `workers` threads, each taking the next item when done, `bar` ticked
 /// per item; the results in item order. None where an item did not run (a worker panicked).
