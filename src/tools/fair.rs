@@ -183,8 +183,8 @@ struct Vehicle {
 /// depthpilot's settings for the BlueROV2 preset: its thrust chain (the ArduSub settings of
 /// docs/ardusub.md: LOCAL_POSITION_NED, quadratic curve, 103 N, deadband), its own mass, lag and
 /// sensor delay, and a damping, weight and disturbance noise picked by a short sweep on the
-/// sinusoid (seed 1). The ArduSub SITL settings there (m_z 10, f 20, alpha 0.05) limit-cycle on
-/// this plant.
+/// sinusoid (seed 1). The earlier 20 Hz ArduSub SITL settings (m_z 10, f 20, alpha 0.05)
+/// limit-cycle on this plant; the 50 Hz ones with MDL_DRAGQ were not evaluated here.
 const BLUEROV2_SETTINGS: [(&str, f64); 14] = [
     ("DEPTH_SOURCE", 3.0),
     ("THR_EXPO", 1.0),
