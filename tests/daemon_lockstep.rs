@@ -361,7 +361,14 @@ fn a_new_sysid_thismav_applies_at_restart_for_every_service() {
 #[test]
 fn an_unrelated_parameter_change_in_flight_keeps_the_controller_state() {
     let mut store = ParamStore::new();
-    for (name, value) in [("MPC_MODEL", 1.0), ("MPC_TC", 0.05), ("MPC_HORIZON", 4.0)] {
+    // A slow disturbance model: at the default EST_DIST_NOISE 20 the estimate wanders by a few N
+    // in 0.2 s on its own, which would hide a reset.
+    for (name, value) in [
+        ("MPC_MODEL", 1.0),
+        ("MPC_TC", 0.05),
+        ("MPC_HORIZON", 4.0),
+        ("EST_DIST_NOISE", 1.0),
+    ] {
         store.set(name, value).unwrap();
     }
     let mut sim = SimConfig::new(7);
