@@ -59,8 +59,12 @@ def run(args):
     # --- 1. GCS heartbeat lost ------------------------------------------------------------------
     since = c.n_statustexts()
     c.send_heartbeats = False
-    t_stop = time.time()
+    time.sleep(0.05)  # a beat already being sent when the flag dropped is the last one
+    with c.lock:
+        t_stop = c.last_heartbeat_sent
     c.wait_statustext("Failsafe: GCS", args.gcs_timeout + 3.0, since)
+    # Timed from the last heartbeat sent: they go out once a second, so stopping the sender
+    # is up to 1 s after the daemon last heard one.
     waited = time.time() - t_stop
     check(waited >= args.gcs_timeout - 0.1, f"GCS failsafe after {waited:.1f} s (FS_GCS_TIMEOUT {args.gcs_timeout} s)")
     c.wait(lambda: c.heartbeat_mode() == ALT_HOLD, 2.0, "ALT_HOLD in HEARTBEAT")

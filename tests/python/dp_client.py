@@ -42,6 +42,7 @@ class Client:
         self.last = {}
         self.heartbeats = 0
         self.send_heartbeats = heartbeat
+        self.last_heartbeat_sent = time.time()
         self.running = True
         self.master.wait_heartbeat(timeout=30)
         if self.master.target_system == 0:
@@ -58,6 +59,7 @@ class Client:
                     self.master.mav.heartbeat_send(
                         mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 192, 0, mavlink.MAV_STATE_ACTIVE
                     )
+                    self.last_heartbeat_sent = time.time()
             time.sleep(1.0)
 
     def _read(self):
