@@ -4,23 +4,40 @@
 use std::path::PathBuf;
 
 use depthpilot::tools::experiment::PaperReport;
+use depthpilot::tools::fair::FairReport;
 
-fn schema_path() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("docs/experiment-paper.schema.json")
+/// Each report and the file its schema is generated into.
+fn schemas() -> [(&'static str, String); 2] {
+    let pretty = |s: schemars::schema::RootSchema| serde_json::to_string_pretty(&s).unwrap() + "\n";
+    [
+        (
+            "docs/experiment-paper.schema.json",
+            pretty(schemars::schema_for!(PaperReport)),
+        ),
+        (
+            "docs/experiment-fair.schema.json",
+            pretty(schemars::schema_for!(FairReport)),
+        ),
+    ]
+}
+
+fn path(file: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(file)
 }
 
 fn schema() -> String {
-    let schema = schemars::schema_for!(PaperReport);
-    serde_json::to_string_pretty(&schema).unwrap() + "\n"
+    schemas()[0].1.clone()
 }
 
 #[test]
-fn the_paper_report_schema_in_docs_is_generated_from_the_types() {
-    let committed = std::fs::read_to_string(schema_path()).unwrap_or_default();
-    assert!(
-        committed == schema(),
-        "docs/experiment-paper.schema.json is stale; run: cargo test --test report_schemas -- --ignored regenerate"
-    );
+fn the_report_schemas_in_docs_are_generated_from_the_types() {
+    for (file, schema) in schemas() {
+        let committed = std::fs::read_to_string(path(file)).unwrap_or_default();
+        assert!(
+            committed == schema,
+            "{file} is stale; run: cargo test --test report_schemas -- --ignored regenerate"
+        );
+    }
 }
 
 #[test]
@@ -46,5 +63,7 @@ fn the_schema_names_every_table_and_documents_its_fields() {
 #[test]
 #[ignore]
 fn regenerate_schemas() {
-    depthpilot::durable::write_atomic(&schema_path(), schema().as_bytes()).unwrap();
+    for (file, schema) in schemas() {
+        depthpilot::durable::write_atomic(&path(file), schema.as_bytes()).unwrap();
+    }
 }

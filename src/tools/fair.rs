@@ -22,6 +22,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use schemars::JsonSchema;
 use serde::Serialize;
 
 use crate::analysis::figures::{time_series_svg, Panel, Series};
@@ -64,7 +65,7 @@ pub struct FairOptions {
 }
 
 /// The depth profiles flown.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Case {
     /// The paper's sinusoid (400 s).
@@ -93,7 +94,7 @@ impl Case {
 }
 
 /// PID gains and look-ahead.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, JsonSchema)]
 pub struct PidSetting {
     /// Look-ahead L [s]: targets are z_d(t + L).
     pub lookahead_s: f64,
@@ -112,7 +113,7 @@ enum Controller {
 }
 
 /// A simulated plant: the vehicle's preset plus mismatch factors.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, JsonSchema)]
 pub struct Mismatch {
     /// Mass factor.
     pub mass: f64,
@@ -427,7 +428,7 @@ fn fly_all(
 }
 
 /// Mean and spread over seeds.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, JsonSchema)]
 pub struct Stat {
     /// Mean.
     pub mean: f64,
@@ -472,7 +473,7 @@ impl Stat {
 }
 
 /// Step timing of one controller (the two steps between holds, each seed their mean).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, JsonSchema)]
 pub struct StepReport {
     /// Settling to 5 % from the step's time [s] (a step that does not settle counts as the
     /// judging window, 85 s).
@@ -488,7 +489,7 @@ pub struct StepReport {
 }
 
 /// One plant of the mismatch set.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, JsonSchema)]
 pub struct MismatchReport {
     /// The factors.
     pub plant: Mismatch,
@@ -501,7 +502,7 @@ pub struct MismatchReport {
 }
 
 /// The worst plant of the mismatch set.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, JsonSchema)]
 pub struct Worst {
     /// Its label.
     pub label: String,
@@ -512,7 +513,7 @@ pub struct Worst {
 }
 
 /// One controller on one vehicle.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, JsonSchema)]
 pub struct ControllerReport {
     /// `depthpilot`, `ardusub-pid` or `pid-lookahead`.
     pub controller: &'static str,
@@ -537,7 +538,7 @@ pub struct ControllerReport {
 }
 
 /// The PID search of one vehicle.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, JsonSchema)]
 pub struct PidSearch {
     /// Grid points flown.
     pub grid_points: usize,
@@ -550,7 +551,7 @@ pub struct PidSearch {
 }
 
 /// One vehicle.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, JsonSchema)]
 pub struct VehicleReport {
     /// `uvic` or `bluerov2`.
     pub vehicle: &'static str,
@@ -563,7 +564,7 @@ pub struct VehicleReport {
 }
 
 /// A target of the issue, measured.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, JsonSchema)]
 pub struct Target {
     /// What.
     pub name: String,
@@ -576,7 +577,7 @@ pub struct Target {
 }
 
 /// The report of `experiment fair`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, JsonSchema)]
 pub struct FairReport {
     /// "fair".
     pub experiment: &'static str,
