@@ -21,8 +21,11 @@ use std::time::Duration;
 use clap::Args;
 use depthpilot_link::{FrameEncoder, FrameParser, FramedLink, LinkAddress};
 use depthpilot_sim::Simulator;
-use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavModeFlag, MavType};
+use mavlink::dialects::ardupilotmega::{
+    MavCmd, MavMessage, MavModeFlag, MavType, SubMode, GLOBAL_POSITION_INT_DATA,
+};
 use mavlink::MavHeader;
+use mavlink::MessageData;
 use serde_json::json;
 
 use crate::analysis::figures::{time_series_svg, Panel, Series as FigSeries};
@@ -33,7 +36,7 @@ use crate::analysis::tlog::{read_tlog, Pressure, Series, Tlog, TlogRecord};
 use crate::control::thrust::ThrustMap;
 use crate::daemon::vehicle::{
     command, gcs_heartbeat, manual_control, set_manual_mode, set_message_interval, DepthSource,
-    PilotSticks,
+    PilotSticks, VEHICLE_MANUAL_MODE,
 };
 use crate::shell::cli::{bad, failed, Exit};
 use crate::tools::client::{apply_over_mavlink, GCS_COMPID, GCS_SYSID};
@@ -422,7 +425,11 @@ fn pick_depth_source(tlog: &Tlog, pressure: Pressure, window: (f64, f64)) -> (De
 
 /// ArduSub modes in which the pilot's throttle reaches the thrusters directly (MANUAL,
 /// STABILIZE, ACRO); in every other mode the autopilot closes a depth loop.
-const OPEN_LOOP_MODES: [u32; 3] = [19, 0, 1];
+const OPEN_LOOP_MODES: [u32; 3] = [
+    SubMode::SUB_MODE_MANUAL as u32,
+    SubMode::SUB_MODE_STABILIZE as u32,
+    SubMode::SUB_MODE_ACRO as u32,
+];
 
 fn ardusub_mode_name(mode: &u32) -> String {
     match mode {
@@ -1276,7 +1283,7 @@ impl Exciter {
             Phase::Start { since } => {
                 if now >= self.next_setup {
                     self.next_setup = now + 1.0;
-                    out.push(set_message_interval(target, 33, 10_000.0));
+                    out.push(set_message_interval(target, GLOBAL_POSITION_INT_DATA::ID, 10_000.0));
                     out.push(set_message_interval(target, 0, 1_000_000.0));
                     // ALT_HOLD's own depth frame at a rate worth fitting, and the throttle gain
                     // the stick is scaled by, so the log has what the fit needs.
@@ -1285,7 +1292,7 @@ impl Exciter {
                         target,
                         crate::daemon::JS_THR_GAIN,
                     ));
-                    if self.mode != Some(19) {
+                    if self.mode != Some(VEHICLE_MANUAL_MODE) {
                         out.push(set_manual_mode(target));
                     }
                     if self.cfg.arm && !self.armed {
@@ -1304,7 +1311,7 @@ impl Exciter {
                 } else {
                     5.0
                 };
-                let ready = self.armed && self.mode == Some(19) && fresh_depth.is_some();
+                let ready = self.armed && self.mode == Some(VEHICLE_MANUAL_MODE) && fresh_depth.is_some();
                 let local_missing = self.cfg.wait_local > 0.0 && !self.local_seen;
                 if ready && !local_missing {
                     self.phase = Phase::Approach { since: now };
@@ -1326,7 +1333,7 @@ impl Exciter {
                             why.push_str(&format!(" (vehicle says: {text})"));
                         }
                         why
-                    } else if self.mode != Some(19) {
+                    } else if self.mode != Some(VEHICLE_MANUAL_MODE) {
                         "vehicle is not in MANUAL".to_string()
                     } else {
                         "depth is unknown (no GLOBAL_POSITION_INT)".to_string()
@@ -1361,7 +1368,7 @@ impl Exciter {
             },
             Phase::Excite { start } => match fresh_depth {
                 None => self.fail(now, "identify --excite: depth telemetry lost; neutral thrust".into()),
-                Some(_) if !self.armed || self.mode != Some(19) => {
+                Some(_) if !self.armed || self.mode != Some(VEHICLE_MANUAL_MODE) => {
                     self.fail(now, "identify --excite: vehicle left MANUAL or disarmed".into())
                 }
                 Some(d) if d < band_lo - self.cfg.abort_margin || d > band_hi + self.cfg.abort_margin => self.fail(
