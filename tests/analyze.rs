@@ -129,7 +129,15 @@ fn a_daemon_step_mission_with_preview_and_surface_gives_three_settled_steps() {
         false,
     );
     for csv in [&daemon, &experiment] {
-        let (code, out, err) = depthpilot_text(&["analyze", csv.to_str().unwrap(), "--json"]);
+        // The synthetic run leads each step by 10 s, as the paper's 13.3 s horizon (80 steps at
+        // 6 Hz) previews; the daemon's default horizon is shorter now, so say it.
+        let (code, out, err) = depthpilot_text(&[
+            "analyze",
+            csv.to_str().unwrap(),
+            "--json",
+            "--ahead",
+            "13.33",
+        ]);
         assert_eq!(code, 0, "{err}");
         let j: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
         let steps = j["steps"].as_array().unwrap();

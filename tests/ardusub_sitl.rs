@@ -121,6 +121,26 @@ fn depthpilot_flies_a_guided_step_on_ardusub_sitl_and_keeps_it_in_manual() {
     let _ = std::fs::remove_dir_all(&out_dir);
 }
 
+/// The ArduSub settings of docs/ardusub.md (the daemon's defaults are tuned for UVIC-I).
+const ARDUSUB_CONFIG: [&str; 16] = [
+    "DEPTH_SOURCE=3",
+    "THR_EXPO=1",
+    "THR_FMAX=103",
+    "THR_DEADBAND=0.0625",
+    "MDL_MZ=6",
+    "MDL_F=2",
+    "MDL_DRAGQ=66",
+    "MDL_LAG=0.02",
+    "MDL_DELAY=0.1",
+    "MPC_TC=0.02",
+    "MPC_HORIZON=1.5",
+    "MPC_M=20",
+    "MPC_ALPHA_MODE=0",
+    "MPC_ALPHA=0.01",
+    "MPC_U_MAX=100",
+    "MPC_DU_MAX=12",
+];
+
 #[test]
 fn depthpilot_flies_an_uploaded_sinusoid_mission_in_auto_on_ardusub_sitl() {
     let Some(sitl) = sitl() else {
@@ -130,7 +150,8 @@ fn depthpilot_flies_an_uploaded_sinusoid_mission_in_auto_on_ardusub_sitl() {
     let out = Command::new(env!("CARGO_BIN_EXE_depthpilot"))
         .args(["experiment", "ardusub", "--sitl", &sitl, "--speedup", "5"])
         .args(["--profiles", "sinusoid", "--controllers", "depthpilot"])
-        .args(["--depthpilot-mode", "auto", "--param", "DEPTH_SOURCE=3"])
+        .args(["--depthpilot-mode", "auto"])
+        .args(ARDUSUB_CONFIG.iter().flat_map(|p| ["--param", p]))
         .args(["--duration", "30", "--json", "--out"])
         .arg(&out_dir)
         .output()

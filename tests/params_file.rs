@@ -35,7 +35,8 @@ fn persistence_round_trip_keeps_exact_values() {
     assert_eq!(a.stored_revision(), stored_rev);
     // A ground-station write of the current value is persisted although the value is unchanged.
     let rev = a.revision();
-    gcs_set(&mut a, ParamId::MPC_ALPHA_MODE, 1.0);
+    let alpha_mode = a.value(ParamId::MPC_ALPHA_MODE);
+    gcs_set(&mut a, ParamId::MPC_ALPHA_MODE, alpha_mode);
     assert_eq!(a.revision(), rev);
     assert_eq!(a.stored_revision(), stored_rev + 1);
     save_state(&a, &path).unwrap();
@@ -57,7 +58,11 @@ fn persistence_round_trip_keeps_exact_values() {
         );
         assert_eq!(b.source(id), Source::State);
     }
-    assert_eq!(b.get("MPC_ALPHA"), Some(1.0));
+    assert_eq!(
+        b.get("MPC_ALPHA"),
+        ParamStore::new().get("MPC_ALPHA"),
+        "not persisted"
+    );
     assert_eq!(b.source(ParamId::MPC_ALPHA_MODE), Source::State);
     // Saving again gives the same bytes (stable order and formatting).
     assert_eq!(state_text(&b), state_text(&a));

@@ -144,7 +144,10 @@ fn read_by_name_and_by_index() {
             .unwrap(),
     ));
     assert_eq!(v.param_id.to_str().unwrap(), "MPC_TC");
-    assert_eq!(v.param_value, 0.166667f32);
+    assert_eq!(
+        f64::from(v.param_value),
+        ParamStore::new().get("MPC_TC").unwrap()
+    );
     assert_eq!(v.param_type, MavParamType::MAV_PARAM_TYPE_REAL32);
     assert_eq!(usize::from(v.param_index), ParamId::MPC_TC.index());
 
