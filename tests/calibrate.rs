@@ -169,7 +169,8 @@ fn served_sim(speedup: f64, seed: u64) -> String {
 
 #[test]
 fn a_remote_vehicle_must_be_armed_and_is_calibrated_over_its_link() {
-    let vehicle = served_sim(20.0, 4);
+    // 10x: at 20x a loaded 2-core machine stalled the 20 Hz loop long enough for a failsafe.
+    let vehicle = served_sim(10.0, 4);
     // Not armed and no --arm: refused, exit 1, one line.
     let out = depthpilot(&[
         "calibrate",
@@ -191,7 +192,7 @@ fn a_remote_vehicle_must_be_armed_and_is_calibrated_over_its_link() {
         1,
         "{err}"
     );
-    // With --arm the same procedure flies over the link (vehicle time at 20x real time).
+    // With --arm the same procedure flies over the link (vehicle time at 10x real time).
     let started = Instant::now();
     let args = [
         "calibrate",
