@@ -156,7 +156,7 @@ impl Daemon {
         if self.pending_vehicle_command.is_some() {
             return Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
         }
-        if p[0] == 1.0 && self.mode.is_depth_mode() && !self.fresh_depth(wall) {
+        if p[0] == 1.0 && self.mode().is_depth_mode() && !self.fresh_depth(wall) {
             self.say(
                 out,
                 MavSeverity::MAV_SEVERITY_WARNING,
@@ -248,7 +248,7 @@ impl Daemon {
             42 => self.mission_current(),
             148 => gcs::autopilot_version(self.uid),
             242 => gcs::home_position(),
-            436 => gcs::current_mode(self.mode),
+            436 => gcs::current_mode(self.mode()),
             435 => {
                 let index = p[1];
                 if index == 0.0 {
@@ -323,14 +323,15 @@ impl Daemon {
         }
     }
 
-    /// Validates and applies a depth target for ALT_HOLD / GUIDED.
+    /// Validates and applies a depth target for ALT_HOLD / GUIDED, ramped from where their
+    /// target is now.
     fn accept_depth_target(
         &mut self,
         depth: f64,
         what: &str,
         out: &mut Vec<Outgoing>,
     ) -> Result<(), MavResult> {
-        if !matches!(self.mode, Mode::AltHold | Mode::Guided) {
+        if !matches!(self.mode(), Mode::AltHold | Mode::Guided) {
             self.say(
                 out,
                 MavSeverity::MAV_SEVERITY_WARNING,
@@ -347,7 +348,10 @@ impl Daemon {
             );
             return Err(MavResult::MAV_RESULT_DENIED);
         }
-        self.retarget(depth);
+        let t = self.vehicle_time();
+        if let Some(hold) = self.active.setpoint_target() {
+            hold.setpoint(depth, t, &self.snapshot);
+        }
         Ok(())
     }
 
@@ -374,7 +378,11 @@ impl Daemon {
                 }
                 let depth = match m.coordinate_frame {
                     MavFrame::MAV_FRAME_LOCAL_NED => f64::from(m.z),
-                    MavFrame::MAV_FRAME_LOCAL_OFFSET_NED => self.target.target() + f64::from(m.z),
+                    MavFrame::MAV_FRAME_LOCAL_OFFSET_NED => {
+                        // Outside the hold modes the setpoint is refused whatever its depth.
+                        let target = self.active.setpoint_target().map_or(0.0, |h| h.target());
+                        target + f64::from(m.z)
+                    }
                     _ => {
                         self.say(
                             out,
