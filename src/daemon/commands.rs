@@ -12,7 +12,8 @@ use mavlink::dialects::ardupilotmega::{
 };
 use mavlink::MessageData;
 
-use super::{Daemon, Link, Outgoing, PendingVehicleCommand, AUTOPILOT_COMPID};
+use super::vehicle::PendingCommand;
+use super::{Daemon, Link, Outgoing, AUTOPILOT_COMPID};
 use crate::autopilot::Mode;
 use crate::daemon::gcs;
 use crate::daemon::vehicle;
@@ -153,7 +154,7 @@ impl Daemon {
             );
             return Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
         };
-        if self.pending_vehicle_command.is_some() {
+        if self.vehicle.pending_command.is_some() {
             return Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
         }
         if p[0] == 1.0 && self.mode().is_depth_mode() && !self.fresh_depth(wall) {
@@ -169,7 +170,7 @@ impl Daemon {
             link: Link::Vehicle,
             message: vehicle::command(target, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, p),
         });
-        self.pending_vehicle_command = Some(PendingVehicleCommand {
+        self.vehicle.pending_command = Some(PendingCommand {
             command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             requester: sender,
             deadline: wall + VEHICLE_COMMAND_TIMEOUT,

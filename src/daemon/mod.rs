@@ -33,7 +33,7 @@ use crate::mission::transfer::{MissionEvent, MissionService, Reply, TransferConf
 use crate::mission::MissionLimits;
 use crate::params::service::ParamService;
 use crate::params::{GcsFailsafeAction, ParamStore, Params};
-use vehicle::{DepthSample, DepthSource, PilotSticks, PressureModel, VehicleView};
+use vehicle::{DepthSample, DepthSource, PilotSticks, PressureModel, VehicleLink, VehicleView};
 
 /// Which side a frame goes to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -64,11 +64,13 @@ const MANUAL_CONTROL_PERIOD: f64 = 0.1;
 /// than any reordering of a link; less than any real boot).
 const REBOOT_TIME_STEP_BACK: f64 = 1.0;
 
-/// A command forwarded to the vehicle whose ACK we relay back.
-struct PendingVehicleCommand {
-    command: mavlink::dialects::ardupilotmega::MavCmd,
-    requester: (u8, u8),
-    deadline: f64,
+/// The pilot's joystick, from the GCS's MANUAL_CONTROL.
+struct Pilot {
+    sticks: PilotSticks,
+    /// Wall time of the last input; None once the pilot is gone (GCS failsafe, shutdown).
+    heard: Option<f64>,
+    /// Vehicle time of the last MANUAL keep-alive sent in vehicle time.
+    keepalive_t: f64,
 }
 
 /// The daemon core. See the module docs.
@@ -86,20 +88,13 @@ pub struct Daemon {
     active: ActiveMode,
     /// Depth sample in, thrust out.
     depth_loop: DepthLoop,
-    pilot: PilotSticks,
-    pilot_wall: Option<f64>,
-    last_pilot_vehicle_t: f64,
+    pilot: Pilot,
     failsafes: Failsafes,
     next_heartbeat: f64,
     next_param_stream: f64,
-    last_manual_control_wall: f64,
-    last_manual_control_t: f64,
-    vehicle_streams_requested_at: Option<f64>,
-    vehicle_mode_requested_at: f64,
-    pending_vehicle_command: Option<PendingVehicleCommand>,
-    last_z: i16,
+    /// What depthpilot asked of the vehicle and sent it.
+    vehicle: VehicleLink,
     last_solve_us: f64,
-    pressure_zero: Option<f64>,
     wall_per_vehicle_second: f64,
     steps: Vec<StepRecord>,
     statustexts_sent: u64,
@@ -132,20 +127,16 @@ impl Daemon {
             view: VehicleView::new(),
             active: ActiveMode::Manual(Manual),
             depth_loop: DepthLoop::default(),
-            pilot: PilotSticks::NEUTRAL,
-            pilot_wall: None,
-            last_pilot_vehicle_t: f64::NEG_INFINITY,
+            pilot: Pilot {
+                sticks: PilotSticks::NEUTRAL,
+                heard: None,
+                keepalive_t: f64::NEG_INFINITY,
+            },
             failsafes: Failsafes::default(),
             next_heartbeat: f64::NEG_INFINITY,
             next_param_stream: f64::NEG_INFINITY,
-            last_manual_control_wall: f64::NEG_INFINITY,
-            last_manual_control_t: f64::NEG_INFINITY,
-            vehicle_streams_requested_at: None,
-            vehicle_mode_requested_at: f64::NEG_INFINITY,
-            pending_vehicle_command: None,
-            last_z: NEUTRAL_Z,
+            vehicle: VehicleLink::default(),
             last_solve_us: 0.0,
-            pressure_zero: None,
             wall_per_vehicle_second: 1.0 / speedup,
             steps: Vec::new(),
             statustexts_sent: 0,
@@ -198,7 +189,7 @@ impl Daemon {
 
     /// The thrust last commanded [N] and the MANUAL_CONTROL.z it became.
     pub fn last_command(&self) -> (f64, i16) {
-        (self.depth_loop.last_u(), self.last_z)
+        (self.depth_loop.last_u(), self.vehicle.last_z)
     }
 
     /// Whether any failsafe is latched.
@@ -360,7 +351,7 @@ impl Daemon {
         let previous = std::mem::replace(&mut self.active, next);
         let changed = previous.mode() != mode;
         if previous.exit(mode) == Exit::HandOver {
-            let u_now = self.thrust_map().force_for_z(self.last_z);
+            let u_now = self.thrust_map().force_for_z(self.vehicle.last_z);
             self.depth_loop.reset(u_now);
         }
         if changed {
@@ -399,7 +390,7 @@ impl Daemon {
         message: &MavMessage,
         out: &mut Vec<Outgoing>,
     ) {
-        let sender = (header.system_id.min(255) as u8, header.component_id);
+        let sender = sender_of(header);
         let our_gcs = sender.0 == self.snapshot.sysid_mygcs;
         match message {
             MavMessage::HEARTBEAT(hb) => {
@@ -435,7 +426,10 @@ impl Daemon {
                     });
                 }
             }
-            _ => self.mission_message(wall, sender, message, out),
+            _ => {
+                let reply = self.missions.handle(wall, sender, message);
+                self.mission_reply(wall, reply, out);
+            }
         }
     }
 
@@ -464,17 +458,6 @@ impl Daemon {
         }
     }
 
-    fn mission_message(
-        &mut self,
-        wall: f64,
-        sender: (u8, u8),
-        message: &MavMessage,
-        out: &mut Vec<Outgoing>,
-    ) {
-        let reply = self.missions.handle(wall, sender, message);
-        self.mission_reply(wall, reply, out);
-    }
-
     /// A GCS frame with a valid CRC that the dialect cannot decode. A MISSION_ITEM_INT with an
     /// unknown command gets its specific MISSION_ACK (in `out`). A COMMAND_LONG/INT with an
     /// unknown id addressed to our autopilot is returned as `(command, sender)`: the shell must
@@ -485,7 +468,7 @@ impl Daemon {
         raw: &depthpilot_link::RawFrame,
         out: &mut Vec<Outgoing>,
     ) -> Option<(u16, (u8, u8))> {
-        let sender = (raw.header.system_id.min(255) as u8, raw.header.component_id);
+        let sender = sender_of(&raw.header);
         if let Some((command, target_system, target_component)) = raw.command() {
             let ours = (target_system == self.system_id || target_system == 0)
                 && (target_component == AUTOPILOT_COMPID || target_component == 0);
@@ -585,17 +568,17 @@ impl Daemon {
         out: &mut Vec<Outgoing>,
     ) {
         let axis = |v: i16, neutral: i16| if v == i16::MAX { neutral } else { v };
-        self.pilot = PilotSticks {
+        self.pilot.sticks = PilotSticks {
             x: axis(mc.x, 0).clamp(-1000, 1000),
             y: axis(mc.y, 0).clamp(-1000, 1000),
             z: axis(mc.z, 500).clamp(0, 1000),
             r: axis(mc.r, 0).clamp(-1000, 1000),
             buttons: mc.buttons,
         };
-        self.pilot_wall = Some(wall);
+        self.pilot.heard = Some(wall);
         if self.mode() == Mode::Manual && !self.streaming_suppressed() {
             // Full control at once: pass the pilot's frame straight through.
-            self.send_manual_control(wall, self.pilot.z, out);
+            self.send_manual_control(wall, self.pilot.sticks.z, out);
         }
     }
 
@@ -604,8 +587,8 @@ impl Daemon {
     }
 
     fn pilot_sticks(&self, wall: f64) -> PilotSticks {
-        match self.pilot_wall {
-            Some(w) if wall - w <= self.snapshot.fs_pilot_timeout => self.pilot,
+        match self.pilot.heard {
+            Some(w) if wall - w <= self.snapshot.fs_pilot_timeout => self.pilot.sticks,
             _ => PilotSticks::NEUTRAL,
         }
     }
@@ -615,9 +598,9 @@ impl Daemon {
             return;
         };
         let sticks = self.pilot_sticks(wall);
-        self.last_z = z;
-        self.last_manual_control_wall = wall;
-        self.last_manual_control_t = self.vehicle_time();
+        self.vehicle.last_z = z;
+        self.vehicle.manual_control_wall = wall;
+        self.vehicle.manual_control_t = self.vehicle_time();
         out.push(Outgoing {
             link: Link::Vehicle,
             message: vehicle::manual_control(target, sticks, z),
@@ -632,7 +615,7 @@ impl Daemon {
         message: &MavMessage,
         out: &mut Vec<Outgoing>,
     ) {
-        let sender = (header.system_id.min(255) as u8, header.component_id);
+        let sender = sender_of(header);
         if let Some(known) = self.view.sysid {
             if sender.0 != known && !matches!(message, MavMessage::HEARTBEAT(_)) {
                 return;
@@ -701,8 +684,8 @@ impl Daemon {
         self.depth_loop.forget();
         self.rebuild_controller_if_needed();
         self.failsafes.vehicle_rebooted();
-        self.last_pilot_vehicle_t = f64::NEG_INFINITY;
-        self.last_manual_control_t = f64::NEG_INFINITY;
+        self.pilot.keepalive_t = f64::NEG_INFINITY;
+        self.vehicle.manual_control_t = f64::NEG_INFINITY;
         self.cursor.paused = None;
         if self.mode().is_depth_mode() {
             let _ = self.enter_mode(wall, Mode::Manual, out);
@@ -723,20 +706,20 @@ impl Daemon {
                 interval_us,
             ),
         });
-        self.vehicle_streams_requested_at = Some(wall);
+        self.vehicle.streams_requested_at = Some(wall);
     }
 
     fn surface_pressure(&mut self, message: &MavMessage) -> f64 {
         if self.snapshot.depth_p0 > 0.0 {
             return self.snapshot.depth_p0;
         }
-        if let (None, MavMessage::SCALED_PRESSURE2(m)) = (self.pressure_zero, message) {
+        if let (None, MavMessage::SCALED_PRESSURE2(m)) = (self.vehicle.pressure_zero, message) {
             if m.press_abs.is_finite() && m.press_abs > 0.0 {
                 // DEPTH_P0 = 0: the first reading is the surface, as ArduSub calibrates at boot.
-                self.pressure_zero = Some(f64::from(m.press_abs));
+                self.vehicle.pressure_zero = Some(f64::from(m.press_abs));
             }
         }
-        self.pressure_zero.unwrap_or(1013.25)
+        self.vehicle.pressure_zero.unwrap_or(1013.25)
     }
 
     fn vehicle_heartbeat(
@@ -748,7 +731,7 @@ impl Daemon {
     ) {
         let target = self.view.sysid.unwrap_or(1);
         let reconnected = previous.is_none_or(|p| wall - p > self.snapshot.fs_veh_timeout);
-        if reconnected || self.vehicle_streams_requested_at.is_none() {
+        if reconnected || self.vehicle.streams_requested_at.is_none() {
             // (Re)connected: ask for the depth stream at the control rate.
             self.request_depth_stream(wall, out);
             self.throttle_gain_connect(wall, out);
@@ -756,17 +739,17 @@ impl Daemon {
                 link: Link::Vehicle,
                 message: vehicle::gcs_heartbeat(),
             });
-            self.vehicle_streams_requested_at = Some(wall);
+            self.vehicle.streams_requested_at = Some(wall);
         }
         if self.view.custom_mode != Some(vehicle::VEHICLE_MANUAL_MODE)
-            && wall - self.vehicle_mode_requested_at >= 1.0
+            && wall - self.vehicle.mode_requested_at >= 1.0
         {
             // depthpilot flies the vehicle through MANUAL_CONTROL: keep it in MANUAL.
             out.push(Outgoing {
                 link: Link::Vehicle,
                 message: vehicle::set_manual_mode(target),
             });
-            self.vehicle_mode_requested_at = wall;
+            self.vehicle.mode_requested_at = wall;
         }
         if self.view.armed != was_armed {
             if self.view.armed {
@@ -788,7 +771,7 @@ impl Daemon {
         ack: &mavlink::dialects::ardupilotmega::COMMAND_ACK_DATA,
         out: &mut Vec<Outgoing>,
     ) {
-        let Some(pending) = &self.pending_vehicle_command else {
+        let Some(pending) = &self.vehicle.pending_command else {
             return;
         };
         if pending.command != ack.command {
@@ -799,7 +782,7 @@ impl Daemon {
             link: Link::Gcs,
             message: gcs::command_ack(ack.command, ack.result, sysid, compid),
         });
-        self.pending_vehicle_command = None;
+        self.vehicle.pending_command = None;
     }
 
     fn depth_sample(&mut self, wall: f64, sample: DepthSample, out: &mut Vec<Outgoing>) {
@@ -859,11 +842,11 @@ impl Daemon {
     fn keep_alive_in_vehicle_time(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
         let t = self.vehicle_time();
         if self.mode() == Mode::Manual
-            && t - self.last_manual_control_t >= MANUAL_CONTROL_PERIOD
-            && t > self.last_pilot_vehicle_t
+            && t - self.vehicle.manual_control_t >= MANUAL_CONTROL_PERIOD
+            && t > self.pilot.keepalive_t
             && !self.streaming_suppressed()
         {
-            self.last_pilot_vehicle_t = t;
+            self.pilot.keepalive_t = t;
             let z = self.pilot_sticks(wall).z;
             self.send_manual_control(wall, z, out);
         }
@@ -881,7 +864,7 @@ impl Daemon {
         self.mission_reply(wall, reply, out);
         self.check_failsafes(wall, out);
         self.throttle_gain_tick(wall, out);
-        if let Some(pending) = &self.pending_vehicle_command {
+        if let Some(pending) = &self.vehicle.pending_command {
             if wall > pending.deadline {
                 let (command, (sysid, compid)) = (pending.command, pending.requester);
                 out.push(Outgoing {
@@ -893,7 +876,7 @@ impl Daemon {
                         compid,
                     ),
                 });
-                self.pending_vehicle_command = None;
+                self.vehicle.pending_command = None;
                 self.say(
                     out,
                     MavSeverity::MAV_SEVERITY_WARNING,
@@ -902,7 +885,7 @@ impl Daemon {
             }
         }
         if self.view.sysid.is_some()
-            && wall - self.last_manual_control_wall >= MANUAL_CONTROL_PERIOD
+            && wall - self.vehicle.manual_control_wall >= MANUAL_CONTROL_PERIOD
             && !self.streaming_suppressed()
         {
             // Wall-clock keep-alive for when vehicle telemetry pauses (dropouts).
@@ -911,7 +894,7 @@ impl Daemon {
             } else if self.failsafes.depth_bad() || self.failsafes.vehicle_lost() {
                 NEUTRAL_Z
             } else {
-                self.last_z
+                self.vehicle.last_z
             };
             self.send_manual_control(wall, z, out);
         }
@@ -1043,7 +1026,7 @@ impl Daemon {
         action: GcsFailsafeAction,
         out: &mut Vec<Outgoing>,
     ) {
-        self.pilot_wall = None;
+        self.pilot.heard = None;
         let next = match action {
             GcsFailsafeAction::HoldDepth if self.mode() != Mode::Surface => Some(Mode::AltHold),
             GcsFailsafeAction::Surface => Some(Mode::Surface),
@@ -1059,7 +1042,7 @@ impl Daemon {
     /// Shutdown: neutral thrust to the vehicle, then the shell stops.
     pub fn shutdown(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
         self.active = ActiveMode::Manual(Manual);
-        self.pilot_wall = None;
+        self.pilot.heard = None;
         self.send_manual_control(wall, NEUTRAL_Z, out);
         self.say(
             out,
@@ -1073,6 +1056,11 @@ impl Daemon {
     pub(crate) fn valid_target(&self, depth: f64) -> bool {
         depth.is_finite() && (0.0..=self.snapshot.dp_max_depth).contains(&depth)
     }
+}
+
+/// (system id, component id) of a frame's sender.
+fn sender_of(header: &MavHeader) -> (u8, u8) {
+    (header.system_id.min(255) as u8, header.component_id)
 }
 
 fn mission_limits(params: &Params) -> MissionLimits {

@@ -43,6 +43,43 @@ impl DepthSource {
     }
 }
 
+/// A command forwarded to the vehicle whose ACK is relayed to the requester.
+pub(crate) struct PendingCommand {
+    pub(crate) command: MavCmd,
+    pub(crate) requester: (u8, u8),
+    /// Wall time after which the requester is told FAILED.
+    pub(crate) deadline: f64,
+}
+
+/// What depthpilot asked of the vehicle and last sent it, as its pilot.
+pub(crate) struct VehicleLink {
+    /// Wall and vehicle time of the last MANUAL_CONTROL, and its z.
+    pub(crate) manual_control_wall: f64,
+    pub(crate) manual_control_t: f64,
+    pub(crate) last_z: i16,
+    /// Wall time the depth stream was last asked for.
+    pub(crate) streams_requested_at: Option<f64>,
+    /// Wall time MANUAL was last asked for.
+    pub(crate) mode_requested_at: f64,
+    pub(crate) pending_command: Option<PendingCommand>,
+    /// The surface pressure taken from the first reading when DEPTH_P0 is 0 [hPa].
+    pub(crate) pressure_zero: Option<f64>,
+}
+
+impl Default for VehicleLink {
+    fn default() -> Self {
+        Self {
+            manual_control_wall: f64::NEG_INFINITY,
+            manual_control_t: f64::NEG_INFINITY,
+            last_z: crate::control::thrust::NEUTRAL_Z,
+            streams_requested_at: None,
+            mode_requested_at: f64::NEG_INFINITY,
+            pending_command: None,
+            pressure_zero: None,
+        }
+    }
+}
+
 /// Conversion constants for a pressure depth source.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PressureModel {

@@ -9,35 +9,25 @@
 use super::{depth_mode_check, Demand, Entry, Tick};
 use crate::autopilot::{Mode, TargetRamp};
 use crate::control::reference::DepthProfile;
-use crate::params::Params;
 
 /// The target of the hold modes (ALT_HOLD, GUIDED).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DepthHold {
-    target: TargetRamp,
+    pub(super) target: TargetRamp,
 }
 
 impl DepthHold {
-    /// Holding `depth` from vehicle time `t`.
-    pub fn at(depth: f64, t: f64) -> Self {
-        Self {
-            target: TargetRamp::hold(depth, t),
-        }
+    /// `mode` (ALT_HOLD or GUIDED) entered: holding the depth the vehicle is at.
+    pub fn init(mode: Mode, entry: &Entry) -> Result<Self, String> {
+        depth_mode_check(mode, entry)?;
+        Ok(Self {
+            target: TargetRamp::hold(entry.depth, entry.t),
+        })
     }
 
     /// The depth the target ramps to [m].
     pub fn target(&self) -> f64 {
         self.target.target()
-    }
-
-    /// A depth setpoint at vehicle time `t`, ramped at REF_VSPEED (a stream on a line is
-    /// followed when REF_STREAM is on). The caller has checked `depth`.
-    pub fn setpoint(&mut self, depth: f64, t: f64, params: &Params) {
-        if params.ref_stream {
-            self.target.retarget_streamed(depth, t, params.ref_vspeed);
-        } else {
-            self.target.retarget(depth, t, params.ref_vspeed);
-        }
     }
 
     /// The throttle stick's share of one control step.
@@ -56,30 +46,14 @@ impl DepthHold {
     }
 
     /// One control step: the stick moves the target, the MPC tracks it.
-    pub(super) fn run(&mut self, tick: &Tick) -> Demand<'_> {
+    pub fn run(&mut self, tick: &Tick) -> Demand<'_> {
         self.stick(tick);
         Demand::Track(&self.target)
     }
 }
 
 /// ALT_HOLD's state: its target.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct AltHold {
-    pub(super) hold: DepthHold,
-}
-
-impl AltHold {
-    pub fn init(entry: &Entry) -> Result<Self, String> {
-        depth_mode_check(Mode::AltHold, entry)?;
-        Ok(Self {
-            hold: DepthHold::at(entry.depth, entry.t),
-        })
-    }
-
-    pub fn run(&mut self, tick: &Tick) -> Demand<'_> {
-        self.hold.run(tick)
-    }
-}
+pub type AltHold = DepthHold;
 
 #[cfg(test)]
 mod tests {
@@ -97,7 +71,7 @@ mod tests {
     #[test]
     fn holds_the_entry_depth_and_the_stick_moves_it_outside_the_deadband() {
         let (p, mission) = (params(), Mission::default());
-        let mut m = AltHold::init(&entry(&p, &mission)).unwrap();
+        let mut m = AltHold::init(Mode::AltHold, &entry(&p, &mission)).unwrap();
         let tick = |stick_z| Tick {
             t: 11.0,
             depth: Some(2.0),
@@ -115,10 +89,11 @@ mod tests {
         );
         let down = tracked(m.run(&tick(0)), 11.0);
         assert!((down - 2.0).abs() < 1e-12, "{down}");
-        let refused = AltHold::init(&Entry {
+        let stale = Entry {
             fresh_depth: false,
             ..entry(&p, &mission)
-        });
+        };
+        let refused = AltHold::init(Mode::AltHold, &stale);
         assert_eq!(refused.unwrap_err(), "ALT_HOLD refused: no fresh depth");
     }
 }

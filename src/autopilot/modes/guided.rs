@@ -5,25 +5,21 @@
 //!   retargets it, ramped at REF_VSPEED; the throttle stick moves it as in ALT_HOLD.
 //! - Exit: nothing to undo.
 
-use super::{depth_mode_check, Demand, DepthHold, Entry, Tick};
-use crate::autopilot::Mode;
+use super::DepthHold;
+use crate::params::Params;
 
 /// GUIDED's state: its target.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Guided {
-    pub(super) hold: DepthHold,
-}
+pub type Guided = DepthHold;
 
-impl Guided {
-    pub fn init(entry: &Entry) -> Result<Self, String> {
-        depth_mode_check(Mode::Guided, entry)?;
-        Ok(Self {
-            hold: DepthHold::at(entry.depth, entry.t),
-        })
-    }
-
-    pub fn run(&mut self, tick: &Tick) -> Demand<'_> {
-        self.hold.run(tick)
+impl DepthHold {
+    /// A depth setpoint at vehicle time `t`, ramped at REF_VSPEED (a stream on a line is
+    /// followed when REF_STREAM is on). The caller has checked `depth`.
+    pub fn setpoint(&mut self, depth: f64, t: f64, params: &Params) {
+        if params.ref_stream {
+            self.target.retarget_streamed(depth, t, params.ref_vspeed);
+        } else {
+            self.target.retarget(depth, t, params.ref_vspeed);
+        }
     }
 }
 
@@ -31,14 +27,16 @@ impl Guided {
 mod tests {
     use super::super::tests::{entry, params};
     use super::*;
+    use crate::autopilot::modes::{Demand, Entry, Tick};
+    use crate::autopilot::Mode;
     use crate::mission::Mission;
 
     #[test]
     fn a_setpoint_ramps_from_the_entry_depth() {
         let (p, mission) = (params(), Mission::default());
-        let mut m = Guided::init(&entry(&p, &mission)).unwrap();
-        m.hold.setpoint(5.0, 10.0, &p);
-        assert_eq!(m.hold.target(), 5.0);
+        let mut m = Guided::init(Mode::Guided, &entry(&p, &mission)).unwrap();
+        m.setpoint(5.0, 10.0, &p);
+        assert_eq!(m.target(), 5.0);
         let tick = Tick {
             t: 10.0 + 1e6,
             depth: Some(2.0),
@@ -49,10 +47,11 @@ mod tests {
             panic!("not tracking");
         };
         assert_eq!(profile.depth_at(tick.t), 5.0);
-        let refused = Guided::init(&Entry {
+        let unbuilt = Entry {
             controller: Err("bad params"),
             ..entry(&p, &mission)
-        });
+        };
+        let refused = Guided::init(Mode::Guided, &unbuilt);
         assert_eq!(
             refused.unwrap_err(),
             "GUIDED refused: controller not built (bad params)"

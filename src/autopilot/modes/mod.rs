@@ -92,8 +92,8 @@ impl ActiveMode {
     pub fn init(mode: Mode, entry: &Entry) -> Result<ActiveMode, String> {
         Ok(match mode {
             Mode::Manual => ActiveMode::Manual(Manual::init()),
-            Mode::AltHold => ActiveMode::AltHold(AltHold::init(entry)?),
-            Mode::Guided => ActiveMode::Guided(Guided::init(entry)?),
+            Mode::AltHold => ActiveMode::AltHold(AltHold::init(mode, entry)?),
+            Mode::Guided => ActiveMode::Guided(Guided::init(mode, entry)?),
             Mode::Auto => ActiveMode::Auto(Auto::init(entry)?),
             Mode::Surface => ActiveMode::Surface(Surface::init(entry)?),
         })
@@ -116,8 +116,7 @@ impl ActiveMode {
         match self {
             ActiveMode::Manual(m) => m.run(),
             _ if !can_fly => Demand::Neutral,
-            ActiveMode::AltHold(m) => m.run(tick),
-            ActiveMode::Guided(m) => m.run(tick),
+            ActiveMode::AltHold(m) | ActiveMode::Guided(m) => m.run(tick),
             ActiveMode::Auto(m) => m.run(),
             ActiveMode::Surface(m) => m.run(tick),
         }
@@ -137,8 +136,7 @@ impl ActiveMode {
     /// The target that ground-station depth setpoints move (ALT_HOLD and GUIDED).
     pub fn setpoint_target(&mut self) -> Option<&mut DepthHold> {
         match self {
-            ActiveMode::AltHold(m) => Some(&mut m.hold),
-            ActiveMode::Guided(m) => Some(&mut m.hold),
+            ActiveMode::AltHold(m) | ActiveMode::Guided(m) => Some(m),
             _ => None,
         }
     }
