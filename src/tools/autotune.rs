@@ -31,6 +31,7 @@ use depthpilot_sim::{SimVehicle, Simulator};
 use indicatif::{ProgressBar, ProgressStyle};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavResult};
 
+use crate::analysis::gcs_client::{self, command, depth_target};
 use crate::analysis::heave_fit::FitOptions;
 use crate::analysis::lockstep::Lockstep;
 use crate::analysis::tlog::Pressure;
@@ -40,12 +41,9 @@ use crate::params::{ParamId, ParamStore};
 use crate::shell::cli::{bad, failed, Exit, ADDRESS_HELP};
 use crate::shell::persist::{Persistence, PARAMS_FILE};
 use crate::tools::calibrate::{
-    abort, command_and_wait, default_state_dir, last_statustext, startup_params, RemoteRig, Rig,
-    SimRig,
+    abort, command_and_wait, default_state_dir, startup_params, RemoteRig, Rig, SimRig,
 };
-use crate::tools::client::{
-    command, depth_target, echo_matches, echo_of, gcs_heartbeat, param_set,
-};
+use crate::tools::client::{echo_matches, echo_of, last_statustext, param_set};
 use crate::tools::identify::{
     excite_link, excite_sim, identify_record, recommendation, ExciteConfig, Signal, StickForce,
 };
@@ -221,7 +219,7 @@ fn segment(
     let mut entered = false;
     rig.send(&depth_target(sysid, target(0.0)));
     loop {
-        rig.send(&gcs_heartbeat());
+        rig.send(&gcs_client::heartbeat());
         rig.advance(1.0 / STREAM_HZ)?;
         rig.take_gcs_messages();
         let steps = rig.daemon().take_steps();
@@ -284,7 +282,7 @@ fn verify(
     // Depth known: the daemon takes GUIDED only with fresh depth.
     let mut waited = 0.0;
     loop {
-        rig.send(&gcs_heartbeat());
+        rig.send(&gcs_client::heartbeat());
         rig.advance(0.5)?;
         waited += 0.5;
         let (result, seen) =

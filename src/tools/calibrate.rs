@@ -39,6 +39,7 @@ use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult};
 use mavlink::MavHeader;
 use serde::Serialize;
 
+use crate::analysis::gcs_client::{self, command, depth_target};
 use crate::analysis::lockstep::Lockstep;
 use crate::control::reference::{estimate_lag, LagOptions, PeakLag, Sinusoid};
 use crate::daemon::step_record::StepRecord;
@@ -50,7 +51,8 @@ use crate::params::{ParamId, ParamStore};
 use crate::shell::cli::{bad, failed, sim_config, Exit, ADDRESS_HELP};
 use crate::shell::persist::{Persistence, PARAMS_FILE};
 use crate::tools::client::{
-    apply_over_mavlink, command, depth_target, echo_matches, echo_of, gcs_heartbeat, param_set,
+    ack_for, apply_over_mavlink, echo_matches, echo_of, last_statustext, param_set, GCS_COMPID,
+    GCS_SYSID,
 };
 
 /// Spacing of the sinusoid's waypoints [s] (interpolation error <= 1 mm for a 100 s period).
@@ -495,8 +497,8 @@ impl RemoteRig {
 impl Rig for RemoteRig {
     fn send(&mut self, message: &MavMessage) {
         let header = MavHeader {
-            system_id: 255,
-            component_id: 190,
+            system_id: u32::from(GCS_SYSID),
+            component_id: GCS_COMPID,
             sequence: self.sequence,
         };
         self.sequence = self.sequence.wrapping_add(1);
@@ -617,23 +619,6 @@ pub struct FlightLimits {
     pub arm: bool,
 }
 
-fn ack_for(messages: &[MavMessage], cmd: MavCmd) -> Option<MavResult> {
-    messages.iter().rev().find_map(|m| match m {
-        MavMessage::COMMAND_ACK(a) if a.command == cmd => Some(a.result),
-        _ => None,
-    })
-}
-
-pub(crate) fn last_statustext(messages: &[MavMessage]) -> Option<String> {
-    messages.iter().rev().find_map(|m| match m {
-        MavMessage::STATUSTEXT(s) => {
-            let text = s.text.to_str().unwrap_or("");
-            Some(text.trim_end_matches('\0').to_string())
-        }
-        _ => None,
-    })
-}
-
 /// Sends a command and waits (flying `wait` s at most) for its ACK.
 pub(crate) fn command_and_wait(
     rig: &mut dyn Rig,
@@ -670,7 +655,7 @@ fn pump(
     let wall = Instant::now();
     let mut new = 0;
     while new == 0 {
-        rig.send(&gcs_heartbeat());
+        rig.send(&gcs_client::heartbeat());
         rig.advance(0.5)?;
         rig.take_gcs_messages();
         let steps = rig.daemon().take_steps();
@@ -702,7 +687,7 @@ pub fn fly(
     // 1. Telemetry: the daemon accepts GUIDED only with a fresh depth.
     let mut waited = 0.0;
     loop {
-        rig.send(&gcs_heartbeat());
+        rig.send(&gcs_client::heartbeat());
         rig.advance(1.0)?;
         waited += 1.0;
         if waited < 2.0 {

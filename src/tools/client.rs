@@ -1,12 +1,19 @@
-//! The tools' one ground-station client: the identity they speak with, the messages they send,
-//! and parameter writes to a running depthpilot checked by their PARAM_VALUE echoes. `calibrate`,
-//! `identify`, `tune` and `autotune` all go through here.
+//! The tools' one ground-station client: the identity they speak with, what they know of the
+//! vehicle from what it sends (system id, armed, mode, why it refuses to arm), the keep-alives
+//! and commands they send on their own clocks, and the link they send them on. `calibrate`,
+//! `identify`, `tune`, `autotune` and `experiment ardusub` all go through here; the messages
+//! themselves come from [`crate::analysis::gcs_client`].
 
 use std::time::{Duration, Instant};
 
-use depthpilot_link::{FramedLink, LinkAddress, Parsed};
-use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavType};
+use depthpilot_link::{Frame, FramedLink, LinkAddress};
+use mavlink::dialects::ardupilotmega::{
+    MavCmd, MavMessage, MavModeFlag, MavResult, MavSeverity, MavType,
+};
+use mavlink::MavHeader;
 
+use crate::analysis::gcs_client;
+use crate::daemon::vehicle::{manual_control, PilotSticks};
 use crate::params::service::{decode_param_id, encode_value, mav_param_type};
 use crate::params::{validate, ParamId};
 use crate::shell::cli::{bad, failed, Exit};
@@ -16,22 +23,305 @@ pub const GCS_SYSID: u8 = 255;
 /// Component id the tools use as a ground station (QGC's).
 pub const GCS_COMPID: u8 = 190;
 
-/// A ground station's HEARTBEAT.
-pub fn gcs_heartbeat() -> MavMessage {
-    crate::analysis::gcs_client::heartbeat()
+/// A ground station's view of one vehicle and what it sends it, without I/O: frames in
+/// ([`GcsClient::on_message`]), messages out when due on the caller's clock (seconds, vehicle or
+/// wall). The simulator runs feed it in lockstep, [`GcsLink`] over a real link.
+#[derive(Debug, Clone)]
+pub struct GcsClient {
+    sequence: u8,
+    vehicle: Option<u8>,
+    armed: bool,
+    mode: Option<u32>,
+    next_heartbeat: f64,
+    next_arm: f64,
+    next_mode: f64,
+    next_manual: f64,
+    arm_attempts: u32,
+    /// An arm request is outstanding (sent, the vehicle not armed since).
+    arming: bool,
+    we_armed: bool,
+    /// Distinct refusal texts the vehicle sent while we asked it to arm, oldest first.
+    refusals: Vec<String>,
+    notices: Vec<String>,
 }
 
-pub(crate) fn command(sysid: u8, command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    crate::analysis::gcs_client::command(sysid, command, p1, p2)
+impl GcsClient {
+    /// A client whose keep-alives and commands are all due at `now`.
+    pub fn new(now: f64) -> GcsClient {
+        GcsClient {
+            sequence: 0,
+            vehicle: None,
+            armed: false,
+            mode: None,
+            next_heartbeat: now,
+            next_arm: now,
+            next_mode: now,
+            next_manual: now,
+            arm_attempts: 0,
+            arming: false,
+            we_armed: false,
+            refusals: Vec::new(),
+            notices: Vec::new(),
+        }
+    }
+
+    /// Takes in one frame. The vehicle is the first autopilot (component 1, not a ground
+    /// station) whose HEARTBEAT arrives; only its frames count.
+    pub fn on_message(&mut self, header: &MavHeader, message: &MavMessage) {
+        let from = header.system_id.min(255) as u8;
+        let autopilot = header.component_id == 1;
+        if let MavMessage::HEARTBEAT(hb) = message {
+            if hb.mavtype != MavType::MAV_TYPE_GCS && autopilot {
+                self.vehicle.get_or_insert(from);
+            }
+        }
+        if self.vehicle != Some(from) {
+            return;
+        }
+        match message {
+            MavMessage::HEARTBEAT(hb) if hb.mavtype != MavType::MAV_TYPE_GCS && autopilot => {
+                self.armed = hb
+                    .base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                self.mode = Some(hb.custom_mode);
+                if self.armed {
+                    self.arming = false;
+                }
+            }
+            // While we ask it to arm, the vehicle's own words say why it refuses (ArduSub:
+            // "Arm: ..." / "PreArm: ..." for seconds after boot). Refusals are warnings or
+            // worse; "Arming motors" (info) is not one.
+            MavMessage::STATUSTEXT(m)
+                if self.arming
+                    && !self.armed
+                    && m.severity as u8 <= MavSeverity::MAV_SEVERITY_WARNING as u8 =>
+            {
+                let text = String::from_utf8_lossy(m.text.as_ref())
+                    .trim_end_matches('\0')
+                    .trim()
+                    .to_string();
+                if !text.is_empty() {
+                    self.notices.push(format!("vehicle says: {text}"));
+                    self.refusals.retain(|t| *t != text);
+                    self.refusals.push(text);
+                }
+            }
+            MavMessage::COMMAND_ACK(m)
+                if self.arming
+                    && !self.armed
+                    && m.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
+                    && m.result != MavResult::MAV_RESULT_ACCEPTED =>
+            {
+                self.notices
+                    .push(format!("arm command refused ({:?})", m.result));
+            }
+            _ => {}
+        }
+    }
+
+    /// The vehicle's system id, once its HEARTBEAT has arrived.
+    pub fn vehicle(&self) -> Option<u8> {
+        self.vehicle
+    }
+
+    /// Whether the vehicle's last HEARTBEAT said armed.
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
+    /// The vehicle's custom mode, from its last HEARTBEAT.
+    pub fn mode(&self) -> Option<u32> {
+        self.mode
+    }
+
+    /// Arm commands sent so far.
+    pub fn arm_attempts(&self) -> u32 {
+        self.arm_attempts
+    }
+
+    /// The vehicle's distinct refusals to arm, oldest first (the last is the latest).
+    pub fn refusals(&self) -> &[String] {
+        &self.refusals
+    }
+
+    /// What the vehicle said while we asked it to arm, since the last call (for the user).
+    pub fn take_notices(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.notices)
+    }
+
+    /// The header of the next frame we send (our identity, the next sequence number), for
+    /// recording what was sent.
+    pub fn stamp(&mut self) -> MavHeader {
+        let header = MavHeader {
+            system_id: u32::from(GCS_SYSID),
+            component_id: GCS_COMPID,
+            sequence: self.sequence,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        header
+    }
+
+    /// Our HEARTBEAT, once a second.
+    pub fn heartbeat(&mut self, now: f64) -> Option<MavMessage> {
+        (now >= self.next_heartbeat).then(|| {
+            self.next_heartbeat = now + 1.0;
+            gcs_client::heartbeat()
+        })
+    }
+
+    /// Makes the next [`GcsClient::heartbeat`] due now (a second clock's second has passed).
+    pub fn hurry_heartbeat(&mut self) {
+        self.next_heartbeat = f64::NEG_INFINITY;
+    }
+
+    /// An arm command every `period` seconds while the vehicle is known and not armed.
+    pub fn arm(&mut self, now: f64, period: f64) -> Option<MavMessage> {
+        let target = self
+            .vehicle
+            .filter(|_| !self.armed && now >= self.next_arm)?;
+        self.next_arm = now + period;
+        self.arm_attempts += 1;
+        self.arming = true;
+        self.we_armed = true;
+        Some(gcs_client::command(
+            target,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            1.0,
+            0.0,
+        ))
+    }
+
+    /// A disarm command when we armed the vehicle and it still is.
+    pub fn disarm(&mut self) -> Option<MavMessage> {
+        let target = self.vehicle.filter(|_| self.we_armed && self.armed)?;
+        Some(gcs_client::command(
+            target,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            0.0,
+            0.0,
+        ))
+    }
+
+    /// A DO_SET_MODE to custom `mode` every `period` seconds until the vehicle reports it.
+    pub fn set_mode(&mut self, now: f64, mode: u32, period: f64) -> Option<MavMessage> {
+        let target = self
+            .vehicle
+            .filter(|_| self.mode != Some(mode) && now >= self.next_mode)?;
+        self.next_mode = now + period;
+        Some(gcs_client::command(
+            target,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            1.0,
+            mode as f32,
+        ))
+    }
+
+    /// MANUAL_CONTROL with neutral sticks but throttle `z`, on a grid of `period` seconds
+    /// (slots a stalled clock jumped over are skipped).
+    pub fn manual_control(&mut self, now: f64, z: i16, period: f64) -> Option<MavMessage> {
+        let target = self.vehicle.filter(|_| now >= self.next_manual)?;
+        self.next_manual += period;
+        if self.next_manual < now {
+            self.next_manual = now + period;
+        }
+        Some(manual_control(target, PilotSticks::NEUTRAL, z))
+    }
 }
 
-pub(crate) fn depth_target(sysid: u8, depth: f64) -> MavMessage {
-    crate::analysis::gcs_client::depth_target(sysid, depth)
+/// The result of the latest COMMAND_ACK for `cmd` among `messages`.
+pub(crate) fn ack_for(messages: &[MavMessage], cmd: MavCmd) -> Option<MavResult> {
+    messages.iter().rev().find_map(|m| match m {
+        MavMessage::COMMAND_ACK(a) if a.command == cmd => Some(a.result),
+        _ => None,
+    })
+}
+
+/// The text of the latest STATUSTEXT among `messages`.
+pub(crate) fn last_statustext(messages: &[MavMessage]) -> Option<String> {
+    messages.iter().rev().find_map(|m| match m {
+        MavMessage::STATUSTEXT(s) => {
+            let text = s.text.to_str().unwrap_or("");
+            Some(text.trim_end_matches('\0').to_string())
+        }
+        _ => None,
+    })
+}
+
+/// A real link opened as a ground station (or another identity), for async callers.
+pub struct GcsLink {
+    link: FramedLink,
+    address: LinkAddress,
+}
+
+impl GcsLink {
+    /// Opens `address` as the tools' ground station.
+    pub async fn open(address: &LinkAddress) -> Result<GcsLink, Exit> {
+        GcsLink::open_as(address, GCS_SYSID, GCS_COMPID).await
+    }
+
+    /// Opens `address` with another identity (a second watcher beside the ground station).
+    pub async fn open_as(address: &LinkAddress, sysid: u8, compid: u8) -> Result<GcsLink, Exit> {
+        let link = FramedLink::open(address, sysid, compid)
+            .await
+            .map_err(|e| failed(format!("cannot open {address}: {e}")))?;
+        Ok(GcsLink {
+            link,
+            address: address.clone(),
+        })
+    }
+
+    /// The next frame (cancel-safe).
+    pub async fn recv(&mut self) -> std::io::Result<Frame> {
+        self.link.recv().await
+    }
+
+    /// The next frame within `timeout`, fed to `client` too.
+    pub async fn recv_within(
+        &mut self,
+        client: &mut GcsClient,
+        timeout: Duration,
+    ) -> Option<Frame> {
+        let frame = tokio::time::timeout(timeout, self.link.recv())
+            .await
+            .ok()?
+            .ok()?;
+        client.on_message(&frame.header, &frame.message);
+        Some(frame)
+    }
+
+    /// Sends one message.
+    pub async fn send(&mut self, message: &MavMessage) -> Result<(), Exit> {
+        self.link
+            .send(message)
+            .await
+            .map_err(|e| failed(format!("{}: {e}", self.address)))
+    }
+
+    /// Heartbeats until the vehicle's arrives (a udpin: autopilot learns where to answer);
+    /// returns its system id.
+    pub async fn connect(&mut self, client: &mut GcsClient, deadline: Instant) -> Result<u8, Exit> {
+        let started = Instant::now();
+        loop {
+            if let Some(sysid) = client.vehicle() {
+                return Ok(sysid);
+            }
+            if Instant::now() >= deadline {
+                return Err(failed(format!(
+                    "no autopilot HEARTBEAT on {}",
+                    self.address
+                )));
+            }
+            if let Some(hb) = client.heartbeat(started.elapsed().as_secs_f64()) {
+                let _ = self.link.send(&hb).await;
+            }
+            self.recv_within(client, Duration::from_millis(100)).await;
+        }
+    }
 }
 
 /// A PARAM_SET of `id = value` to `sysid`'s autopilot.
 pub fn param_set(sysid: u8, id: ParamId, value: f64) -> MavMessage {
-    crate::analysis::gcs_client::param_set(
+    gcs_client::param_set(
         sysid,
         id.name(),
         encode_value(value),
@@ -73,32 +363,10 @@ pub fn apply_over_mavlink(
         .build()
         .map_err(|e| failed(format!("tokio runtime: {e}")))?;
     runtime.block_on(async {
-        let mut link = FramedLink::open(address, GCS_SYSID, GCS_COMPID)
-            .await
-            .map_err(|e| failed(format!("cannot open {address}: {e}")))?;
+        let mut link = GcsLink::open(address).await?;
+        let mut client = GcsClient::new(0.0);
         let deadline = Instant::now() + timeout;
-        // Announce ourselves (a udpin: daemon learns where to answer) and learn its system id.
-        let mut sysid = None;
-        let mut next_beat = Instant::now();
-        while sysid.is_none() {
-            if Instant::now() >= deadline {
-                return Err(failed(format!("no autopilot HEARTBEAT on {address}")));
-            }
-            if Instant::now() >= next_beat {
-                let _ = link.send(&gcs_heartbeat()).await;
-                next_beat = Instant::now() + Duration::from_millis(500);
-            }
-            if let Ok(Ok(Parsed::Frame(f))) =
-                tokio::time::timeout(Duration::from_millis(100), link.recv_parsed()).await
-            {
-                if let MavMessage::HEARTBEAT(h) = &f.message {
-                    if h.mavtype != MavType::MAV_TYPE_GCS && f.header.component_id == 1 {
-                        sysid = Some(f.header.system_id.min(255) as u8);
-                    }
-                }
-            }
-        }
-        let sysid = sysid.unwrap_or(1);
+        let sysid = link.connect(&mut client, deadline).await?;
         let mut echoed = Vec::new();
         for &(id, value) in params {
             let mut got = None;
@@ -108,13 +376,12 @@ pub fn apply_over_mavlink(
                     return Err(failed(format!("no PARAM_VALUE echo for {}", id.name())));
                 }
                 if Instant::now() >= next_send {
-                    link.send(&param_set(sysid, id, value))
-                        .await
-                        .map_err(|e| failed(format!("{address}: {e}")))?;
+                    link.send(&param_set(sysid, id, value)).await?;
                     next_send = Instant::now() + Duration::from_secs(1);
                 }
-                if let Ok(Ok(Parsed::Frame(f))) =
-                    tokio::time::timeout(Duration::from_millis(100), link.recv_parsed()).await
+                if let Some(f) = link
+                    .recv_within(&mut client, Duration::from_millis(100))
+                    .await
                 {
                     got = echo_of(std::slice::from_ref(&f.message), id);
                 }

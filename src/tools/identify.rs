@@ -19,11 +19,9 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use clap::Args;
-use depthpilot_link::{FrameEncoder, FrameParser, FramedLink, LinkAddress};
+use depthpilot_link::{FrameEncoder, FrameParser, LinkAddress};
 use depthpilot_sim::Simulator;
-use mavlink::dialects::ardupilotmega::{
-    MavCmd, MavMessage, MavModeFlag, MavType, SubMode, GLOBAL_POSITION_INT_DATA,
-};
+use mavlink::dialects::ardupilotmega::{MavMessage, SubMode, GLOBAL_POSITION_INT_DATA};
 use mavlink::MavHeader;
 use mavlink::MessageData;
 use serde_json::json;
@@ -35,11 +33,10 @@ use crate::analysis::heave_fit::{
 use crate::analysis::tlog::{read_tlog, Pressure, Series, Tlog, TlogRecord};
 use crate::control::thrust::ThrustMap;
 use crate::daemon::vehicle::{
-    command, gcs_heartbeat, manual_control, set_manual_mode, set_message_interval, DepthSource,
-    PilotSticks, VEHICLE_MANUAL_MODE,
+    manual_control, set_message_interval, DepthSource, PilotSticks, VEHICLE_MANUAL_MODE,
 };
 use crate::shell::cli::{bad, failed, Exit};
-use crate::tools::client::{apply_over_mavlink, GCS_COMPID, GCS_SYSID};
+use crate::tools::client::{apply_over_mavlink, GcsClient, GcsLink, GCS_COMPID, GCS_SYSID};
 
 /// `depthpilot identify` arguments.
 #[derive(Debug, Clone, Args)]
@@ -1084,9 +1081,8 @@ enum Phase {
 pub struct Exciter {
     cfg: ExciteConfig,
     phase: Phase,
-    sysid: Option<u8>,
-    armed: bool,
-    mode: Option<u32>,
+    /// The vehicle as we see it, and our keep-alives, arming and mode requests.
+    client: GcsClient,
     /// (wall of arrival, vehicle time, depth)
     depth: Option<(f64, f64, f64)>,
     z: i16,
@@ -1094,20 +1090,12 @@ pub struct Exciter {
     level: f64,
     hold_until: f64,
     rng: u64,
-    next_send: f64,
-    next_heartbeat: f64,
     next_setup: f64,
     /// Vehicle-time window of the excitation.
     pub window: (f64, f64),
     /// Everything received and sent.
     pub record: Vec<TlogRecord>,
     failure: Option<String>,
-    we_armed: bool,
-    sequence: u8,
-    /// The vehicle's STATUSTEXT and refused arm commands while we wait to arm, not yet shown.
-    notices: Vec<String>,
-    /// The latest of them, for the failure message.
-    last_refusal: Option<String>,
     /// Whether the vehicle has sent LOCAL_POSITION_NED.
     local_seen: bool,
 }
@@ -1118,25 +1106,17 @@ impl Exciter {
         Exciter {
             cfg,
             phase: Phase::Start { since: now },
-            sysid: None,
-            armed: false,
-            mode: None,
+            client: GcsClient::new(now),
             depth: None,
             z: 500,
             up: false,
             level: 0.0,
             hold_until: 0.0,
             rng: cfg.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xD1B5_4A32_D192_ED03,
-            next_send: now,
-            next_heartbeat: now,
             next_setup: now,
             window: (f64::NAN, f64::NAN),
             record: Vec::new(),
             failure: None,
-            we_armed: false,
-            sequence: 0,
-            notices: Vec::new(),
-            last_refusal: None,
             local_seen: false,
         }
     }
@@ -1157,51 +1137,13 @@ impl Exciter {
             header: *header,
             message: message.clone(),
         });
+        self.client.on_message(header, message);
+        let from_vehicle = Some(header.system_id as u8) == self.client.vehicle();
         match message {
-            MavMessage::HEARTBEAT(hb)
-                if hb.mavtype != MavType::MAV_TYPE_GCS && header.component_id == 1 =>
-            {
-                self.sysid.get_or_insert(header.system_id as u8);
-                if Some(header.system_id as u8) == self.sysid {
-                    self.armed = hb
-                        .base_mode
-                        .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-                    self.mode = Some(hb.custom_mode);
-                }
-            }
-            // While we wait to arm, the vehicle's own words say why it refuses (ArduSub:
-            // "Arm: ..." / "PreArm: ..." for seconds after boot).
-            MavMessage::STATUSTEXT(m)
-                if Some(header.system_id as u8) == self.sysid
-                    && matches!(self.phase, Phase::Start { .. })
-                    && self.cfg.arm
-                    && !self.armed
-                    // Refusals are warnings or worse; "Arming motors" (info) is not one.
-                    && (m.severity as u8) <= 4 =>
-            {
-                let text = String::from_utf8_lossy(m.text.as_ref())
-                    .trim_end_matches('\0')
-                    .trim()
-                    .to_string();
-                if !text.is_empty() {
-                    self.notices.push(format!("vehicle says: {text}"));
-                    self.last_refusal = Some(text);
-                }
-            }
-            MavMessage::COMMAND_ACK(m)
-                if Some(header.system_id as u8) == self.sysid
-                    && m.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
-                    && m.result
-                        != mavlink::dialects::ardupilotmega::MavResult::MAV_RESULT_ACCEPTED
-                    && !self.armed =>
-            {
-                self.notices
-                    .push(format!("arm command refused ({:?})", m.result));
-            }
-            MavMessage::LOCAL_POSITION_NED(_) if Some(header.system_id as u8) == self.sysid => {
+            MavMessage::LOCAL_POSITION_NED(_) if from_vehicle => {
                 self.local_seen = true;
             }
-            MavMessage::GLOBAL_POSITION_INT(m) if Some(header.system_id as u8) == self.sysid => {
+            MavMessage::GLOBAL_POSITION_INT(m) if from_vehicle => {
                 self.depth = Some((
                     wall,
                     f64::from(m.time_boot_ms) / 1000.0,
@@ -1214,7 +1156,7 @@ impl Exciter {
 
     /// What the vehicle said while we waited to arm, since the last call (for the user).
     pub fn take_notices(&mut self) -> Vec<String> {
-        std::mem::take(&mut self.notices)
+        self.client.take_notices()
     }
 
     /// Why the run failed, once it has.
@@ -1268,7 +1210,7 @@ impl Exciter {
     /// Messages to send at wall time `now` (call every 10 ms or so).
     pub fn poll(&mut self, now: f64) -> Vec<MavMessage> {
         let mut out = Vec::new();
-        let Some(target) = self.sysid else {
+        let Some(target) = self.client.vehicle() else {
             if let Phase::Start { since } = self.phase {
                 if now - since > 10.0 {
                     self.failure = Some("identify --excite: no vehicle heartbeat in 10 s".into());
@@ -1292,26 +1234,21 @@ impl Exciter {
                         target,
                         crate::daemon::JS_THR_GAIN,
                     ));
-                    if self.mode != Some(VEHICLE_MANUAL_MODE) {
-                        out.push(set_manual_mode(target));
-                    }
-                    if self.cfg.arm && !self.armed {
-                        out.push(command(
-                            target,
-                            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                        ));
-                        self.we_armed = true;
-                    }
                 }
+                out.extend(self.client.set_mode(now, VEHICLE_MANUAL_MODE, 1.0));
                 // A vehicle may refuse arming for a while after boot: keep asking (once a
                 // second) for up to --arm-timeout, showing what it says.
-                let timeout = if self.cfg.arm && !self.armed {
+                if self.cfg.arm {
+                    out.extend(self.client.arm(now, 1.0));
+                }
+                let armed = self.client.armed();
+                let in_manual = self.client.mode() == Some(VEHICLE_MANUAL_MODE);
+                let timeout = if self.cfg.arm && !armed {
                     self.cfg.arm_timeout
                 } else {
                     5.0
                 };
-                let ready = self.armed && self.mode == Some(VEHICLE_MANUAL_MODE) && fresh_depth.is_some();
+                let ready = armed && in_manual && fresh_depth.is_some();
                 let local_missing = self.cfg.wait_local > 0.0 && !self.local_seen;
                 if ready && !local_missing {
                     self.phase = Phase::Approach { since: now };
@@ -1323,17 +1260,17 @@ impl Exciter {
                         ));
                     }
                 } else if now - since > timeout {
-                    let why = if !self.armed {
+                    let why = if !armed {
                         let mut why = if self.cfg.arm {
                             format!("vehicle is not armed after {timeout:.0} s of arm requests")
                         } else {
                             "vehicle is not armed".to_string()
                         };
-                        if let Some(text) = &self.last_refusal {
+                        if let Some(text) = self.client.refusals().last() {
                             why.push_str(&format!(" (vehicle says: {text})"));
                         }
                         why
-                    } else if self.mode != Some(VEHICLE_MANUAL_MODE) {
+                    } else if !in_manual {
                         "vehicle is not in MANUAL".to_string()
                     } else {
                         "depth is unknown (no GLOBAL_POSITION_INT)".to_string()
@@ -1346,7 +1283,7 @@ impl Exciter {
                 Some(d) if d > band_hi + self.cfg.abort_margin => {
                     self.fail(now, format!("identify --excite: depth {d:.2} m below the safe band; aborted"))
                 }
-                Some(_) if !self.armed => self.fail(now, "identify --excite: vehicle disarmed".into()),
+                Some(_) if !self.client.armed() => self.fail(now, "identify --excite: vehicle disarmed".into()),
                 Some(d) => {
                     let mid_lo = band_lo + 0.25 * (band_hi - band_lo);
                     let mid_hi = band_lo + 0.75 * (band_hi - band_lo);
@@ -1368,7 +1305,7 @@ impl Exciter {
             },
             Phase::Excite { start } => match fresh_depth {
                 None => self.fail(now, "identify --excite: depth telemetry lost; neutral thrust".into()),
-                Some(_) if !self.armed || self.mode != Some(VEHICLE_MANUAL_MODE) => {
+                Some(_) if !self.client.armed() || self.client.mode() != Some(VEHICLE_MANUAL_MODE) => {
                     self.fail(now, "identify --excite: vehicle left MANUAL or disarmed".into())
                 }
                 Some(d) if d < band_lo - self.cfg.abort_margin || d > band_hi + self.cfg.abort_margin => self.fail(
@@ -1403,40 +1340,20 @@ impl Exciter {
             Phase::Finish { since } => {
                 self.z = 500;
                 if now - since >= 0.5 {
-                    if self.we_armed && self.armed {
-                        out.push(command(
-                            target,
-                            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                        ));
-                    }
+                    out.extend(self.client.disarm());
                     self.phase = Phase::Done;
                 }
             }
             Phase::Done => {}
         }
-        if now >= self.next_heartbeat {
-            self.next_heartbeat = now + 1.0;
-            out.push(gcs_heartbeat());
-        }
-        if now >= self.next_send {
-            self.next_send += 0.05;
-            if self.next_send < now {
-                self.next_send = now + 0.05;
-            }
-            out.push(manual_control(target, PilotSticks::NEUTRAL, self.z));
-        }
+        out.extend(self.client.heartbeat(now));
+        out.extend(self.client.manual_control(now, self.z, 0.05));
         for message in &out {
             self.record.push(TlogRecord {
                 wall: now,
-                header: MavHeader {
-                    system_id: u32::from(GCS_SYSID),
-                    component_id: GCS_COMPID,
-                    sequence: self.sequence,
-                },
+                header: self.client.stamp(),
                 message: message.clone(),
             });
-            self.sequence = self.sequence.wrapping_add(1);
         }
         out
     }
@@ -1499,9 +1416,9 @@ pub fn excite_link(address: &LinkAddress, cfg: &ExciteConfig) -> Result<(Tlog, (
         .build()
         .map_err(|e| failed(format!("identify: {e}")))?;
     runtime.block_on(async {
-        let mut link = FramedLink::open(address, GCS_SYSID, GCS_COMPID)
+        let mut link = GcsLink::open(address)
             .await
-            .map_err(|e| failed(format!("identify --excite: cannot open {address}: {e}")))?;
+            .map_err(|e| failed(format!("identify --excite: {}", e.message)))?;
         let mut pilot = Exciter::new(*cfg, unix_now());
         let ctrl_c = tokio::signal::ctrl_c();
         tokio::pin!(ctrl_c);
@@ -1528,7 +1445,7 @@ pub fn excite_link(address: &LinkAddress, cfg: &ExciteConfig) -> Result<(Tlog, (
             }
         }
         // Neutral once more for good measure.
-        if let Some(target) = pilot.sysid {
+        if let Some(target) = pilot.client.vehicle() {
             let _ = link.send(&manual_control(target, PilotSticks::NEUTRAL, 500)).await;
         }
         pilot.finish()
