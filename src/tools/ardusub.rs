@@ -24,23 +24,24 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU16, Ordering};
 use std::time::{Duration, Instant};
 
-use depthpilot_link::{FramedLink, LinkAddress};
+use depthpilot_link::LinkAddress;
 use mavlink::dialects::ardupilotmega::{
     MavCmd, MavMessage, MavMissionResult, MavMissionType, MavModeFlag, MavResult, MavType, SubMode,
     LOCAL_POSITION_NED_DATA, MISSION_COUNT_DATA,
 };
-use mavlink::MessageData;
+use mavlink::{MavHeader, MessageData};
 use serde_json::{json, Value};
 
 use crate::analysis::figures::{time_series_svg, Panel, Series};
 use crate::analysis::gcs_client;
 use crate::analysis::metrics;
 use crate::analysis::tlog::time_boot_ms;
-use crate::daemon::vehicle::{self, PilotSticks, VEHICLE_MANUAL_MODE};
+use crate::daemon::vehicle::{self, VEHICLE_MANUAL_MODE};
 use crate::mission::item::{SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT};
 use crate::mission::{paper, Mission, MissionItem, MissionLimits};
 use crate::params::file::{parse_param_arg, startup_store};
 use crate::shell::cli::{bad, failed, Exit};
+use crate::tools::client::{ClientLink, GcsClient};
 
 /// Where the SITL's `run.sh` is found when `--sitl` is not given.
 pub const SITL_ENV: &str = "DEPTHPILOT_ARDUSUB";
@@ -530,14 +531,11 @@ struct Pilot {
     phase: Phase,
     /// Newest vehicle time seen on either link [s].
     now: f64,
-    /// Sysid of the vehicle on the control link (ArduSub or depthpilot).
-    target: Option<u8>,
-    armed: bool,
-    control_mode: Option<u32>,
+    /// The vehicle on the control link (ArduSub or depthpilot) as we see it, and our
+    /// keep-alives, arming and mode requests on the vehicle's clock.
+    client: GcsClient,
     interval_acked: bool,
     samples: Vec<(f64, f64)>,
-    arm_attempts: u32,
-    arm_refusals: Vec<String>,
     texts: Vec<String>,
     origin_at: Option<f64>,
     phase_started: f64,
@@ -545,11 +543,7 @@ struct Pilot {
     settled_after: Option<f64>,
     profile_t0: Option<f64>,
     vehicle_modes: BTreeSet<u32>,
-    next_heartbeat: f64,
     next_heartbeat_wall: f64,
-    next_manual: f64,
-    next_arm: f64,
-    next_mode: f64,
     next_interval: f64,
     next_setpoint: f64,
     failure: Option<String>,
@@ -571,13 +565,9 @@ impl Pilot {
             duration,
             phase: Phase::Arming,
             now: 0.0,
-            target: None,
-            armed: false,
-            control_mode: None,
+            client: GcsClient::new(0.0),
             interval_acked: false,
             samples: Vec::new(),
-            arm_attempts: 0,
-            arm_refusals: Vec::new(),
             texts: Vec::new(),
             origin_at: None,
             phase_started: 0.0,
@@ -585,11 +575,7 @@ impl Pilot {
             settled_after: None,
             profile_t0: None,
             vehicle_modes: BTreeSet::new(),
-            next_heartbeat: 0.0,
             next_heartbeat_wall: 0.0,
-            next_manual: 0.0,
-            next_arm: 0.0,
-            next_mode: 0.0,
             next_interval: 0.0,
             next_setpoint: 0.0,
             failure: None,
@@ -647,13 +633,7 @@ impl Pilot {
     fn status_text(&mut self, message: &MavMessage) {
         if let MavMessage::STATUSTEXT(s) = message {
             let text = s.text.to_str().unwrap_or("").trim().to_string();
-            // ArduPilot words its refusals "Arm: why" and "PreArm: why".
-            let arming = text.starts_with("Arm:") || text.starts_with("PreArm:");
-            if self.phase == Phase::Arming && arming && !self.arm_refusals.contains(&text) {
-                self.notes
-                    .push(format!("arming refused: {text} (retrying)"));
-                self.arm_refusals.push(text);
-            } else if self.phase != Phase::Arming && !self.texts.contains(&text) {
+            if self.phase != Phase::Arming && !self.texts.contains(&text) {
                 // What the vehicle or the daemon says in flight (failsafes, refusals), once each.
                 self.notes.push(format!("at {:.1} s: \"{text}\"", self.now));
                 self.texts.push(text);
@@ -662,19 +642,18 @@ impl Pilot {
     }
 
     /// A message from the control link: the vehicle itself (ALT_HOLD) or depthpilot's GCS face.
-    fn on_control(&mut self, sysid: u8, message: &MavMessage) {
+    fn on_control(&mut self, header: &MavHeader, message: &MavMessage) {
         self.clock(message);
         self.status_text(message);
-        if let MavMessage::HEARTBEAT(h) = message {
-            if h.mavtype == MavType::MAV_TYPE_SUBMARINE {
-                self.target = Some(sysid);
-                self.armed = h
-                    .base_mode
-                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-                self.control_mode = Some(h.custom_mode);
-            }
+        let known = self.client.refusals().len();
+        self.client.on_message(header, message);
+        // The vehicle's reasons not to arm, once each; the client words them for identify.
+        self.client.take_notices();
+        for text in &self.client.refusals()[known..] {
+            self.notes
+                .push(format!("arming refused: {text} (retrying)"));
         }
-        self.on_mission(sysid, message);
+        self.on_mission(header.system_id as u8, message);
     }
 
     /// A message from the observer link (ArduSub's SERIAL1).
@@ -753,19 +732,19 @@ impl Pilot {
         }
         // Keep-alives: GCS heartbeat at 1 Hz of vehicle time (and of wall time for the daemon,
         // whose ground-station timeout runs on wall time); neutral sticks for ArduSub at 10 Hz.
-        if now >= self.next_heartbeat || wall >= self.next_heartbeat_wall {
-            s.control.push(gcs_client::heartbeat());
-            self.next_heartbeat = now + 1.0;
+        if wall >= self.next_heartbeat_wall {
+            self.client.hurry_heartbeat();
+        }
+        if let Some(heartbeat) = self.client.heartbeat(now) {
+            s.control.push(heartbeat);
             self.next_heartbeat_wall = wall + 1.0;
         }
-        let Some(target) = self.target else {
+        let Some(target) = self.client.vehicle() else {
             return s;
         };
         s.control.append(&mut self.replies);
-        if self.controller == Controller::AltHold && now >= self.next_manual {
-            s.control
-                .push(vehicle::manual_control(target, PilotSticks::NEUTRAL, 500));
-            self.next_manual = now + 0.1;
+        if self.controller == Controller::AltHold {
+            s.control.extend(self.client.manual_control(now, 500, 0.1));
         }
         if !self.interval_acked && now >= self.next_interval {
             s.observer.push(vehicle::set_message_interval(
@@ -777,28 +756,21 @@ impl Pilot {
         }
         match self.phase {
             Phase::Arming => {
-                if self.armed {
+                if self.client.armed() {
                     self.notes.push(format!(
                         "armed at {now:.1} s after {} attempt(s)",
-                        self.arm_attempts
+                        self.client.arm_attempts()
                     ));
                     self.phase = Phase::Origin;
                     self.phase_started = now;
                 } else if now > ARM_TIMEOUT {
-                    let why = self.arm_refusals.last().cloned().unwrap_or_default();
+                    let why = self.client.refusals().last().cloned().unwrap_or_default();
                     self.fail(format!(
                         "the vehicle did not arm in {ARM_TIMEOUT} s ({} attempts; last refusal: {why})",
-                        self.arm_attempts
+                        self.client.arm_attempts()
                     ));
-                } else if now >= self.next_arm && now > 0.0 {
-                    s.control.push(gcs_client::command(
-                        target,
-                        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                        1.0,
-                        0.0,
-                    ));
-                    self.arm_attempts += 1;
-                    self.next_arm = now + 2.0;
+                } else if now > 0.0 {
+                    s.control.extend(self.client.arm(now, 2.0));
                 }
             }
             Phase::Origin => {
@@ -813,23 +785,17 @@ impl Pilot {
             }
             Phase::Mode { since } => {
                 let mode = self.controller.mode();
-                if self.control_mode == Some(mode) {
+                if self.client.mode() == Some(mode) {
                     self.phase = Phase::Settle { since: now };
                     self.settle_started = now;
                     self.next_setpoint = now;
                 } else if now - since > MODE_TIMEOUT {
                     self.fail(format!(
                         "mode {mode} not entered within {MODE_TIMEOUT} s (mode is {:?})",
-                        self.control_mode
+                        self.client.mode()
                     ));
-                } else if now >= self.next_mode {
-                    s.control.push(gcs_client::command(
-                        target,
-                        MavCmd::MAV_CMD_DO_SET_MODE,
-                        1.0,
-                        mode as f32,
-                    ));
-                    self.next_mode = now + 1.0;
+                } else {
+                    s.control.extend(self.client.set_mode(now, mode, 1.0));
                 }
             }
             Phase::Settle { since } => {
@@ -862,14 +828,14 @@ impl Pilot {
                 }
             }
             Phase::Start { since, sent } => {
-                if self.control_mode == Some(AUTO) {
+                if self.client.mode() == Some(AUTO) {
                     // t = 0 when the MISSION_START that took was sent, on the vehicle's clock.
                     self.phase = Phase::Profile { t0: sent };
                     self.profile_t0 = Some(sent);
                 } else if now - since > MODE_TIMEOUT {
                     self.fail(format!(
                         "AUTO not entered within {MODE_TIMEOUT} s of MISSION_START (mode is {:?})",
-                        self.control_mode
+                        self.client.mode()
                     ));
                 } else if now - sent >= 1.0 {
                     s.control.push(mission_start(target));
@@ -1043,19 +1009,19 @@ pub fn fly(
         Controller::Depthpilot => options.depthpilot_mode.key(),
     };
     let result: Result<(), String> = runtime.block_on(async {
-        let mut control = FramedLink::open(&control_address, 255, 190)
+        let mut control = ClientLink::open(&control_address)
             .await
-            .map_err(|e| format!("cannot open {control_address}: {e}"))?;
+            .map_err(|e| e.message)?;
         // SITL opens SERIAL1 only once a client is on SERIAL0; tcpout keeps retrying until then.
-        let mut observer = FramedLink::open(&observer_address, 254, 191)
+        let mut observer = ClientLink::open_as(&observer_address, 254, 191)
             .await
-            .map_err(|e| format!("cannot open {observer_address}: {e}"))?;
+            .map_err(|e| e.message)?;
         let mut last_now = pilot.now;
         let mut last_advance = Instant::now();
         while pilot.phase != Phase::Done {
             tokio::select! {
                 frame = control.recv() => match frame {
-                    Ok(frame) => pilot.on_control(frame.header.system_id as u8, &frame.message),
+                    Ok(frame) => pilot.on_control(&frame.header, &frame.message),
                     Err(_) => tokio::time::sleep(Duration::from_millis(20)).await,
                 },
                 frame = observer.recv() => match frame {
@@ -1095,16 +1061,11 @@ pub fn fly(
                 }
             }
         }
-        if let (Controller::Depthpilot, Some(target)) = (controller, pilot.target) {
+        if controller == Controller::Depthpilot {
             // A clean end: disarm through the daemon (neutral thrust) before it is stopped.
-            let _ = control
-                .send(&gcs_client::command(
-                    target,
-                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                    0.0,
-                    0.0,
-                ))
-                .await;
+            if let Some(disarm) = pilot.client.disarm() {
+                let _ = control.send(&disarm).await;
+            }
         }
         Ok(())
     });
@@ -1138,8 +1099,8 @@ pub fn fly(
         mode,
         duration,
         samples,
-        arm_attempts: pilot.arm_attempts,
-        arm_refusals: pilot.arm_refusals,
+        arm_attempts: pilot.client.arm_attempts(),
+        arm_refusals: pilot.client.refusals().to_vec(),
         origin_at: pilot.origin_at.unwrap_or(f64::NAN),
         settled_after: pilot.settled_after,
         vehicle_modes: pilot.vehicle_modes,

@@ -25,7 +25,7 @@ pub const GCS_COMPID: u8 = 190;
 
 /// A ground station's view of one vehicle and what it sends it, without I/O: frames in
 /// ([`GcsClient::on_message`]), messages out when due on the caller's clock (seconds, vehicle or
-/// wall). The simulator runs feed it in lockstep, [`GcsLink`] over a real link.
+/// wall). The simulator runs feed it in lockstep, [`ClientLink`] over a real link.
 #[derive(Debug, Clone)]
 pub struct GcsClient {
     sequence: u8,
@@ -248,23 +248,23 @@ pub(crate) fn last_statustext(messages: &[MavMessage]) -> Option<String> {
 }
 
 /// A real link opened as a ground station (or another identity), for async callers.
-pub struct GcsLink {
+pub struct ClientLink {
     link: FramedLink,
     address: LinkAddress,
 }
 
-impl GcsLink {
+impl ClientLink {
     /// Opens `address` as the tools' ground station.
-    pub async fn open(address: &LinkAddress) -> Result<GcsLink, Exit> {
-        GcsLink::open_as(address, GCS_SYSID, GCS_COMPID).await
+    pub async fn open(address: &LinkAddress) -> Result<ClientLink, Exit> {
+        ClientLink::open_as(address, GCS_SYSID, GCS_COMPID).await
     }
 
     /// Opens `address` with another identity (a second watcher beside the ground station).
-    pub async fn open_as(address: &LinkAddress, sysid: u8, compid: u8) -> Result<GcsLink, Exit> {
+    pub async fn open_as(address: &LinkAddress, sysid: u8, compid: u8) -> Result<ClientLink, Exit> {
         let link = FramedLink::open(address, sysid, compid)
             .await
             .map_err(|e| failed(format!("cannot open {address}: {e}")))?;
-        Ok(GcsLink {
+        Ok(ClientLink {
             link,
             address: address.clone(),
         })
@@ -363,7 +363,7 @@ pub fn apply_over_mavlink(
         .build()
         .map_err(|e| failed(format!("tokio runtime: {e}")))?;
     runtime.block_on(async {
-        let mut link = GcsLink::open(address).await?;
+        let mut link = ClientLink::open(address).await?;
         let mut client = GcsClient::new(0.0);
         let deadline = Instant::now() + timeout;
         let sysid = link.connect(&mut client, deadline).await?;

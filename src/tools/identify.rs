@@ -36,7 +36,7 @@ use crate::daemon::vehicle::{
     manual_control, set_message_interval, DepthSource, PilotSticks, VEHICLE_MANUAL_MODE,
 };
 use crate::shell::cli::{bad, failed, Exit};
-use crate::tools::client::{apply_over_mavlink, GcsClient, GcsLink, GCS_COMPID, GCS_SYSID};
+use crate::tools::client::{apply_over_mavlink, ClientLink, GcsClient, GCS_COMPID, GCS_SYSID};
 
 /// `depthpilot identify` arguments.
 #[derive(Debug, Clone, Args)]
@@ -1416,7 +1416,7 @@ pub fn excite_link(address: &LinkAddress, cfg: &ExciteConfig) -> Result<(Tlog, (
         .build()
         .map_err(|e| failed(format!("identify: {e}")))?;
     runtime.block_on(async {
-        let mut link = GcsLink::open(address)
+        let mut link = ClientLink::open(address)
             .await
             .map_err(|e| failed(format!("identify --excite: {}", e.message)))?;
         let mut pilot = Exciter::new(*cfg, unix_now());
