@@ -525,16 +525,13 @@ impl ByteLink {
                         // Out of file descriptors and the like: wait, then try again.
                         Err(_) => tokio::time::sleep(Duration::from_millis(100)).await,
                     },
-                    Some((s, a)) => {
-                        let peer = *a;
-                        let reason = match s.read(buf).await {
-                            Ok(0) => "closed by peer".to_string(),
-                            Ok(n) => return Ok(n),
-                            Err(e) => e.to_string(),
-                        };
-                        *client = None;
-                        self.events.push_back(LinkEvent::Down { peer, reason });
-                    }
+                    Some((s, a)) => match read_some(s, buf, "closed by peer").await {
+                        Ok(n) => return Ok(n),
+                        Err(reason) => {
+                            self.events.push_back(LinkEvent::Down { peer: *a, reason });
+                            *client = None;
+                        }
+                    },
                 },
                 Transport::TcpOut {
                     remote,
@@ -543,17 +540,17 @@ impl ByteLink {
                     ..
                 } => match stream {
                     None => self.poll_connect().await,
-                    Some(s) => {
-                        let peer = *remote;
-                        let reason = match s.read(buf).await {
-                            Ok(0) => "closed by peer".to_string(),
-                            Ok(n) => return Ok(n),
-                            Err(e) => e.to_string(),
-                        };
-                        *stream = None;
-                        *retry_at = Instant::now() + RECONNECT_MIN;
-                        self.events.push_back(LinkEvent::Down { peer, reason });
-                    }
+                    Some(s) => match read_some(s, buf, "closed by peer").await {
+                        Ok(n) => return Ok(n),
+                        Err(reason) => {
+                            self.events.push_back(LinkEvent::Down {
+                                peer: *remote,
+                                reason,
+                            });
+                            *stream = None;
+                            *retry_at = Instant::now() + RECONNECT_MIN;
+                        }
+                    },
                 },
                 Transport::Serial {
                     device,
@@ -579,18 +576,16 @@ impl ByteLink {
                             }
                         }
                     }
-                    Some(p) => {
-                        let reason = match p.read(buf).await {
-                            Ok(0) => "device closed".to_string(),
-                            Ok(n) => return Ok(n),
-                            Err(e) => e.to_string(),
-                        };
-                        *port = None;
-                        *retry_at = Instant::now() + RECONNECT_MIN;
-                        let device = device.clone();
-                        self.events
-                            .push_back(LinkEvent::DeviceLost { device, reason });
-                    }
+                    Some(p) => match read_some(p, buf, "device closed").await {
+                        Ok(n) => return Ok(n),
+                        Err(reason) => {
+                            let device = device.clone();
+                            self.events
+                                .push_back(LinkEvent::DeviceLost { device, reason });
+                            *port = None;
+                            *retry_at = Instant::now() + RECONNECT_MIN;
+                        }
+                    },
                 },
             }
         }
@@ -603,68 +598,63 @@ impl ByteLink {
         if bytes.is_empty() {
             return Ok(());
         }
-        match &mut self.transport {
+        // Err(None): no peer, the bytes are dropped; Err(Some(event)): the peer was lost with them.
+        let unsent: Result<(), Option<LinkEvent>> = match &mut self.transport {
             Transport::UdpIn { socket, peer } => match peer {
-                Some(p) => send_datagrams(socket, *p, bytes).await,
-                None => {
-                    self.dropped_bytes += bytes.len() as u64;
-                    Ok(())
+                Some(p) => return send_datagrams(socket, *p, bytes).await,
+                None => Err(None),
+            },
+            Transport::UdpOut { socket, remote } => {
+                return send_datagrams(socket, *remote, bytes).await
+            }
+            Transport::TcpIn { client, .. } => match client {
+                None => Err(None),
+                Some((s, a)) => {
+                    let peer = *a;
+                    write_with_timeout(s, bytes).await.map_err(|reason| {
+                        *client = None;
+                        Some(LinkEvent::Down { peer, reason })
+                    })
                 }
             },
-            Transport::UdpOut { socket, remote } => send_datagrams(socket, *remote, bytes).await,
-            Transport::TcpIn { client, .. } => {
-                let Some((s, a)) = client else {
-                    self.dropped_bytes += bytes.len() as u64;
-                    return Ok(());
-                };
-                if let Err(reason) = write_with_timeout(s, bytes).await {
-                    let peer = *a;
-                    *client = None;
-                    self.dropped_bytes += bytes.len() as u64;
-                    self.events.push_back(LinkEvent::Down { peer, reason });
-                }
-                Ok(())
-            }
             Transport::TcpOut {
                 remote,
                 stream,
                 retry_at,
                 ..
-            } => {
-                let Some(s) = stream else {
-                    self.dropped_bytes += bytes.len() as u64;
-                    return Ok(());
-                };
-                if let Err(reason) = write_with_timeout(s, bytes).await {
-                    let peer = *remote;
+            } => match stream {
+                None => Err(None),
+                Some(s) => write_with_timeout(s, bytes).await.map_err(|reason| {
                     *stream = None;
                     *retry_at = Instant::now() + RECONNECT_MIN;
-                    self.dropped_bytes += bytes.len() as u64;
-                    self.events.push_back(LinkEvent::Down { peer, reason });
-                }
-                Ok(())
-            }
+                    Some(LinkEvent::Down {
+                        peer: *remote,
+                        reason,
+                    })
+                }),
+            },
             Transport::Serial {
                 device,
                 port,
                 retry_at,
                 ..
-            } => {
-                let Some(p) = port else {
-                    self.dropped_bytes += bytes.len() as u64;
-                    return Ok(());
-                };
-                if let Err(e) = p.write_all(bytes).await {
+            } => match port {
+                None => Err(None),
+                Some(p) => p.write_all(bytes).await.map_err(|e| {
                     *port = None;
                     *retry_at = Instant::now() + RECONNECT_MIN;
-                    self.dropped_bytes += bytes.len() as u64;
-                    let (device, reason) = (device.clone(), e.to_string());
-                    self.events
-                        .push_back(LinkEvent::DeviceLost { device, reason });
-                }
-                Ok(())
-            }
+                    Some(LinkEvent::DeviceLost {
+                        device: device.clone(),
+                        reason: e.to_string(),
+                    })
+                }),
+            },
+        };
+        if let Err(event) = unsent {
+            self.dropped_bytes += bytes.len() as u64;
+            self.events.extend(event);
         }
+        Ok(())
     }
 }
 
@@ -675,6 +665,19 @@ fn open_serial(device: &str, baud: u32) -> io::Result<tokio_serial::SerialStream
     tokio_serial::new(device, baud)
         .open_native_async()
         .map_err(|e| io::Error::other(format!("{device}: {e}")))
+}
+
+/// Some bytes from `reader`, or why it is gone (`closed` when it closed).
+async fn read_some<R: tokio::io::AsyncRead + Unpin>(
+    reader: &mut R,
+    buf: &mut [u8],
+    closed: &str,
+) -> Result<usize, String> {
+    match reader.read(buf).await {
+        Ok(0) => Err(closed.to_string()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 async fn write_with_timeout(stream: &mut TcpStream, bytes: &[u8]) -> Result<(), String> {
@@ -1336,6 +1339,25 @@ mod tests {
         ]
     }
 
+    /// Feeds `bytes` to `parser` in pieces of the lengths `cuts` (cycled) and returns every
+    /// message decoded along the way.
+    fn decode_in_cuts(parser: &mut FrameParser, bytes: &[u8], cuts: &[usize]) -> Vec<MavMessage> {
+        let mut decoded = Vec::new();
+        let mut rest = bytes;
+        for &cut in cuts.iter().cycle() {
+            if rest.is_empty() {
+                break;
+            }
+            let n = cut.min(rest.len());
+            parser.push(&rest[..n]);
+            rest = &rest[n..];
+            while let Some(f) = parser.next_frame() {
+                decoded.push(f.message);
+            }
+        }
+        decoded
+    }
+
     fn encode_all(messages: &[MavMessage]) -> Vec<u8> {
         let mut enc = FrameEncoder::new(1, 1);
         let mut out = Vec::new();
@@ -1813,18 +1835,7 @@ mod tests {
             let mut bytes = noise.clone();
             bytes.extend_from_slice(&encode_all(&messages));
             let mut parser = FrameParser::new();
-            let mut decoded = Vec::new();
-            let mut rest = bytes.as_slice();
-            let mut i = 0;
-            while !rest.is_empty() {
-                let n = cuts[i % cuts.len()].min(rest.len());
-                parser.push(&rest[..n]);
-                rest = &rest[n..];
-                i += 1;
-                while let Some(f) = parser.next_frame() {
-                    decoded.push(f.message);
-                }
-            }
+            let decoded = decode_in_cuts(&mut parser, &bytes, &cuts);
             prop_assert_eq!(decoded, messages);
         }
 
@@ -1866,18 +1877,7 @@ mod tests {
                 messages.push(m);
             }
             let mut parser = FrameParser::new();
-            let mut decoded = Vec::new();
-            let mut rest = bytes.as_slice();
-            let mut i = 0;
-            while !rest.is_empty() {
-                let n = cuts[i % cuts.len()].min(rest.len());
-                parser.push(&rest[..n]);
-                rest = &rest[n..];
-                i += 1;
-                while let Some(f) = parser.next_frame() {
-                    decoded.push(f.message);
-                }
-            }
+            let decoded = decode_in_cuts(&mut parser, &bytes, &cuts);
             // Every frame is out once its last byte is in: nothing is left waiting.
             prop_assert_eq!(&decoded, &messages);
             prop_assert_eq!(parser.pending(), 0);

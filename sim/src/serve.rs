@@ -277,6 +277,34 @@ mod tests {
         }
     }
 
+    /// Serves `sim` at 10x on a fresh tcpin: port until the sender fires; the task gives back
+    /// serve's result and the simulator.
+    async fn serve_at_10x(
+        mut sim: Echo,
+    ) -> (
+        u16,
+        tokio::sync::oneshot::Sender<()>,
+        tokio::task::JoinHandle<(io::Result<()>, Echo)>,
+    ) {
+        let link = ByteLink::open(&"tcpin:127.0.0.1:0".parse().unwrap())
+            .await
+            .unwrap();
+        let port = link.local_addr().unwrap().port();
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(async move {
+            let config = ServeConfig {
+                speedup: 10.0,
+                ..ServeConfig::default()
+            };
+            let result = serve(&mut sim, link, &config, async {
+                let _ = stop_rx.await;
+            })
+            .await;
+            (result, sim)
+        });
+        (port, stop_tx, server)
+    }
+
     #[test]
     fn paced_clock_carries_the_remainder_and_caps_stalls() {
         let config = ServeConfig {
@@ -310,23 +338,7 @@ mod tests {
 
     #[tokio::test]
     async fn serves_a_client_and_stops_on_shutdown() {
-        let link = ByteLink::open(&"tcpin:127.0.0.1:0".parse().unwrap())
-            .await
-            .unwrap();
-        let port = link.local_addr().unwrap().port();
-        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(async move {
-            let mut sim = Echo::default();
-            let config = ServeConfig {
-                speedup: 10.0,
-                ..ServeConfig::default()
-            };
-            serve(&mut sim, link, &config, async {
-                let _ = stop_rx.await;
-            })
-            .await
-            .map(|()| sim)
-        });
+        let (port, stop_tx, server) = serve_at_10x(Echo::default()).await;
         for round in 0..2u8 {
             let mut client = tokio::net::TcpStream::connect(("127.0.0.1", port))
                 .await
@@ -340,7 +352,8 @@ mod tests {
             assert_eq!(got, [round, 42]);
         }
         stop_tx.send(()).unwrap();
-        let sim = server.await.unwrap().unwrap();
+        let (result, sim) = server.await.unwrap();
+        result.unwrap();
         assert!(sim.steps > 0);
         let quanta = sim.time_s / 0.005;
         assert!((quanta - quanta.round()).abs() < 1e-6);
@@ -348,25 +361,11 @@ mod tests {
 
     #[tokio::test]
     async fn a_link_fault_closes_the_socket_and_reopens_it() {
-        let link = ByteLink::open(&"tcpin:127.0.0.1:0".parse().unwrap())
-            .await
-            .unwrap();
-        let port = link.local_addr().unwrap().port();
-        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(async move {
-            let mut sim = Echo {
-                down_s: Some((3.0, 4.0)),
-                ..Echo::default()
-            };
-            let config = ServeConfig {
-                speedup: 10.0,
-                ..ServeConfig::default()
-            };
-            serve(&mut sim, link, &config, async {
-                let _ = stop_rx.await;
-            })
-            .await
-        });
+        let (port, stop_tx, server) = serve_at_10x(Echo {
+            down_s: Some((3.0, 4.0)),
+            ..Echo::default()
+        })
+        .await;
         // Connected before the fault (sim t < 3 s = 300 ms wall): the fault must cut us off.
         let mut client = tokio::net::TcpStream::connect(("127.0.0.1", port))
             .await
@@ -391,6 +390,6 @@ mod tests {
             .unwrap();
         assert_eq!(byte, [7]);
         stop_tx.send(()).unwrap();
-        server.await.unwrap().unwrap();
+        server.await.unwrap().0.unwrap();
     }
 }

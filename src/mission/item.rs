@@ -30,32 +30,83 @@ use mavlink::dialects::ardupilotmega::{
 };
 use num_traits::FromPrimitive;
 
+/// `pub const NAME: wire = Enum::VARIANT as wire;` per pair: the dialect's numbers, typed as the
+/// wire carries them.
+macro_rules! wire_numbers {
+    ($wire:ty, $dialect:ident: $($name:ident = $variant:ident),+ $(,)?) => {
+        $(pub const $name: $wire = $dialect::$variant as $wire;)+
+    };
+}
+
 /// MAV_CMD numbers this module knows, from the dialect (the wire carries them as u16).
 pub mod cmd {
     use mavlink::dialects::ardupilotmega::MavCmd;
 
-    pub const NAV_WAYPOINT: u16 = MavCmd::MAV_CMD_NAV_WAYPOINT as u16;
-    pub const NAV_LOITER_TIME: u16 = MavCmd::MAV_CMD_NAV_LOITER_TIME as u16;
-    pub const NAV_RETURN_TO_LAUNCH: u16 = MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH as u16;
-    pub const NAV_LAND: u16 = MavCmd::MAV_CMD_NAV_LAND as u16;
-    pub const NAV_DELAY: u16 = MavCmd::MAV_CMD_NAV_DELAY as u16;
-    pub const DO_CHANGE_SPEED: u16 = MavCmd::MAV_CMD_DO_CHANGE_SPEED as u16;
+    wire_numbers!(u16, MavCmd:
+        NAV_WAYPOINT = MAV_CMD_NAV_WAYPOINT, NAV_LOITER_TIME = MAV_CMD_NAV_LOITER_TIME,
+        NAV_RETURN_TO_LAUNCH = MAV_CMD_NAV_RETURN_TO_LAUNCH, NAV_LAND = MAV_CMD_NAV_LAND,
+        NAV_DELAY = MAV_CMD_NAV_DELAY, DO_CHANGE_SPEED = MAV_CMD_DO_CHANGE_SPEED,
+    );
 }
 
 /// MAV_FRAME numbers this module knows, from the dialect (the wire carries them as u8).
 pub mod frame {
     use mavlink::dialects::ardupilotmega::MavFrame;
 
-    pub const GLOBAL: u8 = MavFrame::MAV_FRAME_GLOBAL as u8;
-    pub const LOCAL_NED: u8 = MavFrame::MAV_FRAME_LOCAL_NED as u8;
-    pub const MISSION: u8 = MavFrame::MAV_FRAME_MISSION as u8;
-    pub const GLOBAL_RELATIVE_ALT: u8 = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT as u8;
-    pub const LOCAL_ENU: u8 = MavFrame::MAV_FRAME_LOCAL_ENU as u8;
-    pub const GLOBAL_INT: u8 = MavFrame::MAV_FRAME_GLOBAL_INT as u8;
-    pub const GLOBAL_RELATIVE_ALT_INT: u8 = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT as u8;
-    pub const LOCAL_OFFSET_NED: u8 = MavFrame::MAV_FRAME_LOCAL_OFFSET_NED as u8;
-    pub const GLOBAL_TERRAIN_ALT: u8 = MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT as u8;
-    pub const GLOBAL_TERRAIN_ALT_INT: u8 = MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT as u8;
+    wire_numbers!(u8, MavFrame:
+        GLOBAL = MAV_FRAME_GLOBAL, LOCAL_NED = MAV_FRAME_LOCAL_NED, MISSION = MAV_FRAME_MISSION,
+        GLOBAL_RELATIVE_ALT = MAV_FRAME_GLOBAL_RELATIVE_ALT, LOCAL_ENU = MAV_FRAME_LOCAL_ENU,
+        GLOBAL_INT = MAV_FRAME_GLOBAL_INT,
+        GLOBAL_RELATIVE_ALT_INT = MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        LOCAL_OFFSET_NED = MAV_FRAME_LOCAL_OFFSET_NED,
+        GLOBAL_TERRAIN_ALT = MAV_FRAME_GLOBAL_TERRAIN_ALT,
+        GLOBAL_TERRAIN_ALT_INT = MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    );
+}
+
+/// A [`MissionItem`] from MISSION_ITEM or MISSION_ITEM_INT `d` (the fields they share) with
+/// `x`, `y` in the int32 representation.
+macro_rules! item_from_wire {
+    ($d:expr, $x:expr, $y:expr) => {
+        MissionItem {
+            seq: $d.seq,
+            frame: $d.frame as u8,
+            command: $d.command as u16,
+            current: $d.current != 0,
+            autocontinue: $d.autocontinue != 0,
+            param1: f64::from($d.param1),
+            param2: f64::from($d.param2),
+            param3: f64::from($d.param3),
+            param4: f64::from($d.param4),
+            x: $x,
+            y: $y,
+            z: f64::from($d.z),
+        }
+    };
+}
+
+/// MISSION_ITEM or MISSION_ITEM_INT (`$wire`) of `item` addressed to `target`, with `x`, `y` as
+/// that message carries them.
+macro_rules! item_to_wire {
+    ($wire:ident, $item:expr, $target:expr, $mission_type:expr, $x:expr, $y:expr) => {
+        $wire {
+            param1: $item.param1 as f32,
+            param2: $item.param2 as f32,
+            param3: $item.param3 as f32,
+            param4: $item.param4 as f32,
+            x: $x,
+            y: $y,
+            z: $item.z as f32,
+            seq: $item.seq,
+            command: $item.mav_cmd().unwrap_or(MavCmd::DEFAULT),
+            target_system: $target.0,
+            target_component: $target.1,
+            frame: $item.mav_frame().unwrap_or(MavFrame::DEFAULT),
+            current: u8::from($item.current),
+            autocontinue: u8::from($item.autocontinue),
+            mission_type: $mission_type,
+        }
+    };
 }
 
 /// DO_CHANGE_SPEED `param1` values for vertical speeds.
@@ -194,20 +245,7 @@ impl MissionItem {
 
     /// From MISSION_ITEM_INT (lossless).
     pub fn from_mavlink_int(d: &MISSION_ITEM_INT_DATA) -> Self {
-        Self {
-            seq: d.seq,
-            frame: d.frame as u8,
-            command: d.command as u16,
-            current: d.current != 0,
-            autocontinue: d.autocontinue != 0,
-            param1: f64::from(d.param1),
-            param2: f64::from(d.param2),
-            param3: f64::from(d.param3),
-            param4: f64::from(d.param4),
-            x: d.x,
-            y: d.y,
-            z: f64::from(d.z),
-        }
+        item_from_wire!(d, d.x, d.y)
     }
 
     /// From the deprecated float MISSION_ITEM: x/y are scaled to the int32 representation.
@@ -217,20 +255,7 @@ impl MissionItem {
             .ok_or(MavMissionResult::MAV_MISSION_INVALID_PARAM5_X)?;
         let y = Self::xy_to_int(f64::from(d.y), frame)
             .ok_or(MavMissionResult::MAV_MISSION_INVALID_PARAM6_Y)?;
-        Ok(Self {
-            seq: d.seq,
-            frame,
-            command: d.command as u16,
-            current: d.current != 0,
-            autocontinue: d.autocontinue != 0,
-            param1: f64::from(d.param1),
-            param2: f64::from(d.param2),
-            param3: f64::from(d.param3),
-            param4: f64::from(d.param4),
-            x,
-            y,
-            z: f64::from(d.z),
-        })
+        Ok(item_from_wire!(d, x, y))
     }
 
     /// The command as the dialect's enum (`None` if the dialect does not know the number).
@@ -250,23 +275,14 @@ impl MissionItem {
         target: (u8, u8),
         mission_type: MavMissionType,
     ) -> MISSION_ITEM_INT_DATA {
-        MISSION_ITEM_INT_DATA {
-            param1: self.param1 as f32,
-            param2: self.param2 as f32,
-            param3: self.param3 as f32,
-            param4: self.param4 as f32,
-            x: self.x,
-            y: self.y,
-            z: self.z as f32,
-            seq: self.seq,
-            command: self.mav_cmd().unwrap_or(MavCmd::DEFAULT),
-            target_system: target.0,
-            target_component: target.1,
-            frame: self.mav_frame().unwrap_or(MavFrame::DEFAULT),
-            current: u8::from(self.current),
-            autocontinue: u8::from(self.autocontinue),
+        item_to_wire!(
+            MISSION_ITEM_INT_DATA,
+            self,
+            target,
             mission_type,
-        }
+            self.x,
+            self.y
+        )
     }
 
     /// As the deprecated float MISSION_ITEM (what ArduPilot answers to MISSION_REQUEST).
@@ -275,23 +291,8 @@ impl MissionItem {
         target: (u8, u8),
         mission_type: MavMissionType,
     ) -> MISSION_ITEM_DATA {
-        MISSION_ITEM_DATA {
-            param1: self.param1 as f32,
-            param2: self.param2 as f32,
-            param3: self.param3 as f32,
-            param4: self.param4 as f32,
-            x: self.x_float() as f32,
-            y: self.y_float() as f32,
-            z: self.z as f32,
-            seq: self.seq,
-            command: self.mav_cmd().unwrap_or(MavCmd::DEFAULT),
-            target_system: target.0,
-            target_component: target.1,
-            frame: self.mav_frame().unwrap_or(MavFrame::DEFAULT),
-            current: u8::from(self.current),
-            autocontinue: u8::from(self.autocontinue),
-            mission_type,
-        }
+        let (x, y) = (self.x_float() as f32, self.y_float() as f32);
+        item_to_wire!(MISSION_ITEM_DATA, self, target, mission_type, x, y)
     }
 
     /// True for the commands that take time and that MISSION_CURRENT / MISSION_ITEM_REACHED

@@ -40,9 +40,7 @@ use crate::daemon::vehicle::DepthSource;
 use crate::params::{ParamId, ParamStore};
 use crate::shell::cli::{bad, failed, Exit, ADDRESS_HELP};
 use crate::shell::persist::{Persistence, PARAMS_FILE};
-use crate::tools::calibrate::{
-    abort, command_and_wait, default_state_dir, startup_params, RemoteRig, Rig, SimRig,
-};
+use crate::tools::calibrate::{abort, command_and_wait, RemoteRig, Rig, SimRig, StartupArgs};
 use crate::tools::client::{echo_matches, echo_of, last_statustext, param_set};
 use crate::tools::identify::{
     excite_link, excite_sim, identify_record, recommendation, ExciteConfig, Signal, StickForce,
@@ -81,20 +79,10 @@ pub struct AutotuneArgs {
     /// How long to keep asking a vehicle that refuses to arm [s].
     #[arg(long, value_name = "S", default_value_t = 30.0)]
     pub arm_timeout: f64,
-    /// Base configuration file (as for `depthpilot run`): its thrust map is the one identified
-    /// through and flown.
-    #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
-    /// Base parameter override (repeatable).
-    #[arg(long = "param", value_name = "NAME=VALUE")]
-    pub params: Vec<String>,
-    /// State directory (as for `depthpilot run`) [default: $XDG_STATE_HOME/depthpilot or
-    /// ~/.local/state/depthpilot].
-    #[arg(long, value_name = "DIR")]
-    pub state_dir: Option<PathBuf>,
-    /// Neither read nor write a state directory (not with --apply).
-    #[arg(long)]
-    pub no_state: bool,
+    /// The daemon's starting parameters: the configuration's thrust map is the one identified
+    /// through and flown; --no-state is not for --apply.
+    #[command(flatten)]
+    pub startup: StartupArgs,
     /// Seed of the excitation (and of the embedded simulator).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -394,7 +382,7 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
         (Some(_), true) => return Err(bad("autotune: --write and --apply exclude each other")),
         _ => {}
     }
-    if args.apply && args.no_state {
+    if args.apply && args.startup.no_state {
         return Err(bad(
             "autotune: --apply writes the state directory; not with --no-state",
         ));
@@ -443,15 +431,11 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
     } else {
         None
     };
-    let state_dir = if args.no_state {
-        None
-    } else {
-        args.state_dir.clone().or_else(default_state_dir)
-    };
+    let state_dir = args.startup.state_dir();
     if args.apply && state_dir.is_none() {
         return Err(bad("--apply: no state directory (give --state-dir)"));
     }
-    let base = startup_params(args.config.as_deref(), state_dir.as_deref(), &args.params)?;
+    let base = args.startup.store(state_dir.as_deref())?;
     let p = base.snapshot();
     if band.1 > p.dp_max_depth {
         return Err(bad(format!(
@@ -573,7 +557,7 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
         std::env::temp_dir().join(format!("depthpilot-autotune-{}.json", std::process::id()));
     std::fs::write(&model_path, format!("{model_json:#}\n"))
         .map_err(|e| failed(format!("autotune: {}: {e}", model_path.display())))?;
-    let mut tune_params = args.params.clone();
+    let mut tune_params = args.startup.params.clone();
     if source.is_some() {
         tune_params.push("DEPTH_SOURCE=3".into());
     }
@@ -587,7 +571,7 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
         objective: Objective::Mae,
         write: None,
         apply: None,
-        config: args.config.clone(),
+        config: args.startup.config.clone(),
         params: tune_params,
         seed: args.seed,
         threads: Some(threads),

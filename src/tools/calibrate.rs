@@ -127,19 +127,9 @@ pub struct CalibrateArgs {
     /// Seconds to wait for vehicle telemetry.
     #[arg(long, default_value_t = 15.0)]
     pub connect_timeout: f64,
-    /// TOML configuration file (as for `depthpilot run`).
-    #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
-    /// Override a parameter (repeatable).
-    #[arg(long = "param", value_name = "NAME=VALUE")]
-    pub params: Vec<String>,
-    /// State directory (as for `depthpilot run`) [default: $XDG_STATE_HOME/depthpilot or
-    /// ~/.local/state/depthpilot].
-    #[arg(long, value_name = "DIR")]
-    pub state_dir: Option<PathBuf>,
-    /// Neither read nor write a state directory.
-    #[arg(long)]
-    pub no_state: bool,
+    /// The daemon's starting parameters.
+    #[command(flatten)]
+    pub startup: StartupArgs,
     /// Seed of the embedded simulator.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -827,6 +817,41 @@ pub(crate) fn default_state_dir() -> Option<PathBuf> {
     std::env::var_os("HOME").map(|home| PathBuf::from(home).join(".local/state/depthpilot"))
 }
 
+/// The daemon's starting parameters, taken as `depthpilot run` takes them (the tools that fly
+/// the daemon core share them).
+#[derive(Debug, Clone, Args)]
+pub struct StartupArgs {
+    /// TOML configuration file (as for `depthpilot run`).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override a parameter (repeatable).
+    #[arg(long = "param", value_name = "NAME=VALUE")]
+    pub params: Vec<String>,
+    /// State directory (as for `depthpilot run`) [default: $XDG_STATE_HOME/depthpilot or
+    /// ~/.local/state/depthpilot].
+    #[arg(long, value_name = "DIR")]
+    pub state_dir: Option<PathBuf>,
+    /// Neither read nor write a state directory.
+    #[arg(long)]
+    pub no_state: bool,
+}
+
+impl StartupArgs {
+    /// The state directory in use: none with --no-state, else --state-dir or the default.
+    pub fn state_dir(&self) -> Option<PathBuf> {
+        if self.no_state {
+            None
+        } else {
+            self.state_dir.clone().or_else(default_state_dir)
+        }
+    }
+
+    /// The parameter store `depthpilot run` would start with from `state_dir`.
+    pub fn store(&self, state_dir: Option<&std::path::Path>) -> Result<ParamStore, Exit> {
+        startup_params(self.config.as_deref(), state_dir, &self.params)
+    }
+}
+
 /// The parameter store `depthpilot run` would start with (config < state < --param).
 pub fn startup_params(
     config: Option<&std::path::Path>,
@@ -892,12 +917,8 @@ pub fn run(args: CalibrateArgs) -> Result<(), Exit> {
     if args.gcs == Some(LinkAddress::Sim) {
         return Err(bad("--gcs sim: is not a ground-station link"));
     }
-    let state_dir = if args.no_state {
-        None
-    } else {
-        args.state_dir.clone().or_else(default_state_dir)
-    };
-    let mut store = startup_params(args.config.as_deref(), state_dir.as_deref(), &args.params)?;
+    let state_dir = args.startup.state_dir();
+    let mut store = args.startup.store(state_dir.as_deref())?;
     // The paper's conventional reference for the measurement; code-set, so never persisted.
     for (name, v) in [
         ("REF_LOOKAHEAD_N", 0.0),
