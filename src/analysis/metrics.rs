@@ -46,6 +46,17 @@ pub fn error_stats(
     })
 }
 
+/// One setpoint step from `from` to `to` depth at `at`, judged on samples up to `until`, with a
+/// band of `band` times the step size (0.05 = the paper's 5 %).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    pub at: f64,
+    pub until: f64,
+    pub from: f64,
+    pub to: f64,
+    pub band: f64,
+}
+
 /// Response to one setpoint step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepResponse {
@@ -56,20 +67,17 @@ pub struct StepResponse {
     pub overshoot_percent: f64,
 }
 
-/// Settling time (the paper's: the error falls to and stays within `band` of the step size,
-/// 5 % for `band = 0.05`) and overshoot of a step from `from_depth` to `to_depth` made at
-/// `t_step`, judged on samples up to `t_end`.
-pub fn step_response(
-    t: &[f64],
-    actual: &[f64],
-    t_step: f64,
-    t_end: f64,
-    from_depth: f64,
-    to_depth: f64,
-    band: f64,
-) -> StepResponse {
-    let size = to_depth - from_depth;
-    let tolerance = band * size.abs();
+/// Settling time (the paper's: the error falls to and stays within the band of the step size)
+/// and overshoot of `step`.
+pub fn step_response(t: &[f64], actual: &[f64], step: &Step) -> StepResponse {
+    let Step {
+        at: t_step,
+        until: t_end,
+        to: to_depth,
+        ..
+    } = *step;
+    let size = to_depth - step.from;
+    let tolerance = step.band * size.abs();
     let window: Vec<(f64, f64)> = t
         .iter()
         .zip(actual)
@@ -100,24 +108,16 @@ pub fn step_response(
     }
 }
 
-/// Time from `t_step` until the depth first comes within `band * |to_depth - from_depth|` of
-/// `to_depth` (the paper's Table 1 wording: "the time consumed for the error to be reduced from
-/// 1 m to 0.05 m"), judged on samples up to `t_end`; None if it never does. Unlike
-/// [`step_response`]'s settling time, leaving the band again later does not count.
-pub fn reach_time(
-    t: &[f64],
-    actual: &[f64],
-    t_step: f64,
-    t_end: f64,
-    from_depth: f64,
-    to_depth: f64,
-    band: f64,
-) -> Option<f64> {
-    let tolerance = band * (to_depth - from_depth).abs();
+/// Time from the step until the depth first comes within its band (the paper's Table 1
+/// wording: "the time consumed for the error to be reduced from 1 m to 0.05 m"); None if it
+/// never does. Unlike [`step_response`]'s settling time, leaving the band again later does not
+/// count.
+pub fn reach_time(t: &[f64], actual: &[f64], step: &Step) -> Option<f64> {
+    let tolerance = step.band * (step.to - step.from).abs();
     t.iter()
         .zip(actual)
-        .find(|(&ti, &a)| ti >= t_step && ti <= t_end && (a - to_depth).abs() <= tolerance)
-        .map(|(&ti, _)| ti - t_step)
+        .find(|(&ti, &a)| ti >= step.at && ti <= step.until && (a - step.to).abs() <= tolerance)
+        .map(|(&ti, _)| ti - step.at)
 }
 
 /// Relative change from `before` to `after` in percent (negative = reduction).
@@ -147,27 +147,38 @@ mod tests {
         assert!(error_stats(&t, &[f64::NAN; 4], &desired, 0.0, 3.0).is_none());
     }
 
+    /// A step `from -> to` at 0 s, judged to 199.9 s in the 5 % band.
+    fn step(from: f64, to: f64) -> Step {
+        Step {
+            at: 0.0,
+            until: 199.9,
+            from,
+            to,
+            band: 0.05,
+        }
+    }
+
     #[test]
     fn settling_time_is_when_the_error_stays_inside_five_percent() {
         // First-order rise 1 -> 2 m with a 10 s time constant: 5 % after 10 ln 20 = 29.96 s.
         let t: Vec<f64> = (0..2000).map(|i| i as f64 * 0.1).collect();
         let y: Vec<f64> = t.iter().map(|&ti| 2.0 - (-ti / 10.0).exp()).collect();
-        let r = step_response(&t, &y, 0.0, 199.9, 1.0, 2.0, 0.05);
+        let r = step_response(&t, &y, &step(1.0, 2.0));
         let ts = r.settling_time.unwrap();
         assert!((ts - 30.0).abs() < 0.11, "{ts}");
         assert_eq!(r.overshoot_percent, 0.0);
         // A response that leaves the band again settles only after its last excursion.
         let mut y2 = y.clone();
         y2[1500] = 2.2;
-        let r2 = step_response(&t, &y2, 0.0, 199.9, 1.0, 2.0, 0.05);
+        let r2 = step_response(&t, &y2, &step(1.0, 2.0));
         assert!((r2.settling_time.unwrap() - 150.1).abs() < 1e-9);
         assert!((r2.overshoot_percent - 20.0).abs() < 1e-9);
         // Never inside the band.
-        let r3 = step_response(&t, &vec![1.0; 2000], 0.0, 199.9, 1.0, 2.0, 0.05);
+        let r3 = step_response(&t, &vec![1.0; 2000], &step(1.0, 2.0));
         assert_eq!(r3.settling_time, None);
         // Downward steps too.
         let down: Vec<f64> = t.iter().map(|&ti| 1.0 + (-ti / 10.0).exp()).collect();
-        let r4 = step_response(&t, &down, 0.0, 199.9, 2.0, 1.0, 0.05);
+        let r4 = step_response(&t, &down, &step(2.0, 1.0));
         assert!((r4.settling_time.unwrap() - 30.0).abs() < 0.11);
     }
 
@@ -176,12 +187,9 @@ mod tests {
         let t: Vec<f64> = (0..2000).map(|i| i as f64 * 0.1).collect();
         let mut y: Vec<f64> = t.iter().map(|&ti| 2.0 - (-ti / 10.0).exp()).collect();
         y[1500] = 2.2;
-        let r = reach_time(&t, &y, 0.0, 199.9, 1.0, 2.0, 0.05).unwrap();
+        let r = reach_time(&t, &y, &step(1.0, 2.0)).unwrap();
         assert!((r - 30.0).abs() < 0.11, "{r}");
-        assert_eq!(
-            reach_time(&t, &vec![1.0; 2000], 0.0, 199.9, 1.0, 2.0, 0.05),
-            None
-        );
+        assert_eq!(reach_time(&t, &vec![1.0; 2000], &step(1.0, 2.0)), None);
     }
 
     #[test]

@@ -34,7 +34,7 @@ use depthpilot_sim::{modes, SimConfig, Simulator};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MANUAL_CONTROL_DATA};
 
 use crate::analysis::lockstep::{Lockstep, TICK};
-use crate::analysis::metrics::{self, ErrorStats, StepResponse};
+use crate::analysis::metrics::{self, ErrorStats, Step, StepResponse};
 use crate::autopilot::Mode;
 use crate::control::mpc::SolveStatus;
 use crate::daemon::step_record::StepRecord;
@@ -359,25 +359,9 @@ impl ScenarioRun {
         metrics::error_stats(&self.times(), &self.tracked, &self.desired(), from, to)
     }
 
-    /// Settling time to `band` (0.05 = 5 %) and overshoot of a step `from_depth -> to_depth`
-    /// at `t_step`, judged up to `t_end` ([`metrics::step_response`]).
-    pub fn step_response(
-        &self,
-        t_step: f64,
-        t_end: f64,
-        from_depth: f64,
-        to_depth: f64,
-        band: f64,
-    ) -> StepResponse {
-        metrics::step_response(
-            &self.times(),
-            &self.tracked,
-            t_step,
-            t_end,
-            from_depth,
-            to_depth,
-            band,
-        )
+    /// Settling time and overshoot of `step` ([`metrics::step_response`]).
+    pub fn step_response(&self, step: &Step) -> StepResponse {
+        metrics::step_response(&self.times(), &self.tracked, step)
     }
 }
 

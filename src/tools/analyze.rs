@@ -28,11 +28,12 @@ use clap::Args;
 use serde_json::json;
 
 use crate::analysis::figures::{tracking_svg, TrackingRun};
-use crate::analysis::metrics::{error_stats, step_response};
+use crate::analysis::metrics::{error_stats, step_response, Step};
 use crate::analysis::tlog::{read_tlog, Pressure, Series};
 use crate::daemon::vehicle::DepthSource;
 use crate::shell::cli::{bad, Exit};
 use crate::tools::identify::parse_depth_source;
+use crate::tools::WindowArgs;
 
 /// `depthpilot analyze` arguments.
 #[derive(Debug, Clone, Args)]
@@ -40,12 +41,9 @@ pub struct AnalyzeArgs {
     /// The daemon's step CSV (t, depth, z_d, ...) or a tlog.
     #[arg(value_name = "LOG")]
     pub log: PathBuf,
-    /// Only samples at or after this time [s].
-    #[arg(long, value_name = "S")]
-    pub from: Option<f64>,
-    /// Only samples at or before this time [s].
-    #[arg(long, value_name = "S")]
-    pub to: Option<f64>,
+    /// The samples analysed.
+    #[command(flatten)]
+    pub window: WindowArgs,
     /// Depth source of a plain tlog: gpi, local, vfr, press2.
     #[arg(long, value_name = "SRC")]
     pub depth_source: Option<String>,
@@ -307,7 +305,14 @@ pub fn analyze(
             } else {
                 change
             };
-            let r = step_response(&run.t, &run.depth, t_step, t_end, a, b, band);
+            let step = Step {
+                at: t_step,
+                until: t_end,
+                from: a,
+                to: b,
+                band,
+            };
+            let r = step_response(&run.t, &run.depth, &step);
             StepMetrics {
                 t: t_step,
                 from: a,
@@ -364,8 +369,8 @@ pub fn run(args: AnalyzeArgs) -> Result<(), Exit> {
     } else {
         0.0
     };
-    let from = args.from.unwrap_or(f64::NEG_INFINITY);
-    let to = args.to.unwrap_or(f64::INFINITY);
+    let from = args.window.from.unwrap_or(f64::NEG_INFINITY);
+    let to = args.window.to.unwrap_or(f64::INFINITY);
     let analysis = analyze(&run, from, to, args.step_min, args.band, ahead).ok_or_else(|| {
         bad(format!(
             "{}: no usable samples of depth and desired depth in the window",

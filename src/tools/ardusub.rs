@@ -412,7 +412,14 @@ pub fn score(flight: &Flight) -> Option<Score> {
     let mean = errors.iter().sum::<f64>() / errors.len() as f64;
     let (settling, overshoot, hold) = if flight.profile == ProfileKind::Step {
         let ts = step_time(d);
-        let response = metrics::step_response(&t, &z, ts, d, 1.0, 2.0, STEP_BAND);
+        let step = metrics::Step {
+            at: ts,
+            until: d,
+            from: 1.0,
+            to: 2.0,
+            band: STEP_BAND,
+        };
+        let response = metrics::step_response(&t, &z, &step);
         // The hold window ends just before the step so its setpoint change is not counted.
         let hold = metrics::error_stats(&t, &z, &zd, 0.0, ts - 1e-3);
         (

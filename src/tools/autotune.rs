@@ -40,7 +40,7 @@ use crate::daemon::vehicle::DepthSource;
 use crate::params::{ParamId, ParamStore};
 use crate::shell::cli::{bad, failed, Exit, ADDRESS_HELP};
 use crate::shell::persist::{Persistence, PARAMS_FILE};
-use crate::tools::calibrate::{abort, command_and_wait, RemoteRig, Rig, SimRig, StartupArgs};
+use crate::tools::calibrate::{abort, arm, command_and_wait, RemoteRig, Rig, SimRig, StartupArgs};
 use crate::tools::client::{echo_matches, echo_of, last_statustext, param_set};
 use crate::tools::identify::{
     excite_link, excite_sim, identify_record, recommendation, ExciteConfig, Signal, StickForce,
@@ -287,17 +287,7 @@ fn verify(
         }
     }
     if !rig.daemon().armed() {
-        let (result, seen) = command_and_wait(
-            rig,
-            sysid,
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            1.0,
-            0.0,
-            5.0,
-        )?;
-        rig.advance(1.0)?;
-        if result != MavResult::MAV_RESULT_ACCEPTED || !rig.daemon().armed() {
-            let why = last_statustext(&seen).unwrap_or_else(|| format!("{result:?}"));
+        if let Err(why) = arm(rig, sysid)? {
             return Err(abort(
                 rig,
                 sysid,

@@ -635,6 +635,26 @@ pub(crate) fn command_and_wait(
     }
 }
 
+/// Arms the vehicle through the daemon core; `Err` holds why not, in the vehicle's (or the
+/// daemon's) last words, else the ACK's result.
+pub(crate) fn arm(rig: &mut dyn Rig, sysid: u8) -> Result<Result<(), String>, Exit> {
+    let (result, seen) = command_and_wait(
+        rig,
+        sysid,
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        1.0,
+        0.0,
+        5.0,
+    )?;
+    rig.advance(1.0)?;
+    if result != MavResult::MAV_RESULT_ACCEPTED || !rig.daemon().armed() {
+        return Ok(Err(
+            last_statustext(&seen).unwrap_or_else(|| format!("{result:?}"))
+        ));
+    }
+    Ok(Ok(()))
+}
+
 /// A GCS heartbeat and half a second (simulated or wall) of flight; the new control steps go to
 /// `records`. Fails when no step arrived for `connect_timeout` seconds of wall time.
 fn pump(
@@ -704,17 +724,7 @@ pub fn fly(
                 "refusing to calibrate: the vehicle is not armed (arm it, or pass --arm)",
             ));
         }
-        let (result, seen) = command_and_wait(
-            rig,
-            sysid,
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            1.0,
-            0.0,
-            5.0,
-        )?;
-        rig.advance(1.0)?;
-        if result != MavResult::MAV_RESULT_ACCEPTED || !rig.daemon().armed() {
-            let why = last_statustext(&seen).unwrap_or_else(|| format!("{result:?}"));
+        if let Err(why) = arm(rig, sysid)? {
             rig.shutdown();
             return Err(failed(format!("arming failed: {why}")));
         }

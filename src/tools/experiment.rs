@@ -243,15 +243,8 @@ const STEP_MODES: [Mode; 7] = [
     Mode::FullThrust,
     Mode::Pid,
 ];
-/// Beyond-the-paper modes a "best mode" is chosen from.
-const BEST_CANDIDATES: [Mode; 6] = [
-    Mode::Preview,
-    Mode::OnlineN,
-    Mode::NcalKalman,
-    Mode::PreviewKalman,
-    Mode::OnlineNKalman,
-    Mode::Defaults,
-];
+/// Beyond-the-paper modes a "best mode" is chosen from: the tracking modes Preview ..= Defaults.
+const BEST_CANDIDATES: std::ops::RangeInclusive<Mode> = Mode::Preview..=Mode::Defaults;
 
 /// One job of the worker pool.
 #[derive(Debug, Clone)]
@@ -357,17 +350,24 @@ fn summary(run: &ScenarioRun) -> Summary {
 
 /// Settling times of the three steps (None = did not settle inside its 100 s window).
 fn settling(run: &ScenarioRun) -> [Option<f64>; 3] {
-    STEPS.map(|(t, from, to, _)| {
-        run.step_response(t, t + STEP_WINDOW_S, from, to, BAND)
-            .settling_time
-    })
+    STEPS.map(|s| run.step_response(&judged(s)).settling_time)
+}
+
+/// One of [`STEPS`] as judged: in its window, to the 5 % band.
+fn judged((at, from, to, _): (f64, f64, f64, &str)) -> metrics::Step {
+    metrics::Step {
+        at,
+        until: at + STEP_WINDOW_S,
+        from,
+        to,
+        band: BAND,
+    }
 }
 
 /// Time to first reach the 5 % band of each step (the paper's wording, [`metrics::reach_time`]).
 fn reach(run: &ScenarioRun) -> [Option<f64>; 3] {
     let (t, z) = (run.times(), &run.tracked);
-    STEPS
-        .map(|(ts, from, to, _)| metrics::reach_time(&t, z, ts, ts + STEP_WINDOW_S, from, to, BAND))
+    STEPS.map(|s| metrics::reach_time(&t, z, &judged(s)))
 }
 
 /// Mean of the settling times, counting an unsettled step as 100 s.
@@ -958,10 +958,17 @@ fn paper_report(
 
     // Best mode and targets.
     let best = |profile: &'static str| -> (Mode, Summary) {
-        BEST_CANDIDATES.iter().map(|&m| (m, s(profile, m))).fold(
-            (Mode::Defaults, s(profile, Mode::Defaults)),
-            |b, c| if c.1.mae < b.1.mae { c } else { b },
-        )
+        TRACKING_MODES
+            .iter()
+            .filter(|m| BEST_CANDIDATES.contains(m))
+            .map(|&m| (m, s(profile, m)))
+            .fold((Mode::Defaults, s(profile, Mode::Defaults)), |b, c| {
+                if c.1.mae < b.1.mae {
+                    c
+                } else {
+                    b
+                }
+            })
     };
     let (best_sin, best_tri) = (best("sinusoid"), best("triangle"));
     let best_mode = |(mode, sm): (Mode, Summary)| BestMode {

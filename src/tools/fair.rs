@@ -26,6 +26,7 @@ use schemars::JsonSchema;
 use serde::Serialize;
 
 use crate::analysis::figures::{time_series_svg, Panel, Series};
+use crate::analysis::metrics::Step;
 use crate::analysis::scenario::{self, Profile, Scenario, ScenarioRun};
 use crate::shell::cli::{failed, Exit};
 use depthpilot_sim::SimVehicle;
@@ -616,7 +617,13 @@ fn err_std(run: &ScenarioRun) -> f64 {
 /// Timing of one step of `run`: (settle from step, settle from motion, lead, moved, overshoot).
 fn step_timing(run: &ScenarioRun, (t_step, from, to): (f64, f64, f64)) -> [f64; 5] {
     let size = to - from;
-    let r = run.step_response(t_step, t_step + STEP_WINDOW_S, from, to, BAND);
+    let r = run.step_response(&Step {
+        at: t_step,
+        until: t_step + STEP_WINDOW_S,
+        from,
+        to,
+        band: BAND,
+    });
     let settle = r.settling_time.unwrap_or(STEP_WINDOW_S);
     let t = run.times();
     let moved = |z: f64| (z - from) * size.signum();

@@ -37,6 +37,7 @@ use crate::daemon::vehicle::{
 };
 use crate::shell::cli::{bad, failed, Exit};
 use crate::tools::client::{apply_over_mavlink, ClientLink, GcsClient, GCS_COMPID, GCS_SYSID};
+use crate::tools::WindowArgs;
 
 /// `depthpilot identify` arguments.
 #[derive(Debug, Clone, Args)]
@@ -50,12 +51,9 @@ pub struct IdentifyArgs {
     /// Vehicle for --excite (udpin:/udpout:/tcpin:/tcpout:/serial:/sim:).
     #[arg(long, value_name = "ADDR")]
     pub vehicle: Option<LinkAddress>,
-    /// Fit only samples at or after this time [s] (vehicle time for tlogs).
-    #[arg(long, value_name = "S")]
-    pub from: Option<f64>,
-    /// Fit only samples at or before this time [s].
-    #[arg(long, value_name = "S")]
-    pub to: Option<f64>,
+    /// The samples fitted.
+    #[command(flatten)]
+    pub window: WindowArgs,
     /// Depth source of a tlog: gpi (GLOBAL_POSITION_INT), local (LOCAL_POSITION_NED), vfr
     /// (VFR_HUD), press2 (SCALED_PRESSURE2) [default: DP_Z, else the highest-rate of local,
     /// gpi and vfr in the fit window].
@@ -777,8 +775,8 @@ pub fn run(args: IdentifyArgs) -> Result<(), Exit> {
         }
     };
     let window = (
-        args.from.unwrap_or(record.window.0),
-        args.to.unwrap_or(record.window.1),
+        args.window.from.unwrap_or(record.window.0),
+        args.window.to.unwrap_or(record.window.1),
     );
     let result = match identify_record(&record, window, &opts) {
         // Closed-loop data often cannot be fitted at all: say why.

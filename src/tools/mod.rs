@@ -20,6 +20,17 @@ use indicatif::ProgressBar;
 
 use crate::shell::cli::{bad, Exit};
 
+/// A log's time window, for the tools that read logs.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct WindowArgs {
+    /// Only samples at or after this time [s] (vehicle time for tlogs).
+    #[arg(long, value_name = "S")]
+    pub from: Option<f64>,
+    /// Only samples at or before this time [s].
+    #[arg(long, value_name = "S")]
+    pub to: Option<f64>,
+}
+
 /// `f` of every item on `workers` threads, each taking the next item when done, `bar` ticked
 /// per item; the results in item order. None where an item did not run (a worker panicked).
 pub fn parallel_map<T: Sync, R: Send>(

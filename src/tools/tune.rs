@@ -26,6 +26,7 @@ use depthpilot_link::LinkAddress;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
+use crate::analysis::metrics::Step;
 use crate::analysis::scenario::{self, Profile, Scenario};
 use crate::params::file::{load_config, parse_param_arg, write_atomic};
 use crate::params::{ParamId, ParamStore};
@@ -679,7 +680,16 @@ fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
             ];
             let settling = steps
                 .iter()
-                .map(|&(t0, t1, from, to)| run.step_response(t0, t1, from, to, 0.05).settling_time)
+                .map(|&(at, until, from, to)| {
+                    let step = Step {
+                        at,
+                        until,
+                        from,
+                        to,
+                        band: 0.05,
+                    };
+                    run.step_response(&step).settling_time
+                })
                 .collect();
             Ok((Outcome::Step(settling), run.sim_seconds))
         }
