@@ -411,9 +411,9 @@ pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
         vec![0.0]
     };
     let ls = LeastSquares::new(&cols, rows.clone());
-    // One candidate (lag, dead time): the filtered, lagged input shifted by a fractional number
-    // of samples is the regression target.
-    let eval = |tau: f64, delay: f64, u_f: &[f64]| -> Option<(Vec<f64>, f64)> {
+    // The regression target of a dead time: the filtered, lagged input `u_f` shifted by a
+    // fractional number of samples, from its first row on; None when too few rows are left.
+    let shifted = |delay: f64, u_f: &[f64]| -> Option<(usize, Vec<f64>)> {
         let s = delay / dt;
         let k = s.floor() as usize;
         let w = s - k as f64;
@@ -421,13 +421,18 @@ pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
         if start >= rows.end || rows.end - start < need {
             return None;
         }
-        // The rows leave room for the longest dead time, so they are the factorised ones.
-        if start != rows.start {
-            return None;
-        }
         let mut target = vec![0.0; n];
         for i in start..rows.end {
             target[i] = (1.0 - w) * u_f[i - k] + w * u_f[i - k - 1];
+        }
+        Some((start, target))
+    };
+    // One candidate (lag, dead time).
+    let eval = |tau: f64, delay: f64, u_f: &[f64]| -> Option<(Vec<f64>, f64)> {
+        let (start, target) = shifted(delay, u_f)?;
+        // The rows leave room for the longest dead time, so they are the factorised ones.
+        if start != rows.start {
+            return None;
         }
         let _ = tau;
         ls.as_ref()?
@@ -500,17 +505,7 @@ pub fn fit(data: &Dataset, opts: &FitOptions) -> Result<HeaveFit, FitError> {
     let refine = |init: &HeaveFit, passes: usize| -> Option<HeaveFit> {
         let (tau, delay) = (init.tau, init.delay);
         let u_f = filtered_input(tau);
-        let s = delay / dt;
-        let k = s.floor() as usize;
-        let w = s - k as f64;
-        let start = rows.start.max(k + 1 + half);
-        if start >= rows.end || rows.end - start < need {
-            return None;
-        }
-        let mut target = vec![0.0; n];
-        for i in start..rows.end {
-            target[i] = (1.0 - w) * u_f[i - k] + w * u_f[i - k - 1];
-        }
+        let (start, target) = shifted(delay, &u_f)?;
         let mut result = init.clone();
         for _ in 0..passes {
             let (z_sim, v_sim) = simulate_states(&result, data);

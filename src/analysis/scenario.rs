@@ -335,6 +335,26 @@ pub struct ScenarioRun {
 }
 
 impl ScenarioRun {
+    /// No records yet, from profile start at `start_sim_time`, room for `expected` of them.
+    fn starting(start_sim_time: f64, duration: f64, expected: usize) -> ScenarioRun {
+        ScenarioRun {
+            steps: Vec::with_capacity(expected),
+            truth: Vec::with_capacity(expected),
+            tracked: Vec::with_capacity(expected),
+            start_sim_time,
+            duration,
+            sim_seconds: start_sim_time,
+            non_optimal_steps: 0,
+        }
+    }
+
+    /// Records `step` at true depth `z`, tracked in a frame `offset` deeper.
+    fn record(&mut self, step: StepRecord, z: f64, offset: f64) {
+        self.steps.push(step);
+        self.truth.push(z);
+        self.tracked.push(z + offset);
+    }
+
     /// Times of the records [s from profile start].
     pub fn times(&self) -> Vec<f64> {
         self.steps.iter().map(|s| s.t).collect()
@@ -449,13 +469,9 @@ pub fn run(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
         }
     }
     let t0 = rig.time();
-    let expected = (duration * 6.5) as usize + 16;
-    let mut steps = Vec::with_capacity(expected);
-    let mut truth = Vec::with_capacity(expected);
-    let mut tracked = Vec::with_capacity(expected);
+    let mut run = ScenarioRun::starting(t0, duration, (duration * 6.5) as usize + 16);
     let end = t0 + duration;
     let mut next_beat = t0.floor() + 1.0;
-    let mut non_optimal_steps = 0usize;
     while rig.time() < end - 1e-9 {
         if rig.time() >= next_beat - 1e-9 {
             rig.gcs_send(&gcs_heartbeat());
@@ -473,27 +489,18 @@ pub fn run(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
             .last_step()
             .is_some_and(|o| o.status != SolveStatus::Optimal)
         {
-            non_optimal_steps += 1;
+            run.non_optimal_steps += 1;
         }
         for mut s in new {
             s.t -= t0;
             if s.t < -1e-9 {
                 continue;
             }
-            steps.push(s);
-            truth.push(z);
-            tracked.push(z + offset);
+            run.record(s, z, offset);
         }
     }
-    Ok(ScenarioRun {
-        steps,
-        truth,
-        tracked,
-        start_sim_time: t0,
-        duration,
-        sim_seconds: rig.time(),
-        non_optimal_steps,
-    })
+    run.sim_seconds = rig.time();
+    Ok(run)
 }
 
 /// Encodes GCS frames (255/190) straight into a simulator.
@@ -597,13 +604,9 @@ pub fn run_pid_baseline(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
         run_for(&mut sim, &mut gcs, case.lead_in.max(0.0), None, &mut ignore);
     }
     let t0 = sim.time_s();
-    let expected = (duration * rate) as usize + 8;
-    let mut steps = Vec::with_capacity(expected);
-    let mut truth = Vec::with_capacity(expected);
-    let mut tracked = Vec::with_capacity(expected);
+    let mut run = ScenarioRun::starting(t0, duration, (duration * rate) as usize + 8);
     let mut record = |sim: &Simulator, t: f64, z_d: f64, z_ref: f64| {
-        let z = sim.truth().z;
-        steps.push(StepRecord {
+        let step = StepRecord {
             t,
             depth: sim.depth_reading().depth + offset,
             speed: sim.depth_reading().speed,
@@ -614,18 +617,10 @@ pub fn run_pid_baseline(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
             n: 0,
             solve_us: 0.0,
             mode: "PID",
-        });
-        truth.push(z);
-        tracked.push(z + offset);
+        };
+        run.record(step, sim.truth().z, offset);
     };
     run_for(&mut sim, &mut gcs, duration, Some(t0), &mut record);
-    Ok(ScenarioRun {
-        steps,
-        truth,
-        tracked,
-        start_sim_time: t0,
-        duration,
-        sim_seconds: sim.time_s(),
-        non_optimal_steps: 0,
-    })
+    run.sim_seconds = sim.time_s();
+    Ok(run)
 }

@@ -443,37 +443,40 @@ mod tests {
         };
         let (lag, tc) = (0.3, 0.04);
         let aug = AugmentedModel::new(&heave, lag, 0.08, tc).unwrap();
-        let start = PredictionState {
-            depth: 1.0,
-            speed: 0.05,
-            thrust: 4.0,
-            disturbance: -3.0,
-        };
-        let in_flight = [6.0, -2.0];
-        let mut out = vec![0.0; 30];
-        aug.free_response(&start, &in_flight, 1.5, &mut out);
-        let fine = euler(&heave, 0.0, lag, tc, &start, &in_flight, 1.5, out.len());
+        let start = state(1.0, 0.05, 4.0, -3.0);
+        let (out, fine) = free_and_fine(&aug, &heave, 0.0, &start, &[6.0, -2.0], 1.5, 30);
         for (i, (o, z)) in out.iter().zip(&fine).enumerate() {
             assert!((o - z).abs() < 1e-5, "step {i}: {o} vs {z}");
         }
     }
 
-    /// Depth at the end of each period, by Euler at 10 us, with drag `(f + c|v|) v`.
-    #[allow(clippy::too_many_arguments)]
-    fn euler(
+    fn state(depth: f64, speed: f64, thrust: f64, disturbance: f64) -> PredictionState {
+        PredictionState {
+            depth,
+            speed,
+            thrust,
+            disturbance,
+        }
+    }
+
+    /// `aug`'s free response over `steps` periods, and the depth at the end of each period by
+    /// Euler at 10 us of `heave` with drag `(f + c|v|) v` and `aug`'s lag and period.
+    fn free_and_fine(
+        aug: &AugmentedModel,
         heave: &HeaveModel,
         c: f64,
-        lag: f64,
-        tc: f64,
         start: &PredictionState,
         in_flight: &[f64],
         u_prev: f64,
         steps: usize,
-    ) -> Vec<f64> {
+    ) -> (Vec<f64>, Vec<f64>) {
+        let mut out = vec![0.0; steps];
+        aug.free_response(start, in_flight, u_prev, &mut out);
+        let (lag, tc) = (aug.lag(), aug.tc());
         let (mut z, mut v, mut f) = (start.depth, start.speed, start.thrust);
         let h = 1e-5;
         let per = (tc / h).round() as usize;
-        (0..steps)
+        let fine = (0..steps)
             .map(|i| {
                 let u = in_flight.get(i).copied().unwrap_or(u_prev);
                 for _ in 0..per {
@@ -484,7 +487,8 @@ mod tests {
                 }
                 z
             })
-            .collect()
+            .collect();
+        (out, fine)
     }
 
     #[test]
@@ -499,16 +503,9 @@ mod tests {
         // Linearised at 0.5 m/s for the QP; the free response must not depend on that.
         let aug = AugmentedModel::with_quadratic_drag(&heave, c, 0.5, lag, 0.1, tc).unwrap();
         assert_eq!(aug.delay_steps(), 2);
-        let start = PredictionState {
-            depth: 1.2,
-            speed: 0.9,
-            thrust: 60.0,
-            disturbance: -0.6,
-        };
+        let start = state(1.2, 0.9, 60.0, -0.6);
         let in_flight = [40.0, -20.0];
-        let mut out = vec![0.0; 40];
-        aug.free_response(&start, &in_flight, -5.0, &mut out);
-        let fine = euler(&heave, c, lag, tc, &start, &in_flight, -5.0, out.len());
+        let (out, fine) = free_and_fine(&aug, &heave, c, &start, &in_flight, -5.0, 40);
         for (i, (o, z)) in out.iter().zip(&fine).enumerate() {
             assert!((o - z).abs() < 1e-3, "step {i}: {o} vs {z}");
         }

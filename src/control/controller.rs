@@ -211,12 +211,7 @@ impl DepthController {
             }
         };
         mpc.set_qp_iteration_limit(qp_iteration_limit(params, &mpc));
-        let schedule = AlphaSchedule::from_params(
-            params.mpc_alpha_scheduled,
-            params.mpc_alpha,
-            params.mpc_e1,
-            params.mpc_e2,
-        )?;
+        let schedule = alpha_schedule(params)?;
         let reference_mode = ReferenceMode::from_params(params.ref_preview, params.ref_lookahead_n);
         let adapter = if params.ref_n_adapt {
             let cfg = AdapterConfig::new(params.mpc_tc, 0, 200.min(params.prediction_steps() * 2));
@@ -266,12 +261,7 @@ impl DepthController {
     /// other parameter the controller reads is flagged `rebuild` in the table. On an error
     /// nothing is changed.
     pub fn retune(&mut self, params: &Params, u_limit: f64) -> Result<(), ControllerError> {
-        let schedule = AlphaSchedule::from_params(
-            params.mpc_alpha_scheduled,
-            params.mpc_alpha,
-            params.mpc_e1,
-            params.mpc_e2,
-        )?;
+        let schedule = alpha_schedule(params)?;
         let cfg = mpc_config(params, u_limit);
         self.mpc.set_limits(cfg.u_max, cfg.du_max, cfg.max_depth)?;
         self.mpc
@@ -523,6 +513,16 @@ fn nearest_speed_band(speed: f64) -> usize {
         }
     }
     best
+}
+
+/// The weight schedule of MPC_ALPHA_MODE, MPC_ALPHA, MPC_E1 and MPC_E2.
+fn alpha_schedule(params: &Params) -> Result<AlphaSchedule, ControllerError> {
+    Ok(AlphaSchedule::from_params(
+        params.mpc_alpha_scheduled,
+        params.mpc_alpha,
+        params.mpc_e1,
+        params.mpc_e2,
+    )?)
 }
 
 /// MPC_QP_ITER, or the solver's own bound for this problem size when it is 0.

@@ -534,15 +534,10 @@ impl HeaveEstimator for KalmanEstimator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::test_support::gauss;
     use depthpilot_sim::plant::{HeaveParams, HeaveState};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
-
-    fn gauss(rng: &mut ChaCha8Rng) -> f64 {
-        let u1: f64 = rng.gen_range(f64::EPSILON..1.0);
-        let u2: f64 = rng.gen();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
 
     fn paper_config() -> KalmanConfig {
         let p = HeaveParams::default();

@@ -712,15 +712,9 @@ impl LookAheadAdapter {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::{Rng, SeedableRng};
+    use crate::control::test_support::gauss;
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
-
-    /// Standard normal sample (Box-Muller), so the tests need no extra crate.
-    fn gauss(rng: &mut ChaCha8Rng) -> f64 {
-        let u1: f64 = rng.gen_range(f64::EPSILON..1.0);
-        let u2: f64 = rng.gen();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
 
     const TC: f64 = 1.0 / 6.0;
 
