@@ -36,6 +36,7 @@ use std::sync::{mpsc, Arc, Mutex};
 use std::thread;
 use std::time::{Duration, Instant};
 
+use depthpilot::analysis::gcs_client::heartbeat;
 use depthpilot::autopilot::Mode;
 use depthpilot::daemon::{Daemon, Link, Outgoing};
 use depthpilot::params::ParamStore;
@@ -126,17 +127,6 @@ fn vehicle_heartbeat() -> MavMessage {
             | MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
             | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
             | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
-}
-
-fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
         system_status: MavState::MAV_STATE_ACTIVE,
         mavlink_version: 3,
     })
@@ -274,7 +264,7 @@ impl InProcess {
     fn sample(&mut self, k: u64) -> Option<f64> {
         if k.is_multiple_of(50) {
             self.vehicle_send(&vehicle_heartbeat());
-            self.gcs_send(&gcs_heartbeat());
+            self.gcs_send(&heartbeat());
         }
         self.plant.step();
         let wall = self.wall();
@@ -442,7 +432,7 @@ impl GroundStation {
             while !s.load(Ordering::Relaxed) {
                 let now = Instant::now();
                 if now >= next_heartbeat {
-                    send(&gcs_heartbeat(), &mut bytes);
+                    send(&heartbeat(), &mut bytes);
                     next_heartbeat = now + Duration::from_secs(1);
                 }
                 if w.load(Ordering::Relaxed)

@@ -208,42 +208,33 @@ impl Item {
         let command = pick(&ITEM_COMMANDS, self.command);
         let frame = pick(&FRAMES, self.frame);
         let [p1, p2, p3, p4] = self.p.map(F::get);
+        // MISSION_ITEM and MISSION_ITEM_INT share every field but the type of x and y.
+        macro_rules! item {
+            ($wire:ident, $x:expr, $y:expr) => {
+                $wire {
+                    param1: p1,
+                    param2: p2,
+                    param3: p3,
+                    param4: p4,
+                    x: $x,
+                    y: $y,
+                    z: self.z.get(),
+                    seq,
+                    command,
+                    target_system: target.0,
+                    target_component: target.1,
+                    frame,
+                    current: self.current,
+                    autocontinue: u8::from(self.autocontinue),
+                    mission_type,
+                }
+            };
+        }
         if self.float {
-            MavMessage::MISSION_ITEM(MISSION_ITEM_DATA {
-                param1: p1,
-                param2: p2,
-                param3: p3,
-                param4: p4,
-                x: self.x as f32 / 1e7,
-                y: self.y as f32 / 1e7,
-                z: self.z.get(),
-                seq,
-                command,
-                target_system: target.0,
-                target_component: target.1,
-                frame,
-                current: self.current,
-                autocontinue: u8::from(self.autocontinue),
-                mission_type,
-            })
+            let (x, y) = (self.x as f32 / 1e7, self.y as f32 / 1e7);
+            MavMessage::MISSION_ITEM(item!(MISSION_ITEM_DATA, x, y))
         } else {
-            MavMessage::MISSION_ITEM_INT(MISSION_ITEM_INT_DATA {
-                param1: p1,
-                param2: p2,
-                param3: p3,
-                param4: p4,
-                x: self.x,
-                y: self.y,
-                z: self.z.get(),
-                seq,
-                command,
-                target_system: target.0,
-                target_component: target.1,
-                frame,
-                current: self.current,
-                autocontinue: u8::from(self.autocontinue),
-                mission_type,
-            })
+            MavMessage::MISSION_ITEM_INT(item!(MISSION_ITEM_INT_DATA, self.x, self.y))
         }
     }
 }
