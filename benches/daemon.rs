@@ -1,5 +1,5 @@
 //! Latency of the daemon from a depth sample arriving on the vehicle link to the MANUAL_CONTROL it
-//! causes leaving, plus the daemon's CPU and memory at the real 6 Hz control rate. A benchmark,
+//! causes leaving, plus the daemon's CPU and memory at its default control rate (MPC_TC). A benchmark,
 //! not a test: it prints figures and asserts nothing about speed (`cargo bench --bench daemon`).
 //!
 //! 1. In process: encoded GLOBAL_POSITION_INT bytes -> `FrameParser` -> `Daemon::on_vehicle`
@@ -13,7 +13,7 @@
 //!    `send` to the arrival of the first MANUAL_CONTROL after it. Which samples ran a control step
 //!    is read from the ground station's NAMED_VALUE_FLOAT `DP_Z`, stamped with the step's vehicle
 //!    time; the daemon's 10 Hz wall-clock keep-alive MANUAL_CONTROL comes ~100 ms after a step, long
-//!    after its answer. Phase A flies in real time (50 Hz samples, 6 Hz control) for about 20 s and measures
+//!    after its answer. Phase A flies in real time (50 Hz samples, the default control rate) for about 20 s and measures
 //!    CPU (utime + stime of /proc/PID/stat) and RSS (VmRSS, VmHWM of /proc/PID/status); phase B
 //!    sends the same 20 ms-spaced samples every 2 ms of wall time (10x), for many more steps.
 //!

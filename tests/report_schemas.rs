@@ -6,27 +6,21 @@ use std::path::PathBuf;
 use depthpilot::tools::experiment::PaperReport;
 use depthpilot::tools::fair::FairReport;
 
-/// Each report and the file its schema is generated into.
+/// The schema of report type `T`, as its file in `docs/` holds it.
+fn schema<T: schemars::JsonSchema>() -> String {
+    serde_json::to_string_pretty(&schemars::schema_for!(T)).unwrap() + "\n"
+}
+
+/// Each report's schema and the file it is generated into.
 fn schemas() -> [(&'static str, String); 2] {
-    let pretty = |s: schemars::schema::RootSchema| serde_json::to_string_pretty(&s).unwrap() + "\n";
     [
-        (
-            "docs/experiment-paper.schema.json",
-            pretty(schemars::schema_for!(PaperReport)),
-        ),
-        (
-            "docs/experiment-fair.schema.json",
-            pretty(schemars::schema_for!(FairReport)),
-        ),
+        ("docs/experiment-paper.schema.json", schema::<PaperReport>()),
+        ("docs/experiment-fair.schema.json", schema::<FairReport>()),
     ]
 }
 
 fn path(file: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(file)
-}
-
-fn schema() -> String {
-    schemas()[0].1.clone()
 }
 
 #[test]
@@ -42,7 +36,7 @@ fn the_report_schemas_in_docs_are_generated_from_the_types() {
 
 #[test]
 fn the_schema_names_every_table_and_documents_its_fields() {
-    let s = schema();
+    let s = schema::<PaperReport>();
     for key in [
         "table1",
         "table2",
