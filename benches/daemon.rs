@@ -1,5 +1,5 @@
 //! Latency of the daemon from a depth sample arriving on the vehicle link to the MANUAL_CONTROL it
-//! causes leaving, plus the daemon's CPU and memory at the real 6 Hz control rate. A benchmark,
+//! causes leaving, plus the daemon's CPU and memory at its default control rate (MPC_TC). A benchmark,
 //! not a test: it prints figures and asserts nothing about speed (`cargo bench --bench daemon`).
 //!
 //! 1. In process: encoded GLOBAL_POSITION_INT bytes -> `FrameParser` -> `Daemon::on_vehicle`
@@ -13,7 +13,7 @@
 //!    `send` to the arrival of the first MANUAL_CONTROL after it. Which samples ran a control step
 //!    is read from the ground station's NAMED_VALUE_FLOAT `DP_Z`, stamped with the step's vehicle
 //!    time; the daemon's 10 Hz wall-clock keep-alive MANUAL_CONTROL comes ~100 ms after a step, long
-//!    after its answer. Phase A flies in real time (50 Hz samples, 6 Hz control) for about 20 s and measures
+//!    after its answer. Phase A flies in real time (50 Hz samples, the default control rate) for about 20 s and measures
 //!    CPU (utime + stime of /proc/PID/stat) and RSS (VmRSS, VmHWM of /proc/PID/status); phase B
 //!    sends the same 20 ms-spaced samples every 2 ms of wall time (10x), for many more steps.
 //!
@@ -36,6 +36,7 @@ use std::sync::{mpsc, Arc, Mutex};
 use std::thread;
 use std::time::{Duration, Instant};
 
+use depthpilot::analysis::gcs_client::heartbeat;
 use depthpilot::autopilot::Mode;
 use depthpilot::daemon::{Daemon, Link, Outgoing};
 use depthpilot::params::ParamStore;
@@ -126,17 +127,6 @@ fn vehicle_heartbeat() -> MavMessage {
             | MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
             | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
             | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
-}
-
-fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
         system_status: MavState::MAV_STATE_ACTIVE,
         mavlink_version: 3,
     })
@@ -274,7 +264,7 @@ impl InProcess {
     fn sample(&mut self, k: u64) -> Option<f64> {
         if k.is_multiple_of(50) {
             self.vehicle_send(&vehicle_heartbeat());
-            self.gcs_send(&gcs_heartbeat());
+            self.gcs_send(&heartbeat());
         }
         self.plant.step();
         let wall = self.wall();
@@ -442,7 +432,7 @@ impl GroundStation {
             while !s.load(Ordering::Relaxed) {
                 let now = Instant::now();
                 if now >= next_heartbeat {
-                    send(&gcs_heartbeat(), &mut bytes);
+                    send(&heartbeat(), &mut bytes);
                     next_heartbeat = now + Duration::from_secs(1);
                 }
                 if w.load(Ordering::Relaxed)

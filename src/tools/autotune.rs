@@ -31,6 +31,7 @@ use depthpilot_sim::{SimVehicle, Simulator};
 use indicatif::{ProgressBar, ProgressStyle};
 use mavlink::dialects::ardupilotmega::{MavCmd, MavResult};
 
+use crate::analysis::gcs_client::{self, command, depth_target};
 use crate::analysis::heave_fit::FitOptions;
 use crate::analysis::lockstep::Lockstep;
 use crate::analysis::tlog::Pressure;
@@ -39,13 +40,8 @@ use crate::daemon::vehicle::DepthSource;
 use crate::params::{ParamId, ParamStore};
 use crate::shell::cli::{bad, failed, Exit, ADDRESS_HELP};
 use crate::shell::persist::{Persistence, PARAMS_FILE};
-use crate::tools::calibrate::{
-    abort, command_and_wait, default_state_dir, last_statustext, startup_params, RemoteRig, Rig,
-    SimRig,
-};
-use crate::tools::client::{
-    command, depth_target, echo_matches, echo_of, gcs_heartbeat, param_set,
-};
+use crate::tools::calibrate::{abort, arm, command_and_wait, RemoteRig, Rig, SimRig, StartupArgs};
+use crate::tools::client::{echo_matches, echo_of, last_statustext, param_set};
 use crate::tools::identify::{
     excite_link, excite_sim, identify_record, recommendation, ExciteConfig, Signal, StickForce,
 };
@@ -83,20 +79,10 @@ pub struct AutotuneArgs {
     /// How long to keep asking a vehicle that refuses to arm [s].
     #[arg(long, value_name = "S", default_value_t = 30.0)]
     pub arm_timeout: f64,
-    /// Base configuration file (as for `depthpilot run`): its thrust map is the one identified
-    /// through and flown.
-    #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
-    /// Base parameter override (repeatable).
-    #[arg(long = "param", value_name = "NAME=VALUE")]
-    pub params: Vec<String>,
-    /// State directory (as for `depthpilot run`) [default: $XDG_STATE_HOME/depthpilot or
-    /// ~/.local/state/depthpilot].
-    #[arg(long, value_name = "DIR")]
-    pub state_dir: Option<PathBuf>,
-    /// Neither read nor write a state directory (not with --apply).
-    #[arg(long)]
-    pub no_state: bool,
+    /// The daemon's starting parameters: the configuration's thrust map is the one identified
+    /// through and flown; --no-state is not for --apply.
+    #[command(flatten)]
+    pub startup: StartupArgs,
     /// Seed of the excitation (and of the embedded simulator).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -221,7 +207,7 @@ fn segment(
     let mut entered = false;
     rig.send(&depth_target(sysid, target(0.0)));
     loop {
-        rig.send(&gcs_heartbeat());
+        rig.send(&gcs_client::heartbeat());
         rig.advance(1.0 / STREAM_HZ)?;
         rig.take_gcs_messages();
         let steps = rig.daemon().take_steps();
@@ -284,7 +270,7 @@ fn verify(
     // Depth known: the daemon takes GUIDED only with fresh depth.
     let mut waited = 0.0;
     loop {
-        rig.send(&gcs_heartbeat());
+        rig.send(&gcs_client::heartbeat());
         rig.advance(0.5)?;
         waited += 0.5;
         let (result, seen) =
@@ -301,17 +287,7 @@ fn verify(
         }
     }
     if !rig.daemon().armed() {
-        let (result, seen) = command_and_wait(
-            rig,
-            sysid,
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            1.0,
-            0.0,
-            5.0,
-        )?;
-        rig.advance(1.0)?;
-        if result != MavResult::MAV_RESULT_ACCEPTED || !rig.daemon().armed() {
-            let why = last_statustext(&seen).unwrap_or_else(|| format!("{result:?}"));
+        if let Err(why) = arm(rig, sysid)? {
             return Err(abort(
                 rig,
                 sysid,
@@ -396,7 +372,7 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
         (Some(_), true) => return Err(bad("autotune: --write and --apply exclude each other")),
         _ => {}
     }
-    if args.apply && args.no_state {
+    if args.apply && args.startup.no_state {
         return Err(bad(
             "autotune: --apply writes the state directory; not with --no-state",
         ));
@@ -445,15 +421,11 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
     } else {
         None
     };
-    let state_dir = if args.no_state {
-        None
-    } else {
-        args.state_dir.clone().or_else(default_state_dir)
-    };
+    let state_dir = args.startup.state_dir();
     if args.apply && state_dir.is_none() {
         return Err(bad("--apply: no state directory (give --state-dir)"));
     }
-    let base = startup_params(args.config.as_deref(), state_dir.as_deref(), &args.params)?;
+    let base = args.startup.store(state_dir.as_deref())?;
     let p = base.snapshot();
     if band.1 > p.dp_max_depth {
         return Err(bad(format!(
@@ -575,7 +547,7 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
         std::env::temp_dir().join(format!("depthpilot-autotune-{}.json", std::process::id()));
     std::fs::write(&model_path, format!("{model_json:#}\n"))
         .map_err(|e| failed(format!("autotune: {}: {e}", model_path.display())))?;
-    let mut tune_params = args.params.clone();
+    let mut tune_params = args.startup.params.clone();
     if source.is_some() {
         tune_params.push("DEPTH_SOURCE=3".into());
     }
@@ -589,7 +561,7 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
         objective: Objective::Mae,
         write: None,
         apply: None,
-        config: args.config.clone(),
+        config: args.startup.config.clone(),
         params: tune_params,
         seed: args.seed,
         threads: Some(threads),

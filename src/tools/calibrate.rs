@@ -39,6 +39,7 @@ use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult};
 use mavlink::MavHeader;
 use serde::Serialize;
 
+use crate::analysis::gcs_client::{self, command, depth_target};
 use crate::analysis::lockstep::Lockstep;
 use crate::control::reference::{estimate_lag, LagOptions, PeakLag, Sinusoid};
 use crate::daemon::step_record::StepRecord;
@@ -50,7 +51,8 @@ use crate::params::{ParamId, ParamStore};
 use crate::shell::cli::{bad, failed, sim_config, Exit, ADDRESS_HELP};
 use crate::shell::persist::{Persistence, PARAMS_FILE};
 use crate::tools::client::{
-    apply_over_mavlink, command, depth_target, echo_matches, echo_of, gcs_heartbeat, param_set,
+    ack_for, apply_over_mavlink, echo_matches, echo_of, last_statustext, param_set, GCS_COMPID,
+    GCS_SYSID,
 };
 
 /// Spacing of the sinusoid's waypoints [s] (interpolation error <= 1 mm for a 100 s period).
@@ -125,19 +127,9 @@ pub struct CalibrateArgs {
     /// Seconds to wait for vehicle telemetry.
     #[arg(long, default_value_t = 15.0)]
     pub connect_timeout: f64,
-    /// TOML configuration file (as for `depthpilot run`).
-    #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
-    /// Override a parameter (repeatable).
-    #[arg(long = "param", value_name = "NAME=VALUE")]
-    pub params: Vec<String>,
-    /// State directory (as for `depthpilot run`) [default: $XDG_STATE_HOME/depthpilot or
-    /// ~/.local/state/depthpilot].
-    #[arg(long, value_name = "DIR")]
-    pub state_dir: Option<PathBuf>,
-    /// Neither read nor write a state directory.
-    #[arg(long)]
-    pub no_state: bool,
+    /// The daemon's starting parameters.
+    #[command(flatten)]
+    pub startup: StartupArgs,
     /// Seed of the embedded simulator.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -495,8 +487,8 @@ impl RemoteRig {
 impl Rig for RemoteRig {
     fn send(&mut self, message: &MavMessage) {
         let header = MavHeader {
-            system_id: 255,
-            component_id: 190,
+            system_id: u32::from(GCS_SYSID),
+            component_id: GCS_COMPID,
             sequence: self.sequence,
         };
         self.sequence = self.sequence.wrapping_add(1);
@@ -617,23 +609,6 @@ pub struct FlightLimits {
     pub arm: bool,
 }
 
-fn ack_for(messages: &[MavMessage], cmd: MavCmd) -> Option<MavResult> {
-    messages.iter().rev().find_map(|m| match m {
-        MavMessage::COMMAND_ACK(a) if a.command == cmd => Some(a.result),
-        _ => None,
-    })
-}
-
-pub(crate) fn last_statustext(messages: &[MavMessage]) -> Option<String> {
-    messages.iter().rev().find_map(|m| match m {
-        MavMessage::STATUSTEXT(s) => {
-            let text = s.text.to_str().unwrap_or("");
-            Some(text.trim_end_matches('\0').to_string())
-        }
-        _ => None,
-    })
-}
-
 /// Sends a command and waits (flying `wait` s at most) for its ACK.
 pub(crate) fn command_and_wait(
     rig: &mut dyn Rig,
@@ -660,6 +635,26 @@ pub(crate) fn command_and_wait(
     }
 }
 
+/// Arms the vehicle through the daemon core; `Err` holds why not, in the vehicle's (or the
+/// daemon's) last words, else the ACK's result.
+pub(crate) fn arm(rig: &mut dyn Rig, sysid: u8) -> Result<Result<(), String>, Exit> {
+    let (result, seen) = command_and_wait(
+        rig,
+        sysid,
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        1.0,
+        0.0,
+        5.0,
+    )?;
+    rig.advance(1.0)?;
+    if result != MavResult::MAV_RESULT_ACCEPTED || !rig.daemon().armed() {
+        return Ok(Err(
+            last_statustext(&seen).unwrap_or_else(|| format!("{result:?}"))
+        ));
+    }
+    Ok(Ok(()))
+}
+
 /// A GCS heartbeat and half a second (simulated or wall) of flight; the new control steps go to
 /// `records`. Fails when no step arrived for `connect_timeout` seconds of wall time.
 fn pump(
@@ -670,7 +665,7 @@ fn pump(
     let wall = Instant::now();
     let mut new = 0;
     while new == 0 {
-        rig.send(&gcs_heartbeat());
+        rig.send(&gcs_client::heartbeat());
         rig.advance(0.5)?;
         rig.take_gcs_messages();
         let steps = rig.daemon().take_steps();
@@ -702,7 +697,7 @@ pub fn fly(
     // 1. Telemetry: the daemon accepts GUIDED only with a fresh depth.
     let mut waited = 0.0;
     loop {
-        rig.send(&gcs_heartbeat());
+        rig.send(&gcs_client::heartbeat());
         rig.advance(1.0)?;
         waited += 1.0;
         if waited < 2.0 {
@@ -729,17 +724,7 @@ pub fn fly(
                 "refusing to calibrate: the vehicle is not armed (arm it, or pass --arm)",
             ));
         }
-        let (result, seen) = command_and_wait(
-            rig,
-            sysid,
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            1.0,
-            0.0,
-            5.0,
-        )?;
-        rig.advance(1.0)?;
-        if result != MavResult::MAV_RESULT_ACCEPTED || !rig.daemon().armed() {
-            let why = last_statustext(&seen).unwrap_or_else(|| format!("{result:?}"));
+        if let Err(why) = arm(rig, sysid)? {
             rig.shutdown();
             return Err(failed(format!("arming failed: {why}")));
         }
@@ -842,6 +827,41 @@ pub(crate) fn default_state_dir() -> Option<PathBuf> {
     std::env::var_os("HOME").map(|home| PathBuf::from(home).join(".local/state/depthpilot"))
 }
 
+/// The daemon's starting parameters, taken as `depthpilot run` takes them (the tools that fly
+/// the daemon core share them).
+#[derive(Debug, Clone, Args)]
+pub struct StartupArgs {
+    /// TOML configuration file (as for `depthpilot run`).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override a parameter (repeatable).
+    #[arg(long = "param", value_name = "NAME=VALUE")]
+    pub params: Vec<String>,
+    /// State directory (as for `depthpilot run`) [default: $XDG_STATE_HOME/depthpilot or
+    /// ~/.local/state/depthpilot].
+    #[arg(long, value_name = "DIR")]
+    pub state_dir: Option<PathBuf>,
+    /// Neither read nor write a state directory.
+    #[arg(long)]
+    pub no_state: bool,
+}
+
+impl StartupArgs {
+    /// The state directory in use: none with --no-state, else --state-dir or the default.
+    pub fn state_dir(&self) -> Option<PathBuf> {
+        if self.no_state {
+            None
+        } else {
+            self.state_dir.clone().or_else(default_state_dir)
+        }
+    }
+
+    /// The parameter store `depthpilot run` would start with from `state_dir`.
+    pub fn store(&self, state_dir: Option<&std::path::Path>) -> Result<ParamStore, Exit> {
+        startup_params(self.config.as_deref(), state_dir, &self.params)
+    }
+}
+
 /// The parameter store `depthpilot run` would start with (config < state < --param).
 pub fn startup_params(
     config: Option<&std::path::Path>,
@@ -907,12 +927,8 @@ pub fn run(args: CalibrateArgs) -> Result<(), Exit> {
     if args.gcs == Some(LinkAddress::Sim) {
         return Err(bad("--gcs sim: is not a ground-station link"));
     }
-    let state_dir = if args.no_state {
-        None
-    } else {
-        args.state_dir.clone().or_else(default_state_dir)
-    };
-    let mut store = startup_params(args.config.as_deref(), state_dir.as_deref(), &args.params)?;
+    let state_dir = args.startup.state_dir();
+    let mut store = args.startup.store(state_dir.as_deref())?;
     // The paper's conventional reference for the measurement; code-set, so never persisted.
     for (name, v) in [
         ("REF_LOOKAHEAD_N", 0.0),
