@@ -6,7 +6,7 @@ mod common;
 
 use std::process::Command;
 
-use common::{depthpilot_text, json_report, tempdir};
+use common::{autotune_args, depthpilot_text, json_report, tempdir};
 
 /// The SITL's run.sh, or None (and a clear note) when absent.
 fn sitl() -> Option<String> {
@@ -70,23 +70,38 @@ fn experiment_ardusub_refuses_bad_input_before_booting_anything() {
     );
 }
 
+/// `experiment ardusub` of depthpilot flying `profile` for `duration` s on SITL at 5x, with
+/// `extra`, its files in `out_dir`: the JSON report and what it printed on stderr.
+fn fly_depthpilot(
+    sitl: &str,
+    profile: &str,
+    duration: u32,
+    extra: &[&str],
+    out_dir: &std::path::Path,
+) -> (serde_json::Value, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_depthpilot"))
+        .args(["experiment", "ardusub", "--sitl", sitl, "--speedup", "5"])
+        .args(["--profiles", profile, "--controllers", "depthpilot"])
+        .args(extra)
+        .args(["--duration", &duration.to_string(), "--json", "--out"])
+        .arg(out_dir)
+        .output()
+        .expect("run depthpilot");
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    eprintln!("{err}");
+    let report = json_report(&out);
+    eprintln!("{}", report["runs"][0]);
+    (report, err)
+}
+
 #[test]
 fn depthpilot_flies_a_guided_step_on_ardusub_sitl_and_keeps_it_in_manual() {
     let Some(sitl) = sitl() else {
         return;
     };
     let out_dir = tempdir("ardusub-step");
-    let out = Command::new(env!("CARGO_BIN_EXE_depthpilot"))
-        .args(["experiment", "ardusub", "--sitl", &sitl, "--speedup", "5"])
-        .args(["--profiles", "step", "--controllers", "depthpilot"])
-        .args(["--duration", "60", "--json", "--out"])
-        .arg(&out_dir)
-        .output()
-        .expect("run depthpilot");
-    eprintln!("{}", String::from_utf8_lossy(&out.stderr));
-    let report = json_report(&out);
+    let (report, _) = fly_depthpilot(&sitl, "step", 60, &[], &out_dir);
     let run = &report["runs"][0];
-    eprintln!("{run}");
     assert_eq!(run["controller"], "depthpilot");
     // Connected, armed (retried while ArduSub refuses, with its reason shown), and ArduSub stayed
     // in MANUAL the whole time depthpilot flew it.
@@ -147,20 +162,10 @@ fn depthpilot_flies_an_uploaded_sinusoid_mission_in_auto_on_ardusub_sitl() {
         return;
     };
     let out_dir = tempdir("ardusub-auto");
-    let out = Command::new(env!("CARGO_BIN_EXE_depthpilot"))
-        .args(["experiment", "ardusub", "--sitl", &sitl, "--speedup", "5"])
-        .args(["--profiles", "sinusoid", "--controllers", "depthpilot"])
-        .args(["--depthpilot-mode", "auto"])
-        .args(ARDUSUB_CONFIG.iter().flat_map(|p| ["--param", p]))
-        .args(["--duration", "30", "--json", "--out"])
-        .arg(&out_dir)
-        .output()
-        .expect("run depthpilot");
-    let err = String::from_utf8_lossy(&out.stderr);
-    eprintln!("{err}");
-    let report = json_report(&out);
+    let mut extra = vec!["--depthpilot-mode", "auto"];
+    extra.extend(ARDUSUB_CONFIG.iter().flat_map(|p| ["--param", p]));
+    let (report, err) = fly_depthpilot(&sitl, "sinusoid", 30, &extra, &out_dir);
     let run = &report["runs"][0];
-    eprintln!("{run}");
     assert_eq!(run["mode"], "auto", "{run}");
     assert_eq!(run["manual_kept"], true, "{run}");
     // The daemon took the mission over its GCS link and flew it in AUTO to its end.
@@ -219,26 +224,7 @@ fn autotune_checks_and_tunes_on_ardusub_sitl() {
     let vehicle = format!("tcpout:127.0.0.1:{}", sitl.port);
     let dir = tempdir("ardusub-autotune");
     let config = dir.join("ardusub.toml");
-    let thrust = [
-        "--param",
-        "THR_EXPO=1",
-        "--param",
-        "THR_FMAX=103",
-        "--param",
-        "THR_DEADBAND=0.0625",
-    ];
-    let mut args = vec![
-        "autotune",
-        "--vehicle",
-        &vehicle,
-        "--write",
-        config.to_str().unwrap(),
-        "--no-state",
-        "--arm-timeout",
-        "1",
-        "--quiet",
-    ];
-    args.extend(thrust);
+    let args = autotune_args(&vehicle, &config, &["--arm-timeout", "1", "--quiet"]);
     let (mut code, _, mut err) = depthpilot_text(&args);
     if err.contains("no vehicle heartbeat") {
         // A boot slow under load: once more.
@@ -251,18 +237,11 @@ fn autotune_checks_and_tunes_on_ardusub_sitl() {
     assert!(!config.exists());
     // The whole run.
     let record = dir.join("excitation.tlog");
-    let mut args = vec![
-        "autotune",
-        "--vehicle",
+    let args = autotune_args(
         &vehicle,
-        "--write",
-        config.to_str().unwrap(),
-        "--no-state",
-        "--record",
-        record.to_str().unwrap(),
-        "--json",
-    ];
-    args.extend(thrust);
+        &config,
+        &["--record", record.to_str().unwrap(), "--json"],
+    );
     let (code, out, err) = depthpilot_text(&args);
     eprintln!("{err}\n{out}");
     // The checks and the excitation pass on ArduSub: the run ends written, or refused by the

@@ -4,18 +4,10 @@
 
 mod common;
 
-use common::{assert_refused, depthpilot_text, persisted_params, tempdir};
+use common::{
+    assert_refused, autotune_args, depthpilot_text, persisted_params, tempdir, ARDUSUB_THRUST,
+};
 use depthpilot::params::ParamId;
-
-/// The thrust map of the BlueROV2 preset (ArduSub SITL's thrusters), as the user's config has it.
-const THRUST: [&str; 6] = [
-    "--param",
-    "THR_EXPO=1",
-    "--param",
-    "THR_FMAX=103",
-    "--param",
-    "THR_DEADBAND=0.0625",
-];
 
 fn autotune(extra: &[&str]) -> (i32, String, String) {
     let mut args = vec![
@@ -27,7 +19,7 @@ fn autotune(extra: &[&str]) -> (i32, String, String) {
         "--duration",
         "60",
     ];
-    args.extend(THRUST);
+    args.extend(ARDUSUB_THRUST);
     args.extend(extra);
     depthpilot_text(&args)
 }
@@ -205,16 +197,7 @@ fn ctrl_c_during_the_excitation_leaves_the_vehicle_in_manual_and_writes_nothing(
     let dir = tempdir("autotune-int");
     let config = dir.join("never.toml");
     let vehicle = format!("tcpout:{}", sim.address);
-    let mut args = vec![
-        "autotune",
-        "--vehicle",
-        &vehicle,
-        "--write",
-        config.to_str().unwrap(),
-        "--no-state",
-        "--quiet",
-    ];
-    args.extend(THRUST);
+    let args = autotune_args(&vehicle, &config, &["--quiet"]);
     let child = std::process::Command::new(env!("CARGO_BIN_EXE_depthpilot"))
         .args(&args)
         .stdout(std::process::Stdio::piped())

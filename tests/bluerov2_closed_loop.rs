@@ -1,15 +1,14 @@
 //! The daemon flying the simulator's BlueROV2 preset (a fast vehicle, quadratic thrusters) in
 //! lockstep through encoded MAVLink: THR_FULL at connect, arming, a GUIDED depth step, the hold.
 
+mod common;
+
+use common::gcs::command;
 use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::autopilot::Mode;
 use depthpilot::params::ParamStore;
 use depthpilot_sim::{SimConfig, SimVehicle};
-use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};
-
-fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    depthpilot::analysis::gcs_client::command(1, command, p1, p2)
-}
+use mavlink::dialects::ardupilotmega::MavCmd;
 
 /// Advances `seconds` with a 1 Hz GCS heartbeat; returns every 0.1 s the true depth in the frame
 /// of the daemon's depth source (GLOBAL_POSITION_INT, its random datum included).

@@ -7,6 +7,9 @@
 //! (printed by each test with `--nocapture`) with a margin; they are meant to catch a failsafe that
 //! does nothing or the wrong thing, not noise.
 
+mod common;
+
+use common::gcs::{command, depth_target, gcs_heartbeat};
 use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::autopilot::Mode;
 use depthpilot::params::ParamStore;
@@ -17,18 +20,6 @@ use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult};
 const SEED: u64 = 7;
 /// Simulated time per recorded sample [s].
 const SAMPLE: f64 = 0.05;
-
-fn gcs_heartbeat() -> MavMessage {
-    depthpilot::analysis::gcs_client::heartbeat()
-}
-
-fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    depthpilot::analysis::gcs_client::command(1, command, p1, p2)
-}
-
-fn depth_target(depth: f32) -> MavMessage {
-    depthpilot::analysis::gcs_client::depth_target(1, f64::from(depth))
-}
 
 /// One recorded moment of a flight.
 #[derive(Debug, Clone, Copy)]

@@ -1,23 +1,14 @@
 //! The daemon core flying the real simulator in lockstep, through encoded MAVLink frames:
 //! modes, arming through the vehicle, depth setpoints, bumpless entry and the failsafes.
 
+mod common;
+
+use common::gcs::{command, depth_target, gcs_heartbeat};
 use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::autopilot::Mode;
 use depthpilot::params::ParamStore;
 use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult};
-
-fn gcs_heartbeat() -> MavMessage {
-    depthpilot::analysis::gcs_client::heartbeat()
-}
-
-fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    depthpilot::analysis::gcs_client::command(1, command, p1, p2)
-}
-
-fn depth_target(depth: f32) -> MavMessage {
-    depthpilot::analysis::gcs_client::depth_target(1, f64::from(depth))
-}
 
 /// The ACK results for `cmd` among the messages the GCS received.
 fn acks(rig: &mut Lockstep, cmd: MavCmd) -> Vec<MavResult> {

@@ -1,8 +1,11 @@
 //! `depthpilot experiment`: the scenario rig (lockstep daemon + simulator) on shortened cases,
 //! and the command's JSON and bad-input contract.
 
+mod common;
+
 use std::process::Command;
 
+use common::json_report;
 use depthpilot::analysis::scenario::{self, Profile, Scenario};
 
 fn short_sinusoid() -> Profile {
@@ -118,12 +121,7 @@ fn the_command_prints_documented_json_and_refuses_unknown_names() {
         .arg(&dir)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = json_report(&out);
     for key in [
         "experiment",
         "seed",

@@ -19,7 +19,8 @@ use std::net::TcpStream;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use common::fuzz::{changes_state_for_us, command, fuzz_bytes, gcs_heartbeat, Rng, OURS};
+use common::fuzz::{changes_state_for_us, fuzz_bytes, Rng, OURS};
+use common::gcs::{command, gcs_heartbeat};
 use common::DaemonProcess;
 use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::analysis::metrics::error_stats;

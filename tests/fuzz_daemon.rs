@@ -17,7 +17,8 @@
 
 mod common;
 
-use common::fuzz::{changes_state_for_us, command, fuzz_bytes, gcs_heartbeat, Rng};
+use common::fuzz::{changes_state_for_us, fuzz_bytes, Rng};
+use common::gcs::{command, gcs_heartbeat};
 use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::analysis::metrics::error_stats;
 use depthpilot::autopilot::Mode;

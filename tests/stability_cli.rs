@@ -1,6 +1,10 @@
 //! `depthpilot stability` as a user runs it: JSON on stdout, an SVG file, exit codes.
 
+mod common;
+
 use std::process::Command;
+
+use common::json_report;
 
 fn depthpilot() -> Command {
     Command::new(env!("CARGO_BIN_EXE_depthpilot"))
@@ -14,12 +18,7 @@ fn stability_prints_json_and_draws_svg() {
         .arg(&svg)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let json = json_report(&out);
     let points = json["points"].as_array().unwrap();
     assert_eq!(points.len(), 5);
     for (i, p) in points.iter().enumerate() {

@@ -398,3 +398,143 @@ pub fn apply_over_mavlink(
         Ok(echoed)
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::ardupilotmega::{
+        MavAutopilot, MavState, COMMAND_ACK_DATA, HEARTBEAT_DATA, STATUSTEXT_DATA,
+    };
+
+    fn from(system_id: u32, component_id: u8) -> MavHeader {
+        MavHeader {
+            system_id,
+            component_id,
+            sequence: 0,
+        }
+    }
+
+    fn vehicle_heartbeat(armed: bool, mode: u32) -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: mode,
+            mavtype: MavType::MAV_TYPE_SUBMARINE,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            base_mode: if armed {
+                MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+            } else {
+                MavModeFlag::empty()
+            },
+            system_status: MavState::MAV_STATE_STANDBY,
+            mavlink_version: 3,
+        })
+    }
+
+    fn text(severity: MavSeverity, text: &str) -> MavMessage {
+        MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: text.into(),
+            ..Default::default()
+        })
+    }
+
+    #[test]
+    fn the_vehicle_is_the_first_autopilot_heard_and_only_its_frames_count() {
+        let mut c = GcsClient::new(0.0);
+        c.on_message(&from(7, 190), &gcs_client::heartbeat());
+        c.on_message(&from(3, 191), &vehicle_heartbeat(true, 19));
+        assert_eq!(
+            c.vehicle(),
+            None,
+            "ground stations and other components are not it"
+        );
+        c.on_message(&from(2, 1), &vehicle_heartbeat(false, 0));
+        c.on_message(&from(4, 1), &vehicle_heartbeat(true, 19));
+        assert_eq!(
+            (c.vehicle(), c.armed(), c.mode()),
+            (Some(2), false, Some(0))
+        );
+        c.on_message(&from(2, 1), &vehicle_heartbeat(true, 19));
+        assert_eq!((c.armed(), c.mode()), (true, Some(19)));
+    }
+
+    #[test]
+    fn arming_repeats_until_armed_and_keeps_the_vehicles_refusals() {
+        let mut c = GcsClient::new(0.0);
+        assert!(c.arm(0.0, 1.0).is_none(), "no vehicle yet");
+        c.on_message(&from(1, 1), &vehicle_heartbeat(false, 19));
+        // Said before we asked: not a refusal of ours.
+        c.on_message(
+            &from(1, 1),
+            &text(MavSeverity::MAV_SEVERITY_CRITICAL, "PreArm: early"),
+        );
+        assert!(c.arm(0.0, 1.0).is_some());
+        assert!(c.arm(0.5, 1.0).is_none(), "once a period");
+        let refusal = "Arm: Waiting for sensors";
+        c.on_message(
+            &from(1, 1),
+            &text(MavSeverity::MAV_SEVERITY_CRITICAL, refusal),
+        );
+        c.on_message(
+            &from(1, 1),
+            &text(MavSeverity::MAV_SEVERITY_INFO, "Arming motors"),
+        );
+        c.on_message(
+            &from(9, 1),
+            &text(MavSeverity::MAV_SEVERITY_CRITICAL, "not ours"),
+        );
+        c.on_message(
+            &from(1, 1),
+            &MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                result: MavResult::MAV_RESULT_FAILED,
+                ..Default::default()
+            }),
+        );
+        assert!(c.arm(1.0, 1.0).is_some());
+        c.on_message(
+            &from(1, 1),
+            &text(MavSeverity::MAV_SEVERITY_CRITICAL, refusal),
+        );
+        assert_eq!(c.refusals(), [refusal]);
+        assert_eq!(
+            c.take_notices(),
+            [
+                format!("vehicle says: {refusal}"),
+                "arm command refused (MAV_RESULT_FAILED)".to_string(),
+                format!("vehicle says: {refusal}"),
+            ]
+        );
+        assert_eq!(c.arm_attempts(), 2);
+        assert!(c.disarm().is_none(), "not armed");
+        c.on_message(&from(1, 1), &vehicle_heartbeat(true, 19));
+        assert!(c.arm(5.0, 1.0).is_none(), "armed");
+        assert!(matches!(
+            c.disarm(),
+            Some(MavMessage::COMMAND_LONG(m)) if m.param1 == 0.0 && m.target_system == 1
+        ));
+    }
+
+    #[test]
+    fn modes_heartbeats_and_sticks_go_out_on_their_clocks() {
+        let mut c = GcsClient::new(10.0);
+        assert!(c.heartbeat(10.0).is_some());
+        assert!(c.heartbeat(10.9).is_none());
+        c.hurry_heartbeat();
+        assert!(c.heartbeat(10.9).is_some());
+        assert!(c.set_mode(10.0, 19, 1.0).is_none(), "no vehicle yet");
+        c.on_message(&from(1, 1), &vehicle_heartbeat(true, 0));
+        assert!(c.set_mode(10.0, 19, 1.0).is_some());
+        assert!(c.set_mode(10.5, 19, 1.0).is_none());
+        c.on_message(&from(1, 1), &vehicle_heartbeat(true, 19));
+        assert!(c.set_mode(12.0, 19, 1.0).is_none(), "in the mode already");
+        // A 50 ms grid; a stall skips the slots it jumped over.
+        let sent: Vec<f64> = [10.0, 10.03, 10.051, 10.101, 10.5, 10.52, 10.551]
+            .into_iter()
+            .filter(|&t| c.manual_control(t, 420, 0.05).is_some())
+            .collect();
+        assert_eq!(sent, [10.0, 10.051, 10.101, 10.5, 10.551]);
+        let (a, b) = (c.stamp(), c.stamp());
+        assert_eq!((a.system_id, a.component_id), (255, 190));
+        assert_eq!(b.sequence, a.sequence.wrapping_add(1));
+    }
+}

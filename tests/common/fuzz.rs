@@ -474,16 +474,6 @@ pub fn changes_state_for_us(message: &MavMessage) -> bool {
     }
 }
 
-/// The GCS heartbeat of the operator's ground station.
-pub fn gcs_heartbeat() -> MavMessage {
-    depthpilot::analysis::gcs_client::heartbeat()
-}
-
-/// A COMMAND_LONG to our autopilot.
-pub fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    depthpilot::analysis::gcs_client::command(OURS, command, p1, p2)
-}
-
 /// The mission of tests/fuzz_daemon.rs: 1.0 m, 1.6 m, 1.2 m, held 12 s each, 0.1 m/s between.
 pub fn mission() -> depthpilot::mission::Mission {
     mission_of(3)

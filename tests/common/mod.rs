@@ -4,6 +4,29 @@
 pub mod fuzz;
 pub mod python;
 
+/// What the tests' ground station sends the daemon's autopilot (system 1).
+pub mod gcs {
+    use depthpilot::analysis::gcs_client;
+    use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};
+
+    // Not every test binary sends one (dead_code covers the functions, not a re-export).
+    #[allow(unused_imports)]
+    pub use depthpilot::analysis::gcs_client::heartbeat as gcs_heartbeat;
+
+    /// The daemon's system id (SYSID_THISMAV's default).
+    pub const DAEMON: u8 = 1;
+
+    /// A COMMAND_LONG with parameters 1 and 2.
+    pub fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
+        gcs_client::command(DAEMON, command, p1, p2)
+    }
+
+    /// A depth target in GUIDED.
+    pub fn depth_target(depth: f32) -> MavMessage {
+        gcs_client::depth_target(DAEMON, f64::from(depth))
+    }
+}
+
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -25,6 +48,34 @@ pub fn depthpilot(args: &[&str]) -> Output {
         .args(args)
         .output()
         .expect("run depthpilot")
+}
+
+/// The thrust map of ArduSub SITL's thrusters (and the simulator's BlueROV2 preset), as a
+/// user's config has it.
+pub const ARDUSUB_THRUST: [&str; 6] = [
+    "--param",
+    "THR_EXPO=1",
+    "--param",
+    "THR_FMAX=103",
+    "--param",
+    "THR_DEADBAND=0.0625",
+];
+
+/// `depthpilot autotune` of `vehicle` writing `config`, stateless, through
+/// [`ARDUSUB_THRUST`], with `extra`.
+pub fn autotune_args<'a>(vehicle: &'a str, config: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
+    let config = config.to_str().expect("UTF-8 path");
+    let mut args = vec![
+        "autotune",
+        "--vehicle",
+        vehicle,
+        "--write",
+        config,
+        "--no-state",
+    ];
+    args.extend(extra);
+    args.extend(ARDUSUB_THRUST);
+    args
 }
 
 /// Runs `depthpilot ARGS`: (exit code, stdout, stderr).
