@@ -517,14 +517,71 @@ fn excite_fixture_through_the_quadratic_curve_finds_the_drag_and_a_short_lag() {
     // The force equation is explained better through the curve SITL has.
     assert!(num(&q, "r2") > num(&l, "r2") + 0.01, "{q}\n{l}");
     assert!(num(&q, "depth_r2") > 0.97, "{q}");
-    // Recommended: the curve with the model, the drag as its linear slope (MDL_FQ cannot be < 0).
+    // Recommended: the curve with the model, the drag as the augmented model's quadratic drag
+    // (MDL_FQ cannot be < 0), with only what is left at rest as the linear part.
     let rec = &q["recommended"];
     assert_eq!(rec["THR_EXPO"], 1.0, "{q}");
     assert_eq!(rec["MDL_FQ"], 0.0, "{q}");
-    assert!((5.0..60.0).contains(&rec["MDL_F"].as_f64().unwrap()), "{q}");
+    assert_eq!(rec["MPC_MODEL"], 1.0, "{q}");
+    let drag_q = rec["MDL_DRAGQ"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no MDL_DRAGQ: {q}"));
+    assert!((drag_q + num(&q, "f_q")).abs() < 1e-9, "{q}");
+    assert!(rec["MDL_F"].as_f64().unwrap() < 5.0, "{q}");
     assert!(rec["MDL_LAG"].as_f64().unwrap() < 0.2, "{q}");
     // A curve outside 0..1 is refused with a reason.
     let (code, _, err) = depthpilot_text(&["identify", path, "--expo", "2"]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("--expo 2"), "{err}");
+}
+
+/// The validation gate: a near-integrating heave (quadratic drag, no damping at rest) drifts in
+/// an open-loop simulation over minutes with any small force error, so the excitation fitted
+/// on its 10 Hz VFR_HUD depth fails the open-loop check although the force equation and every
+/// 10 s prediction from the measured state hold: that fit is recommended now. A fit that fails
+/// both is refused, and the refusal says both figures and the force equation's.
+#[test]
+fn an_open_loop_drift_alone_does_not_refuse_a_fit_and_a_refusal_says_why() {
+    let path = fixture("identify-excite.tlog.gz");
+    let path = path.to_str().unwrap();
+    let thrust = ["--fmax", "103", "--deadband", "0.0625"];
+    let mut args = vec![
+        "identify",
+        path,
+        "--json",
+        "--expo",
+        "1",
+        "--depth-source",
+        "vfr",
+    ];
+    args.extend(thrust);
+    let j = json_of(&args);
+    let num = |k: &str| j[k].as_f64().unwrap_or_else(|| panic!("{k}: {j}"));
+    assert!(num("depth_r2") < 0.95, "{j}");
+    assert!(num("segment_r2") >= 0.95, "{j}");
+    assert!(j["recommended"].is_object(), "{j}");
+    assert!(
+        j["recommended"]["MDL_DRAGQ"].as_f64().unwrap() > 30.0,
+        "{j}"
+    );
+    // A linear model without a force offset through the linear curve fits neither way.
+    let mut args = vec![
+        "identify",
+        path,
+        "--json",
+        "--linear",
+        "--drift",
+        "0",
+        "--no-offset",
+    ];
+    args.extend(thrust);
+    let j = json_of(&args);
+    let why = j["not_recommended"]
+        .as_str()
+        .unwrap_or_else(|| panic!("{j}"));
+    assert!(
+        why.contains("open loop") && why.contains("restarted every 10 s"),
+        "{why}"
+    );
+    assert!(why.contains("force equation R^2"), "{why}");
 }

@@ -563,7 +563,7 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
     ));
     let model_json = serde_json::json!({
         "m_z": f.m_z, "f": f.f, "f_q": f.f_q, "lag_s": f.tau, "delay_s": f.delay,
-        "offset_force": f.offset, "depth_noise": identified.depth_noise,
+        "offset_force": f.offset, "depth_noise": identified.depth_noise, "speed_max": identified.speed,
         "depth_r2": identified.depth_r2,
         "thrust": {"fmax": stick.fmax, "gain": record.thrust.and_then(|t| t.gain).unwrap_or(0.5),
                    "deadband": stick.deadband, "expo": stick.expo},

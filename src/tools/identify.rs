@@ -490,6 +490,10 @@ pub struct Identified {
     pub depth_r2: f64,
     /// RMSE of simulated vs measured depth [m].
     pub depth_rmse: f64,
+    /// R^2 of the model restarted from the measured depth and speed every
+    /// [`SEGMENT_S`] s: what a controller's prediction sees, without the open-loop drift of a
+    /// near-integrating heave.
+    pub segment_r2: f64,
     /// Whether the chosen fit has the quadratic damping term.
     pub quadratic: bool,
     /// Why the chosen fit is not the one asked for (the fallback), if it is not.
@@ -504,6 +508,34 @@ pub struct Identified {
 
 /// Validation R^2 of the simulated depth below which a fit is not recommended.
 const MIN_DEPTH_R2: f64 = 0.95;
+/// Length of the restarted validation segments [s]: several times a fast vehicle's prediction
+/// horizon, far shorter than the drift of an undamped open-loop simulation.
+pub const SEGMENT_S: f64 = 10.0;
+
+/// R^2 of the fit simulated over consecutive `seconds`-long pieces of `data`, each started from
+/// the measured depth and speed (a heave with quadratic drag has almost no damping at rest, so
+/// an open-loop simulation over minutes drifts with any small force error).
+fn segment_agreement(fit: &HeaveFit, data: &Dataset, seconds: f64) -> f64 {
+    let len = ((seconds / data.dt).round() as usize).max(8);
+    let mut simulated = Vec::with_capacity(data.depth.len());
+    let mut start = 0;
+    while start < data.depth.len() {
+        let end = (start + len).min(data.depth.len());
+        let piece = Dataset {
+            t: data.t[start..end].to_vec(),
+            depth: data.depth[start..end].to_vec(),
+            u: data.u[start..end].to_vec(),
+            dt: data.dt,
+        };
+        let mut local = fit.clone();
+        if !fit.drift.is_empty() {
+            local.drift = fit.drift[start.min(fit.drift.len())..end.min(fit.drift.len())].to_vec();
+        }
+        simulated.extend(simulate(&local, &piece));
+        start = end;
+    }
+    agreement(&data.depth, &simulated).0
+}
 
 fn fit_and_check(
     data: &Dataset,
@@ -574,6 +606,7 @@ pub fn identify_record(
     };
     let simulated = simulate(&fit, &data);
     let (depth_r2, depth_rmse) = agreement(&data.depth, &simulated);
+    let segment_r2 = segment_agreement(&fit, &data, SEGMENT_S);
     let raw: Vec<f64> = record
         .depth
         .t
@@ -589,6 +622,7 @@ pub fn identify_record(
         simulated,
         depth_r2,
         depth_rmse,
+        segment_r2,
         fallback,
         problems,
         speed,
@@ -604,10 +638,13 @@ fn not_recommended(record: &Record, r: &Identified) -> Option<String> {
     if !r.problems.is_empty() {
         return Some(format!("unphysical fit: {}", r.problems.join("; ")));
     }
-    if r.depth_r2.is_nan() || r.depth_r2 < MIN_DEPTH_R2 {
+    // The open-loop simulation over the whole window, or, when that drifts, the same model
+    // restarted from the measured state every SEGMENT_S s: either shows the force equation holds.
+    let ok = |r2: f64| r2 >= MIN_DEPTH_R2;
+    if !ok(r.depth_r2) && !ok(r.segment_r2) {
         return Some(format!(
-            "the fitted model reproduces the depth poorly (validation R^2 {:.3} < {MIN_DEPTH_R2})",
-            r.depth_r2
+            "the fitted model reproduces the depth poorly (validation R^2 {:.3} open loop and {:.3} restarted every {SEGMENT_S} s, both < {MIN_DEPTH_R2}; force equation R^2 {:.3})",
+            r.depth_r2, r.segment_r2, r.fit.r2
         ));
     }
     None
@@ -620,12 +657,13 @@ pub fn recommendation(record: &Record, r: &Identified) -> Result<Vec<(&'static s
         return Err(why);
     }
     let f = &r.fit;
-    // Quadratic drag (f_q < 0), which MDL_FQ cannot hold, goes in as the slope of the drag
-    // force at a quarter of the top speed flown, where steps and holds spend their time.
-    let (mdl_f, mdl_fq) = if f.f_q < 0.0 {
-        (f.f - 2.0 * f.f_q * 0.25 * r.speed, 0.0)
-    } else {
-        (f.f, f.f_q)
+    // Quadratic drag (f_q < 0), which MDL_FQ cannot hold, is MDL_DRAGQ of the augmented model
+    // (MPC_MODEL 1 integrates it and linearises at the estimated speed); the linear part keeps
+    // what is left at rest, at least MDL_F's floor.
+    let drag_q = (f.f_q < 0.0).then_some(-f.f_q);
+    let (mdl_f, mdl_fq) = match drag_q {
+        Some(_) => (f.f.max(crate::params::ParamId::MDL_F.def().min), 0.0),
+        None => (f.f, f.f_q),
     };
     let mut out: Vec<(&'static str, f64)> = vec![
         ("MDL_MZ", f.m_z),
@@ -634,8 +672,11 @@ pub fn recommendation(record: &Record, r: &Identified) -> Result<Vec<(&'static s
         ("MDL_LAG", f.tau),
         ("MDL_DELAY", f.delay),
     ];
-    if f.tau > 0.0 || f.delay > 0.0 {
-        // The lag and dead time act only in the augmented prediction model.
+    if let Some(c) = drag_q {
+        out.push(("MDL_DRAGQ", c));
+    }
+    if f.tau > 0.0 || f.delay > 0.0 || drag_q.is_some() {
+        // The lag, dead time and quadratic drag act only in the augmented prediction model.
         out.push(("MPC_MODEL", 1.0));
     }
     if let Some(t) = &record.thrust {
@@ -870,6 +911,7 @@ fn report_json(
         "r2": f.r2,
         "depth_r2": r.depth_r2,
         "depth_rmse": r.depth_rmse,
+        "segment_r2": r.segment_r2,
         "depth_noise": r.depth_noise,
         "speed_max": r.speed,
         "recommended": recommended.as_ref().ok().map(|p| {
@@ -919,8 +961,8 @@ fn report_text(
         f.delay, f.tau
     );
     println!(
-        "  R^2 = {:.4} (force equation); validation: simulated depth R^2 = {:.4}, RMSE = {:.4} m",
-        f.r2, r.depth_r2, r.depth_rmse
+        "  R^2 = {:.4} (force equation); validation: simulated depth R^2 = {:.4}, RMSE = {:.4} m; restarted every {SEGMENT_S} s R^2 = {:.4}",
+        f.r2, r.depth_r2, r.depth_rmse, r.segment_r2
     );
     match recommended {
         Ok(params) => println!(

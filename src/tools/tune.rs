@@ -191,6 +191,8 @@ pub struct TrackResult {
     pub n: usize,
     /// MPC_TC [s].
     pub tc: f64,
+    /// MPC_HORIZON [s] (model sweeps; None: the base's).
+    pub horizon_s: Option<f64>,
     /// Sinusoid MAE [m] (on the nominal plant).
     pub sinusoid_mae: f64,
     /// Triangle MAE [m] (on the nominal plant).
@@ -198,11 +200,38 @@ pub struct TrackResult {
     /// Mean of the two [m] (on the nominal plant).
     pub mae: f64,
     /// The largest such mean over the plants flown (the mismatch set; = mae with one plant):
-    /// the score the table is sorted by [m].
+    /// [m].
     pub worst_mae: f64,
+    /// Model sweeps: the worst settling time to 5 cm of a 1 m GUIDED step over the plants [s]
+    /// (None: one did not settle, or no step flown).
+    pub step_settling_s: Option<f64>,
+    /// Model sweeps: the worst overshoot of that step over the plants [%].
+    pub step_overshoot_percent: Option<f64>,
+    /// What the table is sorted by (smaller is better): worst_mae, or for a model sweep
+    /// worst_mae / the grid's best + step settling / the grid's best + overshoot / 10 %, so
+    /// a fast, well-damped step counts as much as tracking.
+    pub score: f64,
     /// Whether this is the base configuration.
     pub is_default: bool,
 }
+
+/// A tracking setting of the grid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Setting {
+    /// Index into [`Grid::weights`].
+    pub w: usize,
+    /// REF_LOOKAHEAD_N [steps].
+    pub n: usize,
+    /// MPC_TC [s].
+    pub tc: f64,
+    /// MPC_HORIZON [s] (None: left to the base).
+    pub horizon_s: Option<f64>,
+}
+
+/// Overshoot that costs as much in the model sweep's score as doubling the MAE [%].
+const OVERSHOOT_UNIT: f64 = 10.0;
+/// The model sweep's step: 1 m from 1 m, flown this long [s].
+const RESPONSE_S: f64 = 15.0;
 
 /// The whole sweep.
 #[derive(Debug, Clone, Serialize)]
@@ -241,10 +270,12 @@ pub struct Grid {
     pub weights: Vec<Weight>,
     /// Look-ahead values.
     pub n: Vec<usize>,
-    /// The tracking settings flown: (weight index, REF_LOOKAHEAD_N, MPC_TC).
-    pub settings: Vec<(usize, usize, f64)>,
-    /// MPC_HORIZON [s] set with every MPC_TC of a model sweep (None: left to the base).
-    pub horizon_s: Option<f64>,
+    /// The tracking settings flown.
+    pub settings: Vec<Setting>,
+    /// Model sweeps: MPC_DU_MAX as a rate [N/s], set per MPC_TC (None: left to the base).
+    pub du_rate: Option<f64>,
+    /// Model sweeps: each setting also flies a 1 m step on every plant, scored with the MAE.
+    pub score_steps: bool,
     /// The plants every tracking setting flies; the first is the nominal one.
     pub plants: Vec<Plant>,
     /// The base configuration's weight and N.
@@ -276,8 +307,10 @@ pub struct Model {
     pub params: Vec<(ParamId, f64)>,
     /// Nominal plant first, then the mismatch set.
     pub plants: Vec<Plant>,
-    /// A horizon [s] long enough for the model's slowest dynamics.
-    pub horizon_s: f64,
+    /// Horizons [s] to sweep, from the model's loop delay.
+    pub horizons_s: Vec<f64>,
+    /// MPC_DU_MAX as a rate [N/s]: the full thrust swing over a few lags and dead times.
+    pub du_rate: f64,
     /// The model's own loop delay (lag + dead time + m/f) [s], which sets the look-ahead grid.
     pub loop_delay_s: f64,
 }
@@ -379,17 +412,42 @@ pub fn load_model(path: &std::path::Path, quick: bool) -> Result<Model, Exit> {
             kd,
         ));
     }
-    // The body's time constant from the damping the controller is given (quadratic drag has
-    // none at rest, so its linear slope from identify's recommendation).
-    let f_lin = params
-        .iter()
-        .find(|(id, _)| *id == ParamId::MDL_F)
-        .map_or(f, |p| p.1);
+    // The body's time constant from the damping the controller is given; quadratic drag has
+    // none at rest, so its slope at a quarter of the top speed flown, where steps and holds
+    // spend their time.
+    let given =
+        |params: &[(ParamId, f64)], id: ParamId| params.iter().find(|(i, _)| *i == id).map(|p| p.1);
+    let speed = j["speed_max"]
+        .as_f64()
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .unwrap_or(1.0);
+    let f_lin = given(&params, ParamId::MDL_F).unwrap_or(f)
+        + 2.0 * given(&params, ParamId::MDL_DRAGQ).unwrap_or(0.0) * 0.25 * speed;
     let loop_delay_s = lag + delay + m / f_lin;
+    // A fast vehicle gets the full thrust the map gives and the longest control horizon (a
+    // short one holds the thrust flat over most of the step); the thrust may swing its full
+    // range over four lags plus dead times, which the thrusters can follow.
+    if let (Some(fmax), None) = (
+        j["thrust"]["fmax"].as_f64(),
+        given(&params, ParamId::MPC_U_MAX),
+    ) {
+        let def = ParamId::MPC_U_MAX.def();
+        params.push((ParamId::MPC_U_MAX, tidy(fmax.clamp(def.min, def.max))));
+    }
+    if given(&params, ParamId::MPC_M).is_none() {
+        params.push((ParamId::MPC_M, ParamId::MPC_M.def().max));
+    }
+    let u_max = given(&params, ParamId::MPC_U_MAX).unwrap_or(ParamId::MPC_U_MAX.def().default);
+    let du_rate = u_max / (4.0 * (lag + delay)).max(0.1);
+    let horizons_s = [5.0, 10.0]
+        .iter()
+        .map(|k| tidy((k * loop_delay_s).clamp(1.0, 15.0)))
+        .collect();
     Ok(Model {
         params,
         plants,
-        horizon_s: (10.0 * loop_delay_s).clamp(2.0, 15.0),
+        horizons_s,
+        du_rate,
         loop_delay_s,
     })
 }
@@ -466,7 +524,7 @@ impl Grid {
             (
                 args.e1.clone().unwrap_or_default(),
                 args.e2.clone().unwrap_or_default(),
-                pick(&args.alpha, &[0.03, 0.1, 0.3], &[0.1]),
+                pick(&args.alpha, &[0.01, 0.03, 0.1], &[0.1]),
                 args.n.clone().unwrap_or_default(),
                 args.modes.unwrap_or(Modes::Fixed),
             )
@@ -543,52 +601,68 @@ impl Grid {
         push_unique(&mut n, base_n);
         n.sort_unstable();
         let mut settings = Vec::new();
-        let (plants, horizon_s) = match &model {
+        let plants = match &model {
             None => {
                 for w in 0..weights.len() {
                     for &k in &n {
-                        settings.push((w, k, base_tc));
+                        settings.push(Setting {
+                            w,
+                            n: k,
+                            tc: base_tc,
+                            horizon_s: None,
+                        });
                     }
                 }
-                (
-                    vec![Plant {
-                        label: "bundled UVIC-I".into(),
-                        sim: Vec::new(),
-                    }],
-                    None,
-                )
+                vec![Plant {
+                    label: "bundled UVIC-I".into(),
+                    sim: Vec::new(),
+                }]
             }
             Some(m) => {
-                // Rates from 20 Hz to the base; look-ahead in multiples of the model's loop
-                // delay, as steps of each rate.
-                let tcs: &[f64] = if args.quick {
-                    &[0.05, base_tc]
-                } else {
-                    &[0.05, 0.1, base_tc]
-                };
-                let lookahead: &[f64] = if args.quick {
-                    &[0.0, 1.0]
-                } else {
-                    &[0.0, 1.0, 2.0]
-                };
+                // Rates from 50 Hz (MPC_TC's floor) to the base, the horizon in seconds;
+                // look-ahead in multiples of the model's loop delay, as steps of each rate.
+                let tcs: &[f64] = &[0.02, base_tc];
+                // The missions are previewed: a look-ahead on top never helped a fast vehicle
+                // (ArduSub SITL's model: 1 loop delay ahead lost at every weight and rate).
+                let lookahead: &[f64] = &[0.0];
+                let horizons = &m.horizons_s[..if args.quick { 1 } else { m.horizons_s.len() }];
                 for w in 0..weights.len() {
                     for &tc in tcs {
-                        for &k in lookahead {
-                            let steps = ((k * m.loop_delay_s / tc).round() as usize).min(200);
-                            push_unique(&mut settings, (w, steps, tidy(tc)));
+                        for &h in horizons {
+                            for &k in lookahead {
+                                let steps = ((k * m.loop_delay_s / tc).round() as usize).min(200);
+                                push_unique(
+                                    &mut settings,
+                                    Setting {
+                                        w,
+                                        n: steps,
+                                        tc: tidy(tc),
+                                        horizon_s: Some(h),
+                                    },
+                                );
+                            }
                         }
                     }
                 }
                 // The base row, as it would fly this vehicle.
-                push_unique(&mut settings, (0, base_n, base_tc));
-                (m.plants.clone(), Some(m.horizon_s))
+                push_unique(
+                    &mut settings,
+                    Setting {
+                        w: 0,
+                        n: base_n,
+                        tc: base_tc,
+                        horizon_s: None,
+                    },
+                );
+                m.plants.clone()
             }
         };
         Ok(Grid {
             weights,
             n,
             settings,
-            horizon_s,
+            du_rate: model.as_ref().map(|m| m.du_rate),
+            score_steps: model.is_some(),
             plants,
             base: (base_weight, base_n),
             base_tc,
@@ -604,7 +678,8 @@ impl Grid {
 
     /// Cases the sweep flies.
     pub fn cases(&self) -> usize {
-        self.weights.len() + 2 * self.settings.len() * self.plants.len()
+        let per_plant = if self.score_steps { 3 } else { 2 };
+        self.weights.len() + per_plant * self.settings.len() * self.plants.len()
     }
 }
 
@@ -619,6 +694,11 @@ enum Job {
         plant: usize,
         triangle: bool,
     },
+    /// A setting's 1 m GUIDED step on one plant (model sweeps).
+    Response {
+        setting: usize,
+        plant: usize,
+    },
 }
 
 /// What a case gave and its simulated seconds, or why it failed.
@@ -627,6 +707,8 @@ type CaseResult = Result<(Outcome, f64), String>;
 enum Outcome {
     Step(Vec<Option<f64>>),
     Track(f64),
+    /// Settling time and overshoot [%].
+    Response(Option<f64>, f64),
 }
 
 fn scenario_for(
@@ -634,7 +716,7 @@ fn scenario_for(
     profile: Profile,
     weight: &Weight,
     n: usize,
-    (tc, plant): (f64, &Plant),
+    (tc, horizon_s, plant): (f64, Option<f64>, &Plant),
 ) -> Scenario {
     // Scenario applies parameters one by one, so pair rules must hold after each: E1 goes to its
     // floor first, E2 precedes E1 and MPC_M precedes MPC_P.
@@ -657,10 +739,19 @@ fn scenario_for(
     for &(name, v) in &plant.sim {
         case = case.sim_param(name, v);
     }
-    if let (Some(h), Some(id)) = (grid.horizon_s, crate::params::find("MPC_HORIZON")) {
-        case = case.param(id.name(), h);
+    if let Some(h) = horizon_s {
+        case = case.param("MPC_HORIZON", h);
+    }
+    if let Some(rate) = grid.du_rate {
+        case = case.param("MPC_DU_MAX", du_max(rate, tc));
     }
     case.param("MPC_TC", tc).param("REF_LOOKAHEAD_N", n as f64)
+}
+
+/// MPC_DU_MAX [N per control period] for a rate [N/s].
+fn du_max(rate: f64, tc: f64) -> f64 {
+    let def = ParamId::MPC_DU_MAX.def();
+    tidy((rate * tc).clamp(def.min, def.max))
 }
 
 fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
@@ -668,7 +759,7 @@ fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
         Job::Step { w } => {
             // The conventional reference: preview or look-ahead would only move a known step
             // earlier in time, and the anticipation would count as not settled.
-            let nominal = (grid.base_tc, &grid.plants[0]);
+            let nominal = (grid.base_tc, None, &grid.plants[0]);
             let case = scenario_for(grid, Profile::Step, &grid.weights[w], 0, nominal)
                 .param("REF_PREVIEW", 0.0);
             let run = scenario::run(&case).map_err(|e| e.to_string())?;
@@ -688,7 +779,12 @@ fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
             plant,
             triangle,
         } => {
-            let (w, n, tc) = grid.settings[setting];
+            let Setting {
+                w,
+                n,
+                tc,
+                horizon_s,
+            } = grid.settings[setting];
             let profile = if triangle {
                 Profile::Triangle
             } else {
@@ -701,13 +797,41 @@ fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
                 profile,
                 &grid.weights[w],
                 n,
-                (tc, &grid.plants[plant]),
+                (tc, horizon_s, &grid.plants[plant]),
             );
             let run = scenario::run(&case).map_err(|e| e.to_string())?;
             let stats = run
                 .error_stats(0.0, run.duration)
                 .ok_or("no finite samples")?;
             Ok((Outcome::Track(stats.mae), run.sim_seconds))
+        }
+        Job::Response { setting, plant } => {
+            // The step a ground station gives (a GUIDED setpoint, no preview of it), scored as
+            // experiment ardusub scores ALT_HOLD: settling to 5 cm of 1 m, and overshoot.
+            let Setting {
+                w,
+                n,
+                tc,
+                horizon_s,
+            } = grid.settings[setting];
+            let profile = Profile::Setpoint {
+                from: Some(1.0),
+                depth: 2.0,
+                duration: RESPONSE_S,
+            };
+            let case = scenario_for(
+                grid,
+                profile,
+                &grid.weights[w],
+                n,
+                (tc, horizon_s, &grid.plants[plant]),
+            );
+            let run = scenario::run(&case).map_err(|e| e.to_string())?;
+            let r = run.step_response(0.0, RESPONSE_S, 1.0, 2.0, 0.05);
+            Ok((
+                Outcome::Response(r.settling_time, r.overshoot_percent),
+                run.sim_seconds,
+            ))
         }
     }
 }
@@ -727,6 +851,9 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
                     plant,
                     triangle,
                 });
+            }
+            if grid.score_steps {
+                jobs.push(Job::Response { setting, plant });
             }
         }
     }
@@ -755,6 +882,7 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
     let mut settling: Vec<Option<Vec<Option<f64>>>> = vec![None; grid.weights.len()];
     let plants = grid.plants.len();
     let mut track = vec![[f64::NAN; 2]; grid.settings.len() * plants];
+    let mut response: Vec<Option<(Option<f64>, f64)>> = vec![None; grid.settings.len() * plants];
     let mut sim_seconds = 0.0;
     for (job, r) in jobs.iter().zip(results) {
         let (outcome, sim) = r
@@ -772,6 +900,9 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
                 Outcome::Track(mae),
             ) => {
                 track[setting * plants + plant][usize::from(*triangle)] = mae;
+            }
+            (Job::Response { setting, plant }, Outcome::Response(settle, overshoot)) => {
+                response[setting * plants + plant] = Some((settle, overshoot));
             }
             _ => return Err(failed("internal: outcome of the wrong kind")),
         }
@@ -801,8 +932,29 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
             .total_cmp(&b.average.unwrap_or(f64::INFINITY))
     });
     let mut tracking = Vec::new();
-    for (si, &(w, n, tc)) in grid.settings.iter().enumerate() {
+    for (si, setting) in grid.settings.iter().enumerate() {
+        let Setting {
+            w,
+            n,
+            tc,
+            horizon_s,
+        } = *setting;
         let per_plant = &track[si * plants..(si + 1) * plants];
+        let steps = &response[si * plants..(si + 1) * plants];
+        // The worst over the plants; one that does not settle makes the setting unsettled.
+        let (step_settling_s, step_overshoot_percent) = if grid.score_steps {
+            let settle = steps
+                .iter()
+                .map(|r| r.and_then(|r| r.0))
+                .try_fold(0.0f64, |a, s| s.map(|s| a.max(s)));
+            let over = steps
+                .iter()
+                .map(|r| r.map_or(f64::INFINITY, |r| r.1))
+                .fold(0.0f64, f64::max);
+            (settle, Some(over))
+        } else {
+            (None, None)
+        };
         let [s, t] = per_plant[0];
         let worst = per_plant
             .iter()
@@ -817,10 +969,20 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
             triangle_mae: t,
             mae: 0.5 * (s + t),
             worst_mae: worst,
-            is_default: weight == grid.base.0 && n == grid.base.1 && tc == grid.base_tc,
+            step_settling_s,
+            step_overshoot_percent,
+            score: worst,
+            horizon_s,
+            is_default: weight == grid.base.0
+                && n == grid.base.1
+                && tc == grid.base_tc
+                && horizon_s.is_none(),
         });
     }
-    tracking.sort_by(|a, b| a.worst_mae.total_cmp(&b.worst_mae));
+    if grid.score_steps {
+        score_with_steps(&mut tracking);
+    }
+    tracking.sort_by(|a, b| a.score.total_cmp(&b.score));
     Ok(TuneReport {
         steps,
         tracking,
@@ -832,22 +994,45 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
     })
 }
 
+/// The model sweep's score: each term is 1 for the grid's best (worst-case MAE, worst-case
+/// settling), plus the worst overshoot in units of [`OVERSHOOT_UNIT`]; a setting whose step
+/// does not settle on some plant scores infinity.
+fn score_with_steps(tracking: &mut [TrackResult]) {
+    let best = |f: &dyn Fn(&TrackResult) -> Option<f64>| {
+        tracking
+            .iter()
+            .filter_map(f)
+            .filter(|v| v.is_finite() && *v > 0.0)
+            .fold(f64::INFINITY, f64::min)
+    };
+    let best_mae = best(&|t| Some(t.worst_mae));
+    let best_settle = best(&|t| t.step_settling_s);
+    for t in tracking.iter_mut() {
+        t.score = match (t.step_settling_s, t.step_overshoot_percent) {
+            (Some(settle), Some(over)) if best_mae.is_finite() && best_settle.is_finite() => {
+                t.worst_mae / best_mae + settle / best_settle + over / OVERSHOOT_UNIT
+            }
+            _ => f64::INFINITY,
+        };
+    }
+}
+
 /// The parameters of the chosen setting: base overrides, then the weight and N.
 pub fn chosen_params(
     grid: &Grid,
     report: &TuneReport,
     objective: Objective,
 ) -> Vec<(ParamId, f64)> {
-    let base = (grid.base.0, grid.base.1, grid.base_tc);
-    let (weight, n, tc) = match objective {
+    let base = (grid.base.0, grid.base.1, grid.base_tc, None);
+    let (weight, n, tc, horizon_s) = match objective {
         Objective::Mae => report
             .tracking
             .first()
-            .map_or(base, |t| (t.weight, t.n, t.tc)),
+            .map_or(base, |t| (t.weight, t.n, t.tc, t.horizon_s)),
         Objective::Settling => report
             .steps
             .first()
-            .map_or(base, |s| (s.weight, grid.base.1, grid.base_tc)),
+            .map_or(base, |s| (s.weight, grid.base.1, grid.base_tc, None)),
     };
     let mut out: Vec<(ParamId, f64)> = Vec::new();
     let mut set = |id: ParamId, v: f64| {
@@ -863,13 +1048,14 @@ pub fn chosen_params(
     for (id, v) in weight.params() {
         set(id, v);
     }
-    if let Some(h) = grid.horizon_s {
-        if let Some(id) = crate::params::find("MPC_HORIZON") {
-            set(id, tidy(h));
-        }
+    if let Some(h) = horizon_s {
+        set(ParamId::MPC_HORIZON, tidy(h));
     }
     if tc != grid.base_tc {
         set(ParamId::MPC_TC, tc);
+    }
+    if let Some(rate) = grid.du_rate {
+        set(ParamId::MPC_DU_MAX, du_max(rate, tc));
     }
     set(ParamId::REF_LOOKAHEAD_N, n as f64);
     out
@@ -925,23 +1111,40 @@ fn print_tables(report: &TuneReport, top: usize) {
         println!("Best by MAE (mean of sinusoid and triangle):");
     }
     println!(
-        "  {:<34} {:>4} {:>6} {:>10} {:>10} {:>10} {:>10}",
-        "weight", "N", "Tc [s]", "sin [m]", "tri [m]", "mean [m]", "worst [m]"
+        "  {:<34} {:>4} {:>6} {:>5} {:>10} {:>10} {:>10} {:>10} {:>7} {:>6} {:>6}",
+        "weight",
+        "N",
+        "Tc [s]",
+        "H [s]",
+        "sin [m]",
+        "tri [m]",
+        "mean [m]",
+        "worst [m]",
+        "step[s]",
+        "over%",
+        "score"
     );
     let default = report.tracking.iter().position(|t| t.is_default);
     for (i, t) in report.tracking.iter().enumerate() {
         if i >= top && Some(i) != default {
             continue;
         }
+        let opt = |v: Option<f64>, digits: usize| {
+            v.map_or_else(|| "-".to_string(), |v| format!("{v:.digits$}"))
+        };
         println!(
-            "  {:<34} {:>4} {:>6.3} {:>10.5} {:>10.5} {:>10.5} {:>10.5}{}",
+            "  {:<34} {:>4} {:>6.3} {:>5} {:>10.5} {:>10.5} {:>10.5} {:>10.5} {:>7} {:>6} {:>6.3}{}",
             t.weight.label(),
             t.n,
             t.tc,
+            opt(t.horizon_s, 2),
             t.sinusoid_mae,
             t.triangle_mae,
             t.mae,
             t.worst_mae,
+            opt(t.step_settling_s, 2),
+            opt(t.step_overshoot_percent, 1),
+            t.score,
             if t.is_default { "  (defaults)" } else { "" }
         );
     }
