@@ -265,23 +265,20 @@ fn autotune_checks_and_tunes_on_ardusub_sitl() {
     args.extend(thrust);
     let (code, out, err) = depthpilot_text(&args);
     eprintln!("{err}\n{out}");
-    // The checks and the excitation pass on ArduSub: the run ends written, or refused by the
-    // identification's open-loop validation gate, which a near-integrating heave (quadratic drag,
-    // no damping at rest) can miss on a short excitation although the force equation fits.
-    let last = err.trim().lines().last().unwrap_or_default();
-    assert!(
-        code == 0 || (code == 1 && last.contains("autotune: identify:")),
-        "{err}"
-    );
-    if code == 0 {
-        let j: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
-        assert_eq!(j["depth_source"], "LOCAL_POSITION_NED", "{j}");
-        let text = std::fs::read_to_string(&config).unwrap();
-        assert!(text.contains("DEPTH_SOURCE = 3"), "{text}");
-        assert!(text.contains("THR_EXPO = 1"), "{text}");
-    } else {
-        assert!(!config.exists());
-    }
+    // The checks, the excitation, the identification (validated on 10 s segments when the
+    // open-loop simulation of a near-integrating heave drifts), the tuning and the verification
+    // pass on ArduSub: a fast, well-damped step (chosen on tracking alone it took 4.5 s with
+    // 49 % overshoot), in ArduSub's frame, with the quadratic drag in the prediction.
+    assert_eq!(code, 0, "{err}");
+    let j: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(j["depth_source"], "LOCAL_POSITION_NED", "{j}");
+    let v = &j["verification"];
+    assert!(v["settling_s"].as_f64().unwrap() <= 3.0, "{j}");
+    assert!(v["overshoot_percent"].as_f64().unwrap() < 10.0, "{j}");
+    let text = std::fs::read_to_string(&config).unwrap();
+    assert!(text.contains("DEPTH_SOURCE = 3"), "{text}");
+    assert!(text.contains("THR_EXPO = 1"), "{text}");
+    assert!(text.contains("MDL_DRAGQ = "), "{text}");
     // The excitation flew in ArduSub's own frame at a rate worth fitting, and through the
     // quadratic curve it gives SITL's quadratic drag and a short lag.
     let mut fit = vec!["identify", record.to_str().unwrap(), "--json"];

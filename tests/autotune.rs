@@ -62,6 +62,10 @@ fn whole_chain_on_the_bluerov2_preset_writes_a_verified_config() {
     let predicted = j["predicted"]["sine_mae_m"].as_f64().unwrap();
     let mae = v["sine_mae_m"].as_f64().unwrap();
     assert!(v["settling_s"].as_f64().unwrap() <= 10.0, "{j}");
+    // Tuned for a fast, well-damped step as well as tracking (on ArduSub SITL the settings
+    // chosen on tracking alone took 4.5 s with 49 % overshoot).
+    assert!(v["settling_s"].as_f64().unwrap() <= 3.0, "{j}");
+    assert!(v["overshoot_percent"].as_f64().unwrap() < 10.0, "{j}");
     assert!(mae <= 0.08 && mae <= 2.0 * predicted + 0.005, "{j}");
     // Every stage reported its wall time.
     for stage in [
@@ -88,6 +92,10 @@ fn whole_chain_on_the_bluerov2_preset_writes_a_verified_config() {
     assert_eq!(get(ParamId::THR_EXPO), 1.0, "{text}");
     assert_eq!(get(ParamId::MPC_MODEL), 1.0, "{text}");
     assert!(value(&text, "MDL_MZ").is_some(), "{text}");
+    // The quadratic drag goes into the prediction; full thrust, the horizon in seconds.
+    assert!(get(ParamId::MDL_DRAGQ) > 40.0, "{text}");
+    assert_eq!(get(ParamId::MPC_U_MAX), 103.0, "{text}");
+    assert!(get(ParamId::MPC_HORIZON) > 0.0, "{text}");
 }
 
 #[test]

@@ -330,8 +330,8 @@ fn tune_on_a_quadratic_drag_vehicle_scores_the_step_and_flies_50_hz() {
     assert_eq!(value(ParamId::MPC_U_MAX), Some(103.0), "{chosen:?}");
     assert_eq!(value(ParamId::MPC_M), Some(20.0), "{chosen:?}");
     assert!(value(ParamId::MDL_DRAGQ).unwrap() > 30.0, "{chosen:?}");
-    // Independently: the chosen setting's 1 m step on the identified vehicle settles within the
-    // worst case the sweep reported, to 5 cm, with little overshoot.
+    // Independently: the chosen setting's 1 m step on the identified vehicle settles as the
+    // sweep reported, to 5 cm, with little overshoot, and no faster than the worst plant's.
     let plant = depthpilot::tools::tune::load_model(&model, true)
         .unwrap()
         .plants
@@ -352,9 +352,11 @@ fn tune_on_a_quadratic_drag_vehicle_scores_the_step_and_flies_50_hz() {
     }
     let r = run(&case).expect("scenario runs");
     let step = r.step_response(0.0, 15.0, 1.0, 2.0, 0.05);
-    eprintln!("chosen {chosen:?}: step {step:?}, sweep's worst {settle} s");
+    eprintln!("chosen {chosen:?}: step {step:?}, sweep's {settle} s");
     let own = step.settling_time.expect("settles");
-    assert!(own <= settle + 1e-9, "{own} vs {settle}");
+    assert!((own - settle).abs() < 1e-9, "{own} vs {settle}");
+    let worst = num(best, "step_worst_settling_s").unwrap_or_else(|| panic!("{best}"));
+    assert!(worst >= own, "{best}");
     assert!(own < 3.0 && step.overshoot_percent < 10.0, "{step:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }

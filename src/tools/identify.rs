@@ -519,8 +519,14 @@ fn segment_agreement(fit: &HeaveFit, data: &Dataset, seconds: f64) -> f64 {
     let len = ((seconds / data.dt).round() as usize).max(8);
     let mut simulated = Vec::with_capacity(data.depth.len());
     let mut start = 0;
-    while start < data.depth.len() {
-        let end = (start + len).min(data.depth.len());
+    let n = data.depth.len();
+    while start + 1 < n {
+        // A short tail joins the last piece (a simulation needs a few samples to start from).
+        let end = if start + len + len / 2 >= n {
+            n
+        } else {
+            start + len
+        };
         let piece = Dataset {
             t: data.t[start..end].to_vec(),
             depth: data.depth[start..end].to_vec(),

@@ -202,14 +202,17 @@ pub struct TrackResult {
     /// The largest such mean over the plants flown (the mismatch set; = mae with one plant):
     /// [m].
     pub worst_mae: f64,
-    /// Model sweeps: the worst settling time to 5 cm of a 1 m GUIDED step over the plants [s]
-    /// (None: one did not settle, or no step flown).
+    /// Model sweeps: the settling time to 5 cm of a 1 m GUIDED step on the nominal plant [s]
+    /// (None: it did not settle, or no step flown).
     pub step_settling_s: Option<f64>,
+    /// Model sweeps: the worst such settling time over the plants [s] (None: one did not settle).
+    pub step_worst_settling_s: Option<f64>,
     /// Model sweeps: the worst overshoot of that step over the plants [%].
     pub step_overshoot_percent: Option<f64>,
     /// What the table is sorted by (smaller is better): worst_mae, or for a model sweep
-    /// worst_mae / the grid's best + step settling / the grid's best + overshoot / 10 %, so
-    /// a fast, well-damped step counts as much as tracking.
+    /// worst_mae / the grid's best + nominal step settling / the grid's best + worst overshoot
+    /// / 10 %, so a fast, well-damped step counts as much as tracking (infinite when the step
+    /// does not settle on every plant).
     pub score: f64,
     /// Whether this is the base configuration.
     pub is_default: bool,
@@ -941,9 +944,11 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
         } = *setting;
         let per_plant = &track[si * plants..(si + 1) * plants];
         let steps = &response[si * plants..(si + 1) * plants];
-        // The worst over the plants; one that does not settle makes the setting unsettled.
-        let (step_settling_s, step_overshoot_percent) = if grid.score_steps {
-            let settle = steps
+        // Settling on the nominal plant (the worst corner of the set would pick a sluggish
+        // weight; on ArduSub SITL the nominal figure is what the vehicle does) and the worst
+        // overshoot over the plants; one that does not settle makes the setting unsettled.
+        let (step_settling_s, step_worst_settling_s, step_overshoot_percent) = if grid.score_steps {
+            let worst = steps
                 .iter()
                 .map(|r| r.and_then(|r| r.0))
                 .try_fold(0.0f64, |a, s| s.map(|s| a.max(s)));
@@ -951,9 +956,9 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
                 .iter()
                 .map(|r| r.map_or(f64::INFINITY, |r| r.1))
                 .fold(0.0f64, f64::max);
-            (settle, Some(over))
+            (steps[0].and_then(|r| r.0), worst, Some(over))
         } else {
-            (None, None)
+            (None, None, None)
         };
         let [s, t] = per_plant[0];
         let worst = per_plant
@@ -970,6 +975,7 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
             mae: 0.5 * (s + t),
             worst_mae: worst,
             step_settling_s,
+            step_worst_settling_s,
             step_overshoot_percent,
             score: worst,
             horizon_s,
@@ -994,7 +1000,7 @@ pub fn sweep(grid: &Grid, threads: usize, progress: &ProgressBar) -> Result<Tune
     })
 }
 
-/// The model sweep's score: each term is 1 for the grid's best (worst-case MAE, worst-case
+/// The model sweep's score: each term is 1 for the grid's best (worst-case MAE, nominal
 /// settling), plus the worst overshoot in units of [`OVERSHOOT_UNIT`]; a setting whose step
 /// does not settle on some plant scores infinity.
 fn score_with_steps(tracking: &mut [TrackResult]) {
@@ -1009,7 +1015,11 @@ fn score_with_steps(tracking: &mut [TrackResult]) {
     let best_settle = best(&|t| t.step_settling_s);
     for t in tracking.iter_mut() {
         t.score = match (t.step_settling_s, t.step_overshoot_percent) {
-            (Some(settle), Some(over)) if best_mae.is_finite() && best_settle.is_finite() => {
+            (Some(settle), Some(over))
+                if t.step_worst_settling_s.is_some()
+                    && best_mae.is_finite()
+                    && best_settle.is_finite() =>
+            {
                 t.worst_mae / best_mae + settle / best_settle + over / OVERSHOOT_UNIT
             }
             _ => f64::INFINITY,
