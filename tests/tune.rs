@@ -4,6 +4,7 @@
 mod common;
 
 use common::{assert_refused, depthpilot, json_report, tempdir, wait_for_persisted};
+use depthpilot::analysis::scenario::Profile;
 use depthpilot::params::file::load_config;
 use depthpilot::params::{ParamId, ParamStore, Source};
 
@@ -183,8 +184,18 @@ fn bad_arguments_exit_2_with_one_line() {
 /// The sinusoid MAE on `plant` with the daemon defaults plus `params`, flown closed loop in the
 /// simulator (independently of tune's own rows).
 fn sinusoid_mae(plant: &depthpilot::tools::tune::Plant, params: &[(ParamId, f64)]) -> f64 {
-    use depthpilot::analysis::scenario::{run, Profile, Scenario};
-    let mut case = Scenario::new(Profile::Sinusoid { duration: 200.0 })
+    let r = fly(plant, params, Profile::Sinusoid { duration: 200.0 });
+    r.error_stats(0.0, r.duration).expect("samples").mae
+}
+
+/// `profile` on `plant` with the daemon defaults plus `params`, closed loop in the simulator.
+fn fly(
+    plant: &depthpilot::tools::tune::Plant,
+    params: &[(ParamId, f64)],
+    profile: Profile,
+) -> depthpilot::analysis::scenario::ScenarioRun {
+    use depthpilot::analysis::scenario::{run, Scenario};
+    let mut case = Scenario::new(profile)
         .seed(1)
         .param("MPC_E1", ParamId::MPC_E1.def().min);
     for &(name, v) in &plant.sim {
@@ -193,8 +204,19 @@ fn sinusoid_mae(plant: &depthpilot::tools::tune::Plant, params: &[(ParamId, f64)
     for &(id, v) in params {
         case = case.param(id.name(), v);
     }
-    let r = run(&case).expect("scenario runs");
-    r.error_stats(0.0, r.duration).expect("samples").mae
+    run(&case).expect("scenario runs")
+}
+
+/// identify's model of the ArduSub SITL excitation fixture, with `extra` arguments.
+fn identified_model(dir: &std::path::Path, extra: &[&str]) -> std::path::PathBuf {
+    let model = dir.join("model.json");
+    let fixture = common::fixture("identify-excite.tlog.gz");
+    let mut args = vec!["identify", fixture.to_str().unwrap()];
+    args.extend(extra);
+    args.extend(["--write-model", model.to_str().unwrap()]);
+    let out = depthpilot(&args);
+    assert!(out.status.success(), "{out:?}");
+    model
 }
 
 /// `tune --model` flies the vehicle identify found on ArduSub SITL (m_z ~2, f ~50, lag ~0.3 s,
@@ -205,16 +227,8 @@ fn sinusoid_mae(plant: &depthpilot::tools::tune::Plant, params: &[(ParamId, f64)
 #[test]
 fn tune_on_an_identified_vehicle_differs_from_uvic_and_beats_the_defaults_there() {
     let dir = tempdir("model");
-    let model = dir.join("model.json");
+    let model = identified_model(&dir, &[]);
     let tuned = dir.join("tuned.toml");
-    let fixture = common::fixture("identify-excite.tlog.gz");
-    let out = depthpilot(&[
-        "identify",
-        fixture.to_str().unwrap(),
-        "--write-model",
-        model.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{out:?}");
     let report = json_report(&depthpilot(&[
         "tune",
         "--quick",
@@ -285,21 +299,8 @@ fn tune_on_an_identified_vehicle_differs_from_uvic_and_beats_the_defaults_there(
 #[test]
 fn tune_on_a_quadratic_drag_vehicle_scores_the_step_and_flies_50_hz() {
     let dir = tempdir("model-drag");
-    let model = dir.join("model.json");
-    let fixture = common::fixture("identify-excite.tlog.gz");
-    let out = depthpilot(&[
-        "identify",
-        fixture.to_str().unwrap(),
-        "--expo",
-        "1",
-        "--fmax",
-        "103",
-        "--deadband",
-        "0.0625",
-        "--write-model",
-        model.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{out:?}");
+    let thrust = ["--expo", "1", "--fmax", "103", "--deadband", "0.0625"];
+    let model = identified_model(&dir, &thrust);
     let report = json_report(&depthpilot(&[
         "tune",
         "--quick",
@@ -336,21 +337,12 @@ fn tune_on_a_quadratic_drag_vehicle_scores_the_step_and_flies_50_hz() {
         .unwrap()
         .plants
         .remove(0);
-    use depthpilot::analysis::scenario::{run, Profile, Scenario};
-    let mut case = Scenario::new(Profile::Setpoint {
+    let profile = Profile::Setpoint {
         from: Some(1.0),
         depth: 2.0,
         duration: 15.0,
-    })
-    .seed(1)
-    .param("MPC_E1", ParamId::MPC_E1.def().min);
-    for &(name, v) in &plant.sim {
-        case = case.sim_param(name, v);
-    }
-    for &(id, v) in &chosen {
-        case = case.param(id.name(), v);
-    }
-    let r = run(&case).expect("scenario runs");
+    };
+    let r = fly(&plant, &chosen, profile);
     let step = r.step_response(0.0, 15.0, 1.0, 2.0, 0.05);
     eprintln!("chosen {chosen:?}: step {step:?}, sweep's {settle} s");
     let own = step.settling_time.expect("settles");
