@@ -118,8 +118,9 @@ pub struct TuneArgs {
     /// bundled UVIC-I plant: the simulator takes its mass, damping, lag, dead time, deadband,
     /// thrust scale, buoyancy and depth noise, the controller its recommended MDL_* / THR_*
     /// values; every setting flies a mismatch set around it (mass and damping +-30 %, lag
-    /// +-50 %, deadband) and is scored by its worst MAE there; the control period MPC_TC (with
-    /// the horizon MPC_HORIZON kept in seconds) and the look-ahead in seconds are swept too.
+    /// +-50 %, deadband) and is scored by its worst MAE there together with a 1 m step's
+    /// settling and overshoot; the control period MPC_TC (down to 20 ms) and the horizon
+    /// MPC_HORIZON in seconds are swept too, with the full thrust and MPC_M 20.
     #[arg(long, value_name = "FILE")]
     pub model: Option<PathBuf>,
     /// No progress bar.
@@ -314,7 +315,7 @@ pub struct Model {
     pub horizons_s: Vec<f64>,
     /// MPC_DU_MAX as a rate [N/s]: the full thrust swing over a few lags and dead times.
     pub du_rate: f64,
-    /// The model's own loop delay (lag + dead time + m/f) [s], which sets the look-ahead grid.
+    /// The model's own loop delay (lag + dead time + m/f) [s], which sets the horizons.
     pub loop_delay_s: f64,
 }
 
@@ -622,28 +623,23 @@ impl Grid {
                 }]
             }
             Some(m) => {
-                // Rates from 50 Hz (MPC_TC's floor) to the base, the horizon in seconds;
-                // look-ahead in multiples of the model's loop delay, as steps of each rate.
+                // Rates from 50 Hz (MPC_TC's floor) to the base, the horizon in seconds. No
+                // look-ahead: the missions are previewed, and on ArduSub SITL's model one loop
+                // delay ahead lost at every weight and rate.
                 let tcs: &[f64] = &[0.02, base_tc];
-                // The missions are previewed: a look-ahead on top never helped a fast vehicle
-                // (ArduSub SITL's model: 1 loop delay ahead lost at every weight and rate).
-                let lookahead: &[f64] = &[0.0];
                 let horizons = &m.horizons_s[..if args.quick { 1 } else { m.horizons_s.len() }];
                 for w in 0..weights.len() {
                     for &tc in tcs {
                         for &h in horizons {
-                            for &k in lookahead {
-                                let steps = ((k * m.loop_delay_s / tc).round() as usize).min(200);
-                                push_unique(
-                                    &mut settings,
-                                    Setting {
-                                        w,
-                                        n: steps,
-                                        tc: tidy(tc),
-                                        horizon_s: Some(h),
-                                    },
-                                );
-                            }
+                            push_unique(
+                                &mut settings,
+                                Setting {
+                                    w,
+                                    n: 0,
+                                    tc: tidy(tc),
+                                    horizon_s: Some(h),
+                                },
+                            );
                         }
                     }
                 }
