@@ -9,7 +9,13 @@ use common::{
 };
 use depthpilot::params::ParamId;
 
+/// The real-time test below (a served simulator on the wall clock) must not share the cores with
+/// the simulation stage of the others (which takes every core): under that load its vehicle's
+/// depth stream stalled and the excitation aborted on the depth failsafe.
+static REAL_TIME: std::sync::RwLock<()> = std::sync::RwLock::new(());
+
 fn autotune(extra: &[&str]) -> (i32, String, String) {
+    let _shared = REAL_TIME.read().unwrap_or_else(|e| e.into_inner());
     let mut args = vec![
         "autotune",
         "--vehicle",
@@ -201,6 +207,7 @@ fn vehicle_mode(address: &str) -> Option<u32> {
 /// BlueROV2 preset): exit 1 saying so, nothing written, the vehicle left in MANUAL.
 #[test]
 fn ctrl_c_during_the_excitation_leaves_the_vehicle_in_manual_and_writes_nothing() {
+    let _alone = REAL_TIME.write().unwrap_or_else(|e| e.into_inner());
     let sim = common::SimProcess::start(&["--vehicle", "bluerov2"]);
     let dir = tempdir("autotune-int");
     let config = dir.join("never.toml");
