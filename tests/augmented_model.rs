@@ -53,3 +53,45 @@ fn the_augmented_model_needs_the_kalman_filter() {
         .to_string();
     assert!(err.contains("EST_MODE"), "{err}");
 }
+
+/// Mean of the signed error (true depth minus z_d, + = deeper) on a 5 cm/s descent, 1 -> 3 m.
+fn ramp_lead(extra: &[(&str, f64)]) -> f64 {
+    use depthpilot::mission::item::{MissionItem, SPEED_TYPE_DESCENT};
+    use depthpilot::mission::{Mission, MissionLimits};
+    let mission = Mission::new(
+        vec![
+            MissionItem::home(),
+            MissionItem::change_speed(1, SPEED_TYPE_DESCENT, 0.05),
+            MissionItem::waypoint(2, 3.0, 0.0),
+        ],
+        &MissionLimits::default(),
+    )
+    .expect("valid mission");
+    let mut case = Scenario::new(Profile::Mission {
+        mission,
+        start_depth: Some(1.0),
+        duration: 40.0,
+    });
+    for &(name, value) in extra {
+        case = case.param(name, value);
+    }
+    let flown = run(&case).expect("case flies");
+    let (sum, n) = flown
+        .times()
+        .iter()
+        .zip(flown.errors())
+        .filter(|(t, _)| (15.0..35.0).contains(*t))
+        .fold((0.0, 0), |(s, n), (_, e)| (s + e, n + 1));
+    sum / n as f64
+}
+
+#[test]
+fn the_true_depth_is_put_on_the_profile_not_the_late_reading() {
+    // The reading is 0.1 s late: steering it onto z_d(t) puts the vehicle 0.1 s ahead of the
+    // profile, 5 mm on a 5 cm/s ramp.
+    let aligned = ramp_lead(&[]);
+    let reading = ramp_lead(&[("MDL_SENS_DELAY", 0.0)]);
+    println!("mean lead on the ramp: defaults {aligned:+.5} m, MDL_SENS_DELAY 0 {reading:+.5} m");
+    assert!(aligned.abs() < 0.0015, "defaults lead by {aligned:+.5} m");
+    assert!(reading > 0.0035, "reading on z_d: lead {reading:+.5} m");
+}

@@ -145,6 +145,9 @@ pub struct DepthController {
     prediction: Prediction,
     schedule: AlphaSchedule,
     reference_mode: ReferenceMode,
+    /// How late the depth reading is [s]: the reference is drawn this much earlier, so the
+    /// predicted reading tracks the profile as late as it sees the vehicle.
+    reading_delay: f64,
     adapter: Option<LookAheadAdapter>,
     estimator: Estimator,
     reference: Vec<f64>,
@@ -249,6 +252,7 @@ impl DepthController {
             prediction,
             schedule,
             reference_mode,
+            reading_delay: reading_delay(params),
             adapter,
             estimator,
             reference: vec![0.0; params.prediction_steps()],
@@ -291,6 +295,7 @@ impl DepthController {
             }
         }
         self.reference_mode = reference_mode;
+        self.reading_delay = reading_delay(params);
         Ok(())
     }
 
@@ -450,7 +455,13 @@ impl DepthController {
             None => self.reference_mode,
         };
         let z_d = profile.depth_at(t);
-        let z_ref = build_reference(profile, mode, t, self.tc, &mut self.reference)?;
+        let z_ref = build_reference(
+            profile,
+            mode,
+            t - self.reading_delay,
+            self.tc,
+            &mut self.reference,
+        )?;
         if !z_d.is_finite() {
             return Err(ReferenceError::NonFiniteProfile { t, value: z_d }.into());
         }
@@ -510,6 +521,16 @@ impl DepthController {
             ReferenceMode::Setpoint => ReferenceMode::LookAhead { n },
             other => other.with_lookahead(n),
         }
+    }
+}
+
+/// The part of the modelled dead time that is the depth reading's own delay (MDL_SENS_DELAY, at
+/// most MDL_DELAY; MPC_MODEL 1 only). The prediction is of the reading, which shows the vehicle
+/// that late: compared with z_d(t + i Tc) it would put the vehicle that far ahead of the profile.
+fn reading_delay(params: &Params) -> f64 {
+    match params.mpc_model {
+        PredictionKind::Paper => 0.0,
+        PredictionKind::Augmented => params.mdl_sens_delay.clamp(0.0, params.mdl_delay.max(0.0)),
     }
 }
 

@@ -277,4 +277,6 @@ param_table! {
         "1: setpoints streamed along a line (GUIDED/ALT_HOLD, a few Hz) are continued along it for 1 s, so preview sees where the stream goes; 0: each setpoint is a step." }
     MDL_DRAGQ => mdl_dragq: f64 { Real32, default 0.0, range 0.0, 10000.0, units "N s^2/m^2", Model, rebuild true,
         "Quadratic drag c of MPC_MODEL 1: drag force (MDL_F + c|v|) v, integrated in the free response and linearised at the estimated speed (BlueROV2 on ArduSub SITL: ~66); 0 = linear drag only." }
+    MDL_SENS_DELAY => mdl_sens_delay: f64 { Real32, default 0.1, range 0.0, 1.0, units "s", Model, rebuild false,
+        "Of MDL_DELAY, how late the depth reading itself is (sensor, filter, telemetry; at most MDL_DELAY is used; MPC_MODEL 1): the MPC puts the true depth, not the late reading, on z_d. The bundled simulator's sensor delay is 0.1 s." }
 }
