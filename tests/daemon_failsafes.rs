@@ -822,14 +822,18 @@ fn steps_on_a_plant_unlike_the_model_raise_no_force_warning_but_buoyancy_changes
 #[test]
 fn max_depth_envelope_holds_and_a_breach_surfaces() {
     let max = 3.0;
-    // Flown on the paper's controller (6 Hz, its model, scheduled weight). With the defaults
-    // (MPC_MODEL 1 at 20 Hz) the envelope does not yet hold against the 15 N push at the limit:
-    // estimate 3.018 m, truth 3.038 m, and the breach failsafe surfaces; open.
+    // Flown on the paper's controller (6 Hz, its model and horizons, scheduled weight). With the
+    // defaults (MPC_MODEL 1 at 50 Hz) the envelope does not yet hold against the 15 N push at the
+    // limit: estimate 3.018 m, truth 3.037 m (the push is seen only once it has moved the
+    // vehicle), and the breach failsafe surfaces; open.
     let mut f = Flight::new(
         &[
             ("DP_MAX_DEPTH", max),
             ("MPC_MODEL", 0.0),
             ("MPC_TC", 0.166667),
+            ("MPC_M", 8.0),
+            ("MPC_HORIZON", 0.0),
+            ("MPC_DU_MAX", 4.0),
             ("MPC_ALPHA_MODE", 1.0),
             ("MPC_ALPHA", 1.0),
             ("EST_DIST_NOISE", 1.0),

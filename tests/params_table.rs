@@ -12,11 +12,12 @@ fn contract_names_exist_with_their_defaults() {
     let store = ParamStore::new();
     let expect = [
         ("MPC_P", 80.0),
-        ("MPC_M", 8.0),
-        // Chosen by `experiment fair` (README, "Fair evaluation"), not the paper's 6 Hz / alpha 1.
-        ("MPC_TC", f64::from(0.05f32)),
+        // Chosen by `experiment fair` (README, "Fair evaluation"), not the paper's 6 Hz / m 8 /
+        // alpha 1.
+        ("MPC_M", 20.0),
+        ("MPC_TC", f64::from(0.02f32)),
         ("MPC_ALPHA_MODE", 0.0),
-        ("MPC_ALPHA", f64::from(0.02f32)),
+        ("MPC_ALPHA", f64::from(0.05f32)),
         ("MPC_E1", f64::from(0.05f32)),
         ("MPC_E2", 0.5),
         ("REF_LOOKAHEAD_N", 0.0),
@@ -129,6 +130,7 @@ fn refusals_keep_the_old_value_and_name_the_reason() {
 #[test]
 fn cross_parameter_rules_are_enforced() {
     let mut s = ParamStore::new();
+    s.set("MPC_M", 8.0).unwrap();
     s.set("MPC_P", 10.0).unwrap();
     let err = s.set("MPC_M", 12.0).unwrap_err();
     assert!(
@@ -233,7 +235,7 @@ fn markdown_table_lists_every_parameter() {
     for d in TABLE.iter() {
         assert!(t.contains(&format!("| `{}` |", d.name)), "{}", d.name);
     }
-    assert!(t.contains("| `MPC_TC` | mpc | REAL32 | 0.05 | 0.02 .. 2 | s |"));
+    assert!(t.contains("| `MPC_TC` | mpc | REAL32 | 0.02 | 0.02 .. 2 | s |"));
 }
 
 #[test]

@@ -213,6 +213,10 @@ impl Scenario {
     pub fn paper(profile: Profile, scheduled: bool, n: usize) -> Scenario {
         Scenario::new(profile)
             .param("MPC_TC", 0.166667)
+            .param("MPC_P", 80.0)
+            .param("MPC_M", 8.0)
+            .param("MPC_HORIZON", 0.0)
+            .param("MPC_DU_MAX", 4.0)
             .param("MPC_MODEL", 0.0)
             .param("MDL_LAG", 0.0)
             .param("MDL_DELAY", 0.0)

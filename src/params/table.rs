@@ -170,13 +170,13 @@ param_table! {
     // --- MPC (paper section 2-3) ---
     MPC_P => mpc_p: usize { Int32, default 80, range 2, 400, units "steps", Mpc, rebuild true,
         "Prediction horizon p, in control periods (paper: 80)." }
-    MPC_M => mpc_m: usize { Int32, default 8, range 1, 20, units "steps", Mpc, rebuild true,
-        "Control horizon m = number of QP variables (paper: 8); must be <= MPC_P." }
-    MPC_TC => mpc_tc: f64 { Real32, default 0.05, range 0.02, 2.0, units "s", Mpc, rebuild true,
-        "Control period Tc; a step runs when vehicle time has advanced by Tc (paper: 1/6 s; the default 50 ms was chosen by `experiment fair`)." }
+    MPC_M => mpc_m: usize { Int32, default 20, range 1, 20, units "steps", Mpc, rebuild true,
+        "Control horizon m = number of QP variables (paper: 8; the default 20 was chosen by `experiment fair`); must be <= MPC_P." }
+    MPC_TC => mpc_tc: f64 { Real32, default 0.02, range 0.02, 2.0, units "s", Mpc, rebuild true,
+        "Control period Tc; a step runs when vehicle time has advanced by Tc (paper: 1/6 s; the default 20 ms, one step per depth sample at DEPTH_RATE 50, was chosen by `experiment fair`)." }
     MPC_ALPHA_MODE => mpc_alpha_scheduled: bool { Int32, default 0, range 0, 1, units "", Mpc, rebuild false,
         "Control-increment weight: 0 fixed (MPC_ALPHA, the default), 1 scheduled on the depth error (paper eq. 11)." }
-    MPC_ALPHA => mpc_alpha: f64 { Real32, default 0.02, range 0.0, 100.0, units "", Mpc, rebuild false,
+    MPC_ALPHA => mpc_alpha: f64 { Real32, default 0.05, range 0.0, 100.0, units "", Mpc, rebuild false,
         "Weight alpha (Gu = alpha I): the fixed value in mode 0, the small-error value in mode 1 (paper: 1)." }
     MPC_E1 => mpc_e1: f64 { Real32, default 0.05, range 0.001, 10.0, units "m", Mpc, rebuild false,
         "Depth error at or below which the scheduled weight is MPC_ALPHA; must be < MPC_E2." }
@@ -184,8 +184,8 @@ param_table! {
         "Depth error at or above which the scheduled weight is 0 (fastest response)." }
     MPC_U_MAX => mpc_u_max: f64 { Real32, default 32.0, range 1.0, 500.0, units "N", Mpc, rebuild false,
         "Net vertical thrust limit |u| <= U_MAX inside the optimisation (bundled sim: ~32 N at pilot gain 0.5)." }
-    MPC_DU_MAX => mpc_du_max: f64 { Real32, default 4.0, range 0.1, 500.0, units "N/step", Mpc, rebuild false,
-        "Thrust change limit |du| per control period inside the optimisation." }
+    MPC_DU_MAX => mpc_du_max: f64 { Real32, default 1.6, range 0.1, 500.0, units "N/step", Mpc, rebuild false,
+        "Thrust change limit |du| per control period inside the optimisation (default: 80 N/s at the default MPC_TC)." }
     MPC_ENVELOPE => mpc_envelope: bool { Int32, default 1, range 0, 1, units "", Mpc, rebuild false,
         "1: predicted depth constrained to 0..DP_MAX_DEPTH over the horizon; 0: thrust limits only." }
     MPC_QP_ITER => mpc_qp_iter: usize { Int32, default 0, range 0, 1000, units "", Mpc, rebuild false,
@@ -260,7 +260,7 @@ param_table! {
     // --- Prediction model of a real vehicle (appended: indices above stay as they were) ---
     MPC_MODEL => mpc_model: PredictionKind { Int32, default 1, range 0, 1, units "", Mpc, rebuild true,
         "Prediction model: 0 the paper's (no lag), 1 with thruster lag MDL_LAG, dead time MDL_DELAY and the estimated disturbance force (offset-free; needs EST_MODE 1 for the force)." }
-    MPC_HORIZON => mpc_horizon: f64 { Real32, default 0.0, range 0.0, 60.0, units "s", Mpc, rebuild true,
+    MPC_HORIZON => mpc_horizon: f64 { Real32, default 4.0, range 0.0, 60.0, units "s", Mpc, rebuild true,
         "Prediction horizon in seconds, so a faster MPC_TC keeps it: p = MPC_HORIZON / MPC_TC (at least MPC_M, at most 400); 0 = MPC_P steps." }
     MDL_LAG => mdl_lag: f64 { Real32, default 0.2, range 0.0, 2.0, units "s", Model, rebuild true,
         "Thruster/ESC first-order lag time constant (MPC_MODEL 1; identify measures it); 0 = thrust acts at once." }
