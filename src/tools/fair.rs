@@ -183,10 +183,12 @@ struct Vehicle {
 
 /// depthpilot's settings for the BlueROV2 preset: its thrust chain (the ArduSub settings of
 /// docs/ardusub.md: LOCAL_POSITION_NED, quadratic curve, 103 N, deadband), its own mass, lag and
-/// sensor delay, and a damping, weight and disturbance noise picked by a short sweep on the
-/// sinusoid (seed 1). The earlier 20 Hz ArduSub SITL settings (m_z 10, f 20, alpha 0.05)
+/// sensor delay, a damping picked by a short sweep on the sinusoid (seed 1), and the weight
+/// alpha 0.3 from a sweep at the 50 Hz defaults (2 seeds, sinusoid, +10 N step, mismatch set):
+/// alpha 0.1-0.15 lose the light corners (6-39 mm), 1 with EST_DIST_NOISE 1 let the +10 N step
+/// run to 0.34 m. The earlier 20 Hz ArduSub SITL settings (m_z 10, f 20, alpha 0.05)
 /// limit-cycle on this plant; the 50 Hz ones with MDL_DRAGQ were not evaluated here.
-const BLUEROV2_SETTINGS: [(&str, f64); 14] = [
+const BLUEROV2_SETTINGS: [(&str, f64); 13] = [
     ("DEPTH_SOURCE", 3.0),
     ("THR_EXPO", 1.0),
     ("THR_FMAX", 103.0),
@@ -197,8 +199,7 @@ const BLUEROV2_SETTINGS: [(&str, f64); 14] = [
     ("MDL_LAG", 0.05),
     ("MDL_DELAY", 0.1),
     ("MPC_HORIZON", 3.0),
-    ("MPC_ALPHA", 1.0),
-    ("EST_DIST_NOISE", 1.0),
+    ("MPC_ALPHA", 0.3),
     ("MPC_U_MAX", 60.0),
     ("MPC_DU_MAX", 15.0),
 ];
