@@ -3,8 +3,8 @@
 //! a running daemon with `--apply --gcs`.
 //!
 //! Measured on the bundled simulator with the daemon's defaults (default sensor noise and lags,
-//! seed 1): dt ~ 1.6 s (both periods), N = 32 at Tc = 0.05 s. The tests accept dt in 1.0..2.5 s
-//! and N in 20..50.
+//! seed 1): dt ~ 1.6-1.7 s (both periods), N = 32 at Tc = 0.05 s, 85 at 0.02 s. The tests accept
+//! dt in 1.0..2.5 s and N = dt / Tc in that range at the default Tc.
 
 mod common;
 
@@ -20,7 +20,16 @@ use depthpilot::params::ParamId;
 use depthpilot::tools::calibrate::{analyze, CalibrationPlan};
 use depthpilot_sim::SimConfig;
 
-const N_RANGE: std::ops::RangeInclusive<u64> = 20..=50;
+/// N for a lag of `seconds` at the default control period.
+fn steps(seconds: f64) -> u64 {
+    let tc = depthpilot::params::ParamStore::new().get("MPC_TC").unwrap();
+    (seconds / tc).round() as u64
+}
+
+/// N for a lag of 1.0..2.5 s.
+fn n_range() -> std::ops::RangeInclusive<u64> {
+    steps(1.0)..=steps(2.5)
+}
 
 fn state_n(dir: &Path) -> Option<f64> {
     persisted_params(dir).map(|store| store.value(ParamId::REF_LOOKAHEAD_N))
@@ -46,7 +55,7 @@ fn sim_calibration_measures_the_lag_deterministically_and_applies_n() {
     let n = first["n"].as_u64().unwrap();
     let dt = first["dt"].as_f64().unwrap();
     let tc = first["tc"].as_f64().unwrap();
-    assert!(N_RANGE.contains(&n), "N = {n}");
+    assert!(n_range().contains(&n), "N = {n}");
     assert!((1.0..=2.5).contains(&dt), "dt = {dt}");
     assert_eq!(n, (dt / tc).round() as u64);
     let periods = first["periods"].as_array().unwrap();
@@ -129,7 +138,7 @@ fn the_estimate_agrees_with_true_depth_through_scenario_runner() {
         "estimated dt {:.3} s N {}, true dt {:.3} s N {}",
         estimated.dt, estimated.n, truth.dt, truth.n
     );
-    assert!(N_RANGE.contains(&(estimated.n as u64)));
+    assert!(n_range().contains(&(estimated.n as u64)));
     assert!((estimated.dt - truth.dt).abs() < 0.5);
     // The start found from the logged z_d is the scenario's t = 0 plus the hold.
     assert!(
@@ -227,8 +236,11 @@ fn a_remote_vehicle_must_be_armed_and_is_calibrated_over_its_link() {
     eprintln!("lockstep: {sim}");
     let (rn, sn) = (remote["n"].as_i64().unwrap(), sim["n"].as_i64().unwrap());
     // Over TCP at 20x the link adds ~0.1 s (5 ms ticks of the server) of lag.
-    assert!((rn - sn).abs() <= 3, "remote N {rn} vs lockstep N {sn}");
-    assert!((30..=70).contains(&rn));
+    assert!(
+        (rn - sn).unsigned_abs() <= steps(0.15),
+        "remote N {rn} vs lockstep N {sn}"
+    );
+    assert!((steps(1.5)..=steps(3.5)).contains(&(rn as u64)));
 }
 
 #[test]
