@@ -31,7 +31,7 @@ from pymavlink import mavutil  # noqa: E402
 
 HEADER = "t,depth,speed,z_d,z_ref,u,alpha,n,solve_us,mode"
 MODES = {"MANUAL", "ALT_HOLD", "GUIDED", "AUTO", "SURFACE"}
-TC = 0.05  # the daemon's default MPC_TC
+TC = 0.02  # the daemon's default MPC_TC
 SAMPLE_PERIOD = 1.0 / 50.0  # DEPTH_RATE default
 NEUTRAL_Z = 500
 
@@ -226,7 +226,8 @@ def check_logs(args):
     vl = check_vehicle_tlog(vehicle[0], args.killed)
     cs = check_csv(csvs[0], args.target, args.killed)
     check(vl["manual"] >= 0.9 * cs["rows"], f"a MANUAL_CONTROL per control step at least ({vl['manual']} for {cs['rows']} steps)")
-    check(vl["gpi"] > 2 * cs["rows"], f"vehicle-rate GLOBAL_POSITION_INT on the vehicle link ({vl['gpi']} for {cs['rows']} steps)")
+    # One depth sample per SAMPLE_PERIOD, a step per TC: every sample is logged, not one per step.
+    check(vl["gpi"] >= 0.9 * cs["rows"] * TC / SAMPLE_PERIOD, f"vehicle-rate GLOBAL_POSITION_INT on the vehicle link ({vl['gpi']} for {cs['rows']} steps)")
     # After SIGKILL the files end at different points (each flushes its own buffer when full).
     slack = 0.5 if args.killed else 0.1
     check(abs(gc["gpi"] - cs["rows"]) <= slack * cs["rows"] + 5, f"one GLOBAL_POSITION_INT per control step to the GCS ({gc['gpi']} for {cs['rows']} steps)")
