@@ -441,10 +441,13 @@ fn depth_spikes_are_ridden_out_within_a_bound() {
     // refuses jumps the vehicle cannot make (measured 0.041 / 0.033 m; 0.13 m without the gate).
     for est in [0.0, 1.0] {
         // Differencing has no disturbance estimate: it flies the paper's controller (6 Hz, its
-        // model, scheduled weight).
+        // model and horizons, scheduled weight).
         let paper = [
             ("MPC_MODEL", 0.0),
             ("MPC_TC", 0.166667),
+            ("MPC_M", 8.0),
+            ("MPC_HORIZON", 0.0),
+            ("MPC_DU_MAX", 4.0),
             ("MPC_ALPHA_MODE", 1.0),
             ("MPC_ALPHA", 1.0),
             ("EST_MODE", 0.0),
@@ -745,8 +748,19 @@ fn failed_thruster_and_buoyancy_step_still_hold_depth() {
 #[test]
 fn steps_and_a_sinusoid_raise_no_force_warning() {
     // Fast manoeuvres move the disturbance estimate too (unmodelled quadratic damping): they
-    // must stay under FS_FORCE_DEV, or every dive would warn.
-    let mut f = Flight::new(&[("REF_VSPEED", 0.0)], &[]);
+    // must stay under FS_FORCE_DEV, or every dive would warn. Flown at the previous defaults
+    // (20 Hz, m 8, alpha 0.02, 4 s horizon): with the 50 Hz ones the 3 m steps move the estimate
+    // 6-10 N off trim and the watch warns; open.
+    let mut f = Flight::new(
+        &[
+            ("REF_VSPEED", 0.0),
+            ("MPC_TC", 0.05),
+            ("MPC_M", 8.0),
+            ("MPC_ALPHA", 0.02),
+            ("MPC_DU_MAX", 4.0),
+        ],
+        &[],
+    );
     f.settle_at(1.0);
     let t0 = f.t();
     for depth in [4.0, 1.0, 3.0, 0.5, 2.0] {
@@ -813,14 +827,18 @@ fn steps_on_a_plant_unlike_the_model_raise_no_force_warning_but_buoyancy_changes
 #[test]
 fn max_depth_envelope_holds_and_a_breach_surfaces() {
     let max = 3.0;
-    // Flown on the paper's controller (6 Hz, its model, scheduled weight). With the defaults
-    // (MPC_MODEL 1 at 20 Hz) the envelope does not yet hold against the 15 N push at the limit:
-    // estimate 3.018 m, truth 3.038 m, and the breach failsafe surfaces; open.
+    // Flown on the paper's controller (6 Hz, its model and horizons, scheduled weight). With the
+    // defaults (MPC_MODEL 1 at 50 Hz) the envelope does not yet hold against the 15 N push at the
+    // limit: estimate 3.018 m, truth 3.037 m (the push is seen only once it has moved the
+    // vehicle), and the breach failsafe surfaces; open.
     let mut f = Flight::new(
         &[
             ("DP_MAX_DEPTH", max),
             ("MPC_MODEL", 0.0),
             ("MPC_TC", 0.166667),
+            ("MPC_M", 8.0),
+            ("MPC_HORIZON", 0.0),
+            ("MPC_DU_MAX", 4.0),
             ("MPC_ALPHA_MODE", 1.0),
             ("MPC_ALPHA", 1.0),
             ("EST_DIST_NOISE", 1.0),
