@@ -136,24 +136,28 @@ fn depthpilot_flies_a_guided_step_on_ardusub_sitl_and_keeps_it_in_manual() {
     let _ = std::fs::remove_dir_all(&out_dir);
 }
 
-/// The ArduSub settings of docs/ardusub.md (the daemon's defaults are tuned for UVIC-I).
-const ARDUSUB_CONFIG: [&str; 16] = [
+/// The ArduSub settings of README's config example (what autotune chose on ArduSub SITL; the
+/// daemon's defaults are tuned for UVIC-I).
+const ARDUSUB_CONFIG: [&str; 19] = [
     "DEPTH_SOURCE=3",
     "THR_EXPO=1",
     "THR_FMAX=103",
     "THR_DEADBAND=0.0625",
-    "MDL_MZ=6",
-    "MDL_F=2",
-    "MDL_DRAGQ=66",
-    "MDL_LAG=0.02",
-    "MDL_DELAY=0.1",
+    "MPC_MODEL=1",
+    "MDL_MZ=8.8",
+    "MDL_F=0.1",
+    "MDL_DRAGQ=62",
+    "MDL_LAG=0.025",
+    "MDL_DELAY=0.02",
+    "MDL_SENS_DELAY=0",
     "MPC_TC=0.02",
-    "MPC_HORIZON=1.5",
+    "MPC_HORIZON=2.5",
     "MPC_M=20",
     "MPC_ALPHA_MODE=0",
-    "MPC_ALPHA=0.01",
-    "MPC_U_MAX=100",
-    "MPC_DU_MAX=12",
+    "MPC_ALPHA=0.03",
+    "MPC_U_MAX=103",
+    "MPC_DU_MAX=11.4",
+    "REF_LOOKAHEAD_N=0",
 ];
 
 #[test]

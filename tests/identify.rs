@@ -360,6 +360,8 @@ fn excite_fixture_default_run_gives_a_physical_fit_from_the_100_hz_source() {
             assert!(rec.contains_key(name), "{name}: {j}");
         }
     }
+    // A log cannot tell the reading's delay from the actuation's: the reading goes on z_d.
+    assert_eq!(rec["MDL_SENS_DELAY"].as_f64(), Some(0.0), "{j}");
     assert!(
         rec.contains_key("MDL_MZ") && rec.contains_key("MDL_F"),
         "{j}"

@@ -343,7 +343,13 @@ fn tune_on_a_quadratic_drag_vehicle_scores_the_step_and_flies_50_hz() {
         duration: 15.0,
     };
     let r = fly(&plant, &chosen, profile);
-    let step = r.step_response(0.0, 15.0, 1.0, 2.0, 0.05);
+    let step = r.step_response(&depthpilot::analysis::metrics::Step {
+        at: 0.0,
+        until: 15.0,
+        from: 1.0,
+        to: 2.0,
+        band: 0.05,
+    });
     eprintln!("chosen {chosen:?}: step {step:?}, sweep's {settle} s");
     let own = step.settling_time.expect("settles");
     assert!((own - settle).abs() < 1e-9, "{own} vs {settle}");

@@ -672,6 +672,10 @@ pub fn recommendation(record: &Record, r: &Identified) -> Result<Vec<(&'static s
         ("MDL_FQ", mdl_fq),
         ("MDL_LAG", f.tau),
         ("MDL_DELAY", f.delay),
+        // Thrust in and depth out cannot tell the reading's own delay from the actuation's: 0
+        // puts the reading on z_d, what the vehicle's own depth hold is judged on (the default is
+        // the bundled simulator's sensor delay).
+        ("MDL_SENS_DELAY", 0.0),
     ];
     if let Some(c) = drag_q {
         out.push(("MDL_DRAGQ", c));

@@ -836,7 +836,13 @@ fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
                 (tc, horizon_s, &grid.plants[plant]),
             );
             let run = scenario::run(&case).map_err(|e| e.to_string())?;
-            let r = run.step_response(0.0, RESPONSE_S, 1.0, 2.0, 0.05);
+            let r = run.step_response(&Step {
+                at: 0.0,
+                until: RESPONSE_S,
+                from: 1.0,
+                to: 2.0,
+                band: 0.05,
+            });
             Ok((
                 Outcome::Response(r.settling_time, r.overshoot_percent),
                 run.sim_seconds,
