@@ -748,19 +748,9 @@ fn failed_thruster_and_buoyancy_step_still_hold_depth() {
 #[test]
 fn steps_and_a_sinusoid_raise_no_force_warning() {
     // Fast manoeuvres move the disturbance estimate too (unmodelled quadratic damping): they
-    // must stay under FS_FORCE_DEV, or every dive would warn. Flown at the previous defaults
-    // (20 Hz, m 8, alpha 0.02, 4 s horizon): with the 50 Hz ones the 3 m steps move the estimate
-    // 6-10 N off trim and the watch warns; open.
-    let mut f = Flight::new(
-        &[
-            ("REF_VSPEED", 0.0),
-            ("MPC_TC", 0.05),
-            ("MPC_M", 8.0),
-            ("MPC_ALPHA", 0.02),
-            ("MPC_DU_MAX", 4.0),
-        ],
-        &[],
-    );
+    // must stay under FS_FORCE_DEV, or every dive would warn. At the daemon's defaults (with
+    // MPC_DU_MAX 1.6 N per 20 ms step, the 3 m steps moved the estimate 6-10 N off trim).
+    let mut f = Flight::new(&[("REF_VSPEED", 0.0)], &[]);
     f.settle_at(1.0);
     let t0 = f.t();
     for depth in [4.0, 1.0, 3.0, 0.5, 2.0] {

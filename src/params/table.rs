@@ -184,7 +184,7 @@ param_table! {
         "Depth error at or above which the scheduled weight is 0 (fastest response)." }
     MPC_U_MAX => mpc_u_max: f64 { Real32, default 32.0, range 1.0, 500.0, units "N", Mpc, rebuild false,
         "Net vertical thrust limit |u| <= U_MAX inside the optimisation (bundled sim: ~32 N at pilot gain 0.5)." }
-    MPC_DU_MAX => mpc_du_max: f64 { Real32, default 1.6, range 0.1, 500.0, units "N/step", Mpc, rebuild false,
+    MPC_DU_MAX => mpc_du_max: f64 { Real32, default 2.5, range 0.1, 500.0, units "N/step", Mpc, rebuild false,
         "Thrust change limit |du| per control period inside the optimisation (default: 80 N/s at the default MPC_TC)." }
     MPC_ENVELOPE => mpc_envelope: bool { Int32, default 1, range 0, 1, units "", Mpc, rebuild false,
         "1: predicted depth constrained to 0..DP_MAX_DEPTH over the horizon; 0: thrust limits only." }
