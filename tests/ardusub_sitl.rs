@@ -59,6 +59,18 @@ fn experiment_ardusub_refuses_bad_input_before_booting_anything() {
     refused_with(&with(&["--param", "MPC_NOPE=1"]), "MPC_NOPE");
     refused_with(&with(&["--param", "MPC_TC=-1"]), "MPC_TC");
     refused_with(&with(&["--depthpilot-mode", "loiter"]), "--depthpilot-mode");
+    refused_with(
+        &with(&["--config", "/nonexistent/vehicle.toml"]),
+        "vehicle.toml",
+    );
+    let dir = tempdir("ardusub-config");
+    let bad_config = dir.join("bad.toml");
+    std::fs::write(&bad_config, "MPC_NOPE = 1\n").unwrap();
+    let bad = bad_config.to_str().unwrap();
+    refused_with(
+        &["experiment", "ardusub", "--sitl", file, "--config", bad],
+        "MPC_NOPE",
+    );
     // The paper experiment does not take the ArduSub options.
     refused_with(
         &["experiment", "paper", "--sitl", file],

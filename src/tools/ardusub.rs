@@ -39,7 +39,7 @@ use crate::analysis::tlog::time_boot_ms;
 use crate::daemon::vehicle::{self, VEHICLE_MANUAL_MODE};
 use crate::mission::item::{SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT};
 use crate::mission::{paper, Mission, MissionItem, MissionLimits};
-use crate::params::file::{parse_param_arg, startup_store};
+use crate::params::file::{load_config, parse_param_arg, startup_store};
 use crate::shell::cli::{bad, failed, Exit};
 use crate::tools::client::{ClientLink, GcsClient};
 
@@ -225,6 +225,8 @@ pub struct ArdusubOptions {
     pub profiles: Vec<ProfileKind>,
     /// Controllers, in order, per profile.
     pub controllers: Vec<Controller>,
+    /// The daemon's config file (`run --config`), checked when the options are.
+    pub config: Option<PathBuf>,
     /// `NAME=VALUE` overrides for the daemon, checked against the parameter table.
     pub params: Vec<String>,
     /// Profile length override [s].
@@ -245,6 +247,7 @@ impl ArdusubOptions {
         speedup: Option<f64>,
         profiles: &[String],
         controllers: &[String],
+        config: Option<PathBuf>,
         params: &[String],
         duration: Option<f64>,
         out: PathBuf,
@@ -308,12 +311,22 @@ impl ArdusubOptions {
             .map(|arg| parse_param_arg(arg))
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| bad(format!("experiment ardusub: {e}")))?;
-        startup_store(&[], None, &cli).map_err(|e| bad(format!("experiment ardusub: {e}")))?;
+        let configured = match &config {
+            Some(path) => {
+                load_config(path, &[])
+                    .map_err(|e| bad(format!("experiment ardusub: {e}")))?
+                    .params
+            }
+            None => Vec::new(),
+        };
+        startup_store(&configured, None, &cli)
+            .map_err(|e| bad(format!("experiment ardusub: {e}")))?;
         Ok(ArdusubOptions {
             sitl,
             speedup,
             profiles,
             controllers,
+            config,
             params: params.to_vec(),
             duration,
             out,
@@ -980,6 +993,9 @@ pub fn fly(
                 .arg("--quiet")
                 .arg("--log-dir")
                 .arg(&daemon_logs);
+            if let Some(config) = &options.config {
+                cmd.arg("--config").arg(config);
+            }
             for p in &options.params {
                 cmd.arg("--param").arg(p);
             }
@@ -1261,6 +1277,7 @@ pub fn run(options: &ArdusubOptions) -> Result<(), Exit> {
         let report = json!({
             "experiment": "ardusub",
             "speedup": options.speedup,
+            "config": options.config.as_ref().map(|p| p.display().to_string()),
             "params": options.params,
             "out": options.out.display().to_string(),
             "runs": runs,

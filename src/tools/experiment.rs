@@ -67,6 +67,10 @@ pub struct ExperimentArgs {
     /// ardusub: a parameter override for depthpilot (repeatable).
     #[arg(long = "param", value_name = "NAME=VALUE")]
     pub params: Vec<String>,
+    /// ardusub: a config file for depthpilot, as for `depthpilot run --config` (e.g. the one
+    /// `depthpilot autotune --write` wrote); --param overrides it.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     /// ardusub: length of every profile in s, for quick runs [default: step 60, others 400].
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
@@ -395,6 +399,7 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
         || args.speedup.is_some()
         || !args.profiles.is_empty()
         || !args.controllers.is_empty()
+        || args.config.is_some()
         || !args.params.is_empty()
         || args.duration.is_some()
         || args.depthpilot_mode.is_some();
@@ -412,7 +417,7 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
         if ardusub_only {
             return Err(Exit {
                 code: 2,
-                message: "experiment fair: --sitl, --speedup, --profiles, --controllers, --param, --duration and --depthpilot-mode apply to experiment ardusub only".to_string(),
+                message: "experiment fair: --sitl, --speedup, --profiles, --controllers, --config, --param, --duration and --depthpilot-mode apply to experiment ardusub only".to_string(),
             });
         }
         return crate::tools::fair::run(&crate::tools::fair::FairOptions {
@@ -429,6 +434,7 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
             args.speedup,
             &args.profiles,
             &args.controllers,
+            args.config,
             &args.params,
             args.duration,
             args.out,
@@ -439,7 +445,7 @@ pub fn run(args: ExperimentArgs) -> Result<(), Exit> {
     if ardusub_only {
         return Err(Exit {
             code: 2,
-            message: "experiment paper: --sitl, --speedup, --profiles, --controllers, --param, --duration and --depthpilot-mode apply to experiment ardusub only".to_string(),
+            message: "experiment paper: --sitl, --speedup, --profiles, --controllers, --config, --param, --duration and --depthpilot-mode apply to experiment ardusub only".to_string(),
         });
     }
     let started = Instant::now();
