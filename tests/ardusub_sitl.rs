@@ -112,7 +112,10 @@ fn depthpilot_flies_a_guided_step_on_ardusub_sitl_and_keeps_it_in_manual() {
         return;
     };
     let out_dir = tempdir("ardusub-step");
-    let (report, _) = fly_depthpilot(&sitl, "step", 60, &[], &out_dir);
+    // README's ArduSub config: the defaults are UVIC-I's (135 kg), and on this 9 kg vehicle they
+    // held 10-18 cm shallow of the target in a slow swing.
+    let extra: Vec<&str> = ARDUSUB_CONFIG.iter().flat_map(|p| ["--param", p]).collect();
+    let (report, _) = fly_depthpilot(&sitl, "step", 60, &extra, &out_dir);
     let run = &report["runs"][0];
     assert_eq!(run["controller"], "depthpilot");
     // Connected, armed (retried while ArduSub refuses, with its reason shown), and ArduSub stayed
