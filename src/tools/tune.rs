@@ -1073,9 +1073,8 @@ pub fn chosen_params(
     if let Some(h) = horizon_s {
         set(ParamId::MPC_HORIZON, tidy(h));
     }
-    if tc != grid.base_tc {
-        set(ParamId::MPC_TC, tc);
-    }
+    // Always written: a config that leaves the rate to the defaults changes when they do.
+    set(ParamId::MPC_TC, tc);
     if let Some(rate) = grid.du_rate {
         set(ParamId::MPC_DU_MAX, du_max(rate, tc));
     }
