@@ -11,7 +11,8 @@
 //! Measured: the daemon's VmRSS and open file descriptors every 10 simulated minutes, after a
 //! 1 h warm-up (which first stalls the daemon and the client's reading three times each, so the
 //! bounded buffers reach their high-water marks) and at the end. Asserted: the RSS maximum of the
-//! last 4 hours and the end RSS stay within 4 MiB of the maximum over the hour after the warm-up
+//! last 4 hours (the lowest of their hourly maxima: a leak lifts every hour, while a busy machine's
+//! transient, which a later hour gives back, lifts only its own) and the end RSS stay within 4 MiB of the maximum over the hour after the warm-up
 //! (see `RSS_TREND_KIB`), the fd count at the end equals the warm-up's, every upload is ACCEPTED,
 //! every PARAM_SET echoed with the value written, every command ACCEPTED, every uninterrupted
 //! mission sends "Mission complete" within its profile's duration (+10 % + 60 s; judged by the
@@ -1182,6 +1183,13 @@ fn a_day_of_missions_mode_changes_and_parameter_writes_leaks_nothing() {
         .max()
         .unwrap_or(warm.rss_kib);
     let last_hours_max = max_in(last_hour - 3, last_hour);
+    // A leak keeps what it took, so it lifts every hour's maximum; a burst of load that fills a
+    // bounded buffer past its warm-up mark (CI once saw +8.7 MiB in hours 20-21 at 985x, given
+    // back by hour 22, ending 25 MiB below the reference) lifts only the hours it lasted.
+    let last_hours_floor = (last_hour - 3..=last_hour)
+        .map(|h| max_in(h, h))
+        .min()
+        .unwrap_or(0);
     let trend: Vec<Sample> = c
         .samples
         .iter()
@@ -1238,7 +1246,8 @@ fn a_day_of_missions_mode_changes_and_parameter_writes_leaks_nothing() {
     );
     eprintln!(
         "soak memory: RSS start {start_rss} KiB, warm-up (1 h) {} KiB, hour after it max \
-         {reference} KiB, last 4 h max {last_hours_max} KiB, end {} KiB, peak (VmHWM) \
+         {reference} KiB, last 4 h max {last_hours_max} KiB (lowest hourly max \
+         {last_hours_floor} KiB), end {} KiB, peak (VmHWM) \
          {hwm} KiB, slope after warm-up {slope:+.1} KiB/h; fds start {start_fds}, warm-up \
          {warm_fds}, end {end_fds} (sampled {}..{})",
         warm.rss_kib, end.rss_kib, fd_range.0, fd_range.1,
@@ -1268,8 +1277,10 @@ fn a_day_of_missions_mode_changes_and_parameter_writes_leaks_nothing() {
         end.rss_kib
     );
     assert!(
-        last_hours_max <= reference + RSS_TREND_KIB,
-        "RSS trend: last 4 hours' max {last_hours_max} KiB vs {reference} KiB after the warm-up"
+        last_hours_floor <= reference + RSS_TREND_KIB,
+        "RSS trend: every one of the last 4 hours peaked above {} KiB (lowest {last_hours_floor} \
+         KiB) vs {reference} KiB after the warm-up",
+        reference + RSS_TREND_KIB
     );
     assert_eq!(end_fds, warm_fds, "fd count after warm-up vs end");
     assert_eq!(lookahead, params_of(0)[0].1, "REF_LOOKAHEAD_N read back");
