@@ -754,6 +754,24 @@ fn du_max(rate: f64, tc: f64) -> f64 {
     tidy((rate * tc).clamp(def.min, def.max))
 }
 
+/// Flies tracking setting `setting` of the grid on plant `plant` over `profile`.
+fn fly_setting(
+    grid: &Grid,
+    setting: usize,
+    plant: usize,
+    profile: Profile,
+) -> Result<scenario::ScenarioRun, String> {
+    let Setting {
+        w,
+        n,
+        tc,
+        horizon_s,
+    } = grid.settings[setting];
+    let plant = &grid.plants[plant];
+    let case = scenario_for(grid, profile, &grid.weights[w], n, (tc, horizon_s, plant));
+    scenario::run(&case).map_err(|e| e.to_string())
+}
+
 fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
     match job {
         Job::Step { w } => {
@@ -788,12 +806,6 @@ fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
             plant,
             triangle,
         } => {
-            let Setting {
-                w,
-                n,
-                tc,
-                horizon_s,
-            } = grid.settings[setting];
             let profile = if triangle {
                 Profile::Triangle
             } else {
@@ -801,14 +813,7 @@ fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
                     duration: grid.sinusoid_s,
                 }
             };
-            let case = scenario_for(
-                grid,
-                profile,
-                &grid.weights[w],
-                n,
-                (tc, horizon_s, &grid.plants[plant]),
-            );
-            let run = scenario::run(&case).map_err(|e| e.to_string())?;
+            let run = fly_setting(grid, setting, plant, profile)?;
             let stats = run
                 .error_stats(0.0, run.duration)
                 .ok_or("no finite samples")?;
@@ -817,25 +822,12 @@ fn fly(grid: &Grid, job: Job) -> Result<(Outcome, f64), String> {
         Job::Response { setting, plant } => {
             // The step a ground station gives (a GUIDED setpoint, no preview of it), scored as
             // experiment ardusub scores ALT_HOLD: settling to 5 cm of 1 m, and overshoot.
-            let Setting {
-                w,
-                n,
-                tc,
-                horizon_s,
-            } = grid.settings[setting];
             let profile = Profile::Setpoint {
                 from: Some(1.0),
                 depth: 2.0,
                 duration: RESPONSE_S,
             };
-            let case = scenario_for(
-                grid,
-                profile,
-                &grid.weights[w],
-                n,
-                (tc, horizon_s, &grid.plants[plant]),
-            );
-            let run = scenario::run(&case).map_err(|e| e.to_string())?;
+            let run = fly_setting(grid, setting, plant, profile)?;
             let r = run.step_response(&Step {
                 at: 0.0,
                 until: RESPONSE_S,
