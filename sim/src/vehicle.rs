@@ -14,7 +14,7 @@
 use mavlink::dialects::ardupilotmega::{
     MavAutopilot, MavCmd, MavDataStream, MavMessage, MavModeFlag, MavParamType,
     MavProtocolCapability, MavResult, MavSeverity, MavState, MavSysStatusSensor, MavType,
-    PositionTargetTypemask, ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, COMMAND_ACK_DATA,
+    PositionTargetTypemask, SubMode, ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, COMMAND_ACK_DATA,
     GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MESSAGE_INTERVAL_DATA,
     MISSION_COUNT_DATA, NAMED_VALUE_FLOAT_DATA, PARAM_VALUE_DATA, SCALED_PRESSURE2_DATA,
     STATUSTEXT_DATA, SYS_STATUS_DATA, VFR_HUD_DATA,
@@ -57,7 +57,15 @@ pub mod modes {
 }
 
 /// ArduSub modes that exist but are not simulated (they need a position estimate): FAILED.
-const KNOWN_UNSIMULATED_MODES: [u32; 7] = [1, 3, 4, 7, 16, 20, 21];
+const KNOWN_UNSIMULATED_MODES: [u32; 7] = [
+    SubMode::SUB_MODE_ACRO as u32,
+    SubMode::SUB_MODE_AUTO as u32,
+    SubMode::SUB_MODE_GUIDED as u32,
+    SubMode::SUB_MODE_CIRCLE as u32,
+    SubMode::SUB_MODE_POSHOLD as u32,
+    SubMode::SUB_MODE_MOTORDETECT as u32,
+    SubMode::SUB_MODE_SURFTRAK as u32,
+];
 
 /// The vehicles the simulator has presets for (`depthpilot-sim --vehicle NAME`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

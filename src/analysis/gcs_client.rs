@@ -31,6 +31,20 @@ pub fn command(target_system: u8, command: MavCmd, p1: f32, p2: f32) -> MavMessa
     })
 }
 
+/// DO_SET_MODE's param1: the mode is a custom (ArduSub) mode.
+pub const CUSTOM_MODE_ENABLED: f32 = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32;
+
+/// DO_SET_MODE to ArduSub custom mode `custom_mode` (`SubMode`'s numbers, as
+/// [`Mode::custom_mode`](crate::autopilot::Mode::custom_mode) gives them).
+pub fn set_mode(target_system: u8, custom_mode: u32) -> MavMessage {
+    command(
+        target_system,
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        CUSTOM_MODE_ENABLED,
+        custom_mode as f32,
+    )
+}
+
 /// SET_POSITION_TARGET_GLOBAL_INT with only the altitude valid: `alt = -depth`, as ArduSub takes
 /// depth targets.
 pub fn depth_target(target_system: u8, depth: f64) -> MavMessage {

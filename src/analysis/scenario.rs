@@ -397,6 +397,10 @@ fn command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
     crate::analysis::gcs_client::command(1, command, p1, p2)
 }
 
+fn set_mode(custom_mode: u32) -> MavMessage {
+    crate::analysis::gcs_client::set_mode(1, custom_mode)
+}
+
 fn depth_target(depth: f64) -> MavMessage {
     crate::analysis::gcs_client::depth_target(1, depth)
 }
@@ -444,7 +448,7 @@ pub fn run(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
     }
     let offset = source_offset(&store, &rig.sim);
     if let Some(start) = case.profile.start_depth() {
-        rig.gcs_send(&command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 4.0));
+        rig.gcs_send(&set_mode(Mode::Guided.custom_mode()));
         if rig.daemon.mode() != Mode::Guided {
             return Err(ScenarioError::Setup("GUIDED refused".to_string()));
         }
@@ -455,7 +459,7 @@ pub fn run(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
     match &case.profile {
         Profile::Setpoint { depth, .. } => {
             if rig.daemon.mode() != Mode::Guided {
-                rig.gcs_send(&command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 4.0));
+                rig.gcs_send(&set_mode(Mode::Guided.custom_mode()));
             }
             rig.gcs_send(&depth_target(*depth));
             if rig.daemon.mode() != Mode::Guided {
@@ -593,10 +597,7 @@ pub fn run_pid_baseline(case: &Scenario) -> Result<ScenarioRun, ScenarioError> {
         &mut sim,
         &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0),
     );
-    gcs.send(
-        &mut sim,
-        &command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, modes::ALT_HOLD as f32),
-    );
+    gcs.send(&mut sim, &set_mode(modes::ALT_HOLD));
     if !sim.armed() || sim.mode() != modes::ALT_HOLD {
         return Err(ScenarioError::Setup(
             "simulator refused ARM or ALT_HOLD".to_string(),

@@ -26,7 +26,8 @@
 use std::fmt;
 
 use mavlink::dialects::ardupilotmega::{
-    MavCmd, MavFrame, MavMissionResult, MavMissionType, MISSION_ITEM_DATA, MISSION_ITEM_INT_DATA,
+    MavCmd, MavFrame, MavMissionResult, MavMissionType, SpeedType, MISSION_ITEM_DATA,
+    MISSION_ITEM_INT_DATA,
 };
 use num_traits::FromPrimitive;
 
@@ -109,9 +110,9 @@ macro_rules! item_to_wire {
     };
 }
 
-/// DO_CHANGE_SPEED `param1` values for vertical speeds.
-pub const SPEED_TYPE_CLIMB: f64 = 2.0;
-pub const SPEED_TYPE_DESCENT: f64 = 3.0;
+/// DO_CHANGE_SPEED `param1` values for vertical speeds (the dialect's SPEED_TYPE).
+pub const SPEED_TYPE_CLIMB: f64 = SpeedType::SPEED_TYPE_CLIMB_SPEED as u32 as f64;
+pub const SPEED_TYPE_DESCENT: f64 = SpeedType::SPEED_TYPE_DESCENT_SPEED as u32 as f64;
 /// DO_CHANGE_SPEED `param2` sentinels.
 pub const SPEED_NO_CHANGE: f64 = -1.0;
 pub const SPEED_DEFAULT: f64 = -2.0;

@@ -30,8 +30,9 @@
 
 use mavlink::dialects::ardupilotmega::{
     MavMessage, MavMissionResult, MavMissionType, MISSION_ACK_DATA, MISSION_COUNT_DATA,
-    MISSION_REQUEST_INT_DATA,
+    MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA,
 };
+use mavlink::MessageData;
 
 use super::item::{validate_item, Mission, MissionItem, MissionLimits, MissionRefusal};
 
@@ -87,7 +88,7 @@ pub struct RawMissionItem {
 
 impl RawMissionItem {
     /// MAVLink message id of MISSION_ITEM_INT.
-    pub const MSG_ID: u32 = 73;
+    pub const MSG_ID: u32 = MISSION_ITEM_INT_DATA::ID;
 
     /// Decodes a MISSION_ITEM_INT payload (MAVLink 2 trims trailing zeros: shorter payloads are
     /// zero-padded). `None` if it is longer than the message or its mission_type is unknown.

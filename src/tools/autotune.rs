@@ -29,18 +29,19 @@ use clap::Args;
 use depthpilot_link::LinkAddress;
 use depthpilot_sim::{SimVehicle, Simulator};
 use indicatif::{ProgressBar, ProgressStyle};
-use mavlink::dialects::ardupilotmega::{MavCmd, MavResult};
+use mavlink::dialects::ardupilotmega::MavResult;
 
-use crate::analysis::gcs_client::{self, command, depth_target};
+use crate::analysis::gcs_client::{self, depth_target, set_mode};
 use crate::analysis::heave_fit::FitOptions;
 use crate::analysis::lockstep::Lockstep;
 use crate::analysis::tlog::Pressure;
+use crate::autopilot::Mode;
 use crate::daemon::step_record::StepRecord;
 use crate::daemon::vehicle::DepthSource;
 use crate::params::{ParamId, ParamStore};
 use crate::shell::cli::{bad, failed, Exit, ADDRESS_HELP};
 use crate::shell::persist::{Persistence, PARAMS_FILE};
-use crate::tools::calibrate::{abort, arm, command_and_wait, RemoteRig, Rig, SimRig, StartupArgs};
+use crate::tools::calibrate::{abort, arm, set_mode_and_wait, RemoteRig, Rig, SimRig, StartupArgs};
 use crate::tools::client::{echo_matches, echo_of, last_statustext, param_set};
 use crate::tools::identify::{
     excite_link, excite_sim, identify_record, recommendation, ExciteConfig, Signal, StickForce,
@@ -273,8 +274,7 @@ fn verify(
         rig.send(&gcs_client::heartbeat());
         rig.advance(0.5)?;
         waited += 0.5;
-        let (result, seen) =
-            command_and_wait(rig, sysid, MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 4.0, 1.0)?;
+        let (result, seen) = set_mode_and_wait(rig, sysid, Mode::Guided, 1.0)?;
         if result == MavResult::MAV_RESULT_ACCEPTED {
             break;
         }
@@ -346,7 +346,7 @@ fn verify(
         return Err(abort(rig, sysid, "verification: no depth samples".into()));
     }
     // Back to MANUAL with neutral thrust before anything is written.
-    rig.send(&command(sysid, MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 19.0));
+    rig.send(&set_mode(sysid, Mode::Manual.custom_mode()));
     rig.advance(0.5)?;
     Ok(Verification {
         step_m: step,

@@ -39,8 +39,9 @@ use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult};
 use mavlink::MavHeader;
 use serde::Serialize;
 
-use crate::analysis::gcs_client::{self, command, depth_target};
+use crate::analysis::gcs_client::{self, command, depth_target, set_mode, CUSTOM_MODE_ENABLED};
 use crate::analysis::lockstep::Lockstep;
+use crate::autopilot::Mode;
 use crate::control::reference::{estimate_lag, LagOptions, PeakLag, Sinusoid};
 use crate::daemon::step_record::StepRecord;
 use crate::daemon::{Daemon, Link, Outgoing, PILOT_COMPID};
@@ -635,6 +636,24 @@ pub(crate) fn command_and_wait(
     }
 }
 
+/// DO_SET_MODE to the daemon's `mode`, waiting up to `wait` seconds for its COMMAND_ACK.
+pub(crate) fn set_mode_and_wait(
+    rig: &mut dyn Rig,
+    sysid: u8,
+    mode: Mode,
+    wait: f64,
+) -> Result<(MavResult, Vec<MavMessage>), Exit> {
+    let custom = mode.custom_mode() as f32;
+    command_and_wait(
+        rig,
+        sysid,
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        CUSTOM_MODE_ENABLED,
+        custom,
+        wait,
+    )
+}
+
 /// Arms the vehicle through the daemon core; `Err` holds why not, in the vehicle's (or the
 /// daemon's) last words, else the ACK's result.
 pub(crate) fn arm(rig: &mut dyn Rig, sysid: u8) -> Result<Result<(), String>, Exit> {
@@ -680,7 +699,7 @@ fn pump(
 }
 
 pub(crate) fn abort(rig: &mut dyn Rig, sysid: u8, why: String) -> Exit {
-    rig.send(&command(sysid, MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 19.0));
+    rig.send(&set_mode(sysid, Mode::Manual.custom_mode()));
     let _ = rig.advance(0.5);
     rig.shutdown();
     failed(format!("{why}: aborted to neutral thrust"))
@@ -703,8 +722,7 @@ pub fn fly(
         if waited < 2.0 {
             continue;
         }
-        let (result, seen) =
-            command_and_wait(rig, sysid, MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 4.0, 1.0)?;
+        let (result, seen) = set_mode_and_wait(rig, sysid, Mode::Guided, 1.0)?;
         if result == MavResult::MAV_RESULT_ACCEPTED {
             break;
         }
@@ -770,7 +788,7 @@ pub fn fly(
     };
     let mission = plan.mission(&mission_limits).map_err(bad)?;
     rig.daemon().load_mission(mission);
-    let (result, seen) = command_and_wait(rig, sysid, MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 3.0, 1.0)?;
+    let (result, seen) = set_mode_and_wait(rig, sysid, Mode::Auto, 1.0)?;
     if result != MavResult::MAV_RESULT_ACCEPTED {
         let why = last_statustext(&seen).unwrap_or_else(|| format!("{result:?}"));
         return Err(abort(rig, sysid, format!("AUTO refused ({why})")));
@@ -801,7 +819,7 @@ pub fn fly(
             return Err(abort(rig, sysid, "a daemon failsafe fired".to_string()));
         }
         let mode = rig.daemon().mode();
-        if mode != crate::autopilot::Mode::Auto {
+        if mode != Mode::Auto {
             let why = format!("the daemon left AUTO ({})", mode.name());
             return Err(abort(rig, sysid, why));
         }
@@ -811,7 +829,7 @@ pub fn fly(
     }
     progress.finish_and_clear();
     // 5. Hold where we are.
-    rig.send(&command(sysid, MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 2.0));
+    rig.send(&set_mode(sysid, Mode::AltHold.custom_mode()));
     rig.advance(0.5)?;
     Ok(records)
 }

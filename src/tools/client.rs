@@ -208,12 +208,7 @@ impl GcsClient {
             .vehicle
             .filter(|_| self.mode != Some(mode) && now >= self.next_mode)?;
         self.next_mode = now + period;
-        Some(gcs_client::command(
-            target,
-            MavCmd::MAV_CMD_DO_SET_MODE,
-            1.0,
-            mode as f32,
-        ))
+        Some(gcs_client::set_mode(target, mode))
     }
 
     /// MANUAL_CONTROL with neutral sticks but throttle `z`, on a grid of `period` seconds

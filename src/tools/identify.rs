@@ -21,7 +21,9 @@ use std::time::Duration;
 use clap::Args;
 use depthpilot_link::{FrameEncoder, FrameParser, LinkAddress};
 use depthpilot_sim::Simulator;
-use mavlink::dialects::ardupilotmega::{MavMessage, SubMode, GLOBAL_POSITION_INT_DATA};
+use mavlink::dialects::ardupilotmega::{
+    MavMessage, SubMode, GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
+};
 use mavlink::MavHeader;
 use mavlink::MessageData;
 use serde_json::json;
@@ -1276,10 +1278,10 @@ impl Exciter {
                 if now >= self.next_setup {
                     self.next_setup = now + 1.0;
                     out.push(set_message_interval(target, GLOBAL_POSITION_INT_DATA::ID, 10_000.0));
-                    out.push(set_message_interval(target, 0, 1_000_000.0));
+                    out.push(set_message_interval(target, HEARTBEAT_DATA::ID, 1_000_000.0));
                     // ALT_HOLD's own depth frame at a rate worth fitting, and the throttle gain
                     // the stick is scaled by, so the log has what the fit needs.
-                    out.push(set_message_interval(target, 32, 20_000.0));
+                    out.push(set_message_interval(target, LOCAL_POSITION_NED_DATA::ID, 20_000.0));
                     out.push(crate::analysis::gcs_client::param_request_read(
                         target,
                         crate::daemon::JS_THR_GAIN,
