@@ -1,6 +1,7 @@
 //! The real `depthpilot-sim` binary, black-box: pymavlink protocol checks
 //! (tests/python/sim_protocol.py), every listen mode, client reconnects, exit codes.
 
+mod common;
 #[path = "../../tests/common/python.rs"]
 mod venv;
 
@@ -12,6 +13,8 @@ use std::time::Duration;
 use depthpilot_link::{ByteLink, FrameEncoder, FrameParser, FramedLink, LinkAddress};
 use mavlink::dialects::ardupilotmega::{self as apm, MavMessage};
 use tokio::time::timeout;
+
+use common::gcs_heartbeat;
 
 const BIN: &str = env!("CARGO_BIN_EXE_depthpilot-sim");
 const WAIT: Duration = Duration::from_secs(10);
@@ -117,17 +120,6 @@ async fn heartbeat_and_time(link: &mut FramedLink) -> u32 {
         time = time.or(time_boot_ms(&frame.message));
     }
     time.unwrap_or_default()
-}
-
-fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(apm::HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: apm::MavType::MAV_TYPE_GCS,
-        autopilot: apm::MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: apm::MavModeFlag::empty(),
-        system_status: apm::MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
 }
 
 #[test]
