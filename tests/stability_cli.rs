@@ -2,22 +2,19 @@
 
 mod common;
 
-use std::process::Command;
-
-use common::json_report;
-
-fn depthpilot() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_depthpilot"))
-}
+use common::{depthpilot, json_report, scratch_file};
 
 #[test]
 fn stability_prints_json_and_draws_svg() {
-    let svg = std::env::temp_dir().join(format!("depthpilot-stability-{}.svg", std::process::id()));
-    let out = depthpilot()
-        .args(["stability", "--json", "--steps", "4", "--svg"])
-        .arg(&svg)
-        .output()
-        .unwrap();
+    let svg = scratch_file("stability.svg");
+    let out = depthpilot(&[
+        "stability",
+        "--json",
+        "--steps",
+        "4",
+        "--svg",
+        svg.to_str().unwrap(),
+    ]);
     let json = json_report(&out);
     let points = json["points"].as_array().unwrap();
     assert_eq!(points.len(), 5);
@@ -36,21 +33,15 @@ fn stability_prints_json_and_draws_svg() {
 
 #[test]
 fn stability_table_and_bad_arguments() {
-    let out = depthpilot().args(["stability"]).output().unwrap();
+    let out = depthpilot(&["stability"]);
     assert!(out.status.success());
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert_eq!(stdout.lines().count(), 22, "{stdout}");
     assert!(stdout.lines().nth(1).unwrap().starts_with("0.000"));
 
-    let out = depthpilot()
-        .args(["stability", "--tc=-1"])
-        .output()
-        .unwrap();
+    let out = depthpilot(&["stability", "--tc=-1"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("control period"));
-    let out = depthpilot()
-        .args(["stability", "--m", "90"])
-        .output()
-        .unwrap();
+    let out = depthpilot(&["stability", "--m", "90"]);
     assert_eq!(out.status.code(), Some(2));
 }
