@@ -41,6 +41,15 @@ fn a_small_fair_plan_reports_both_vehicles_all_baselines_and_computed_numbers() 
         let search = &v["pid_search"];
         assert_eq!(search["grid_points"], 2, "--quick grid");
         assert!(search["best"]["lookahead_s"].as_f64().unwrap() > 0.0);
+        // The PID estimates its speed from the depth samples, as the daemon does.
+        assert!(
+            search["best"]["speed_bw"].as_f64().unwrap() > 0.0,
+            "{search}"
+        );
+        assert_eq!(
+            search["seeds"], 2,
+            "searched on the evaluation's first seeds"
+        );
         let controllers = v["controllers"].as_array().unwrap();
         let kinds: Vec<&str> = controllers
             .iter()

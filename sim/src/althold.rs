@@ -99,6 +99,53 @@ impl AltHold {
     }
 }
 
+/// A heave-speed estimate from depth samples alone: the critically damped second-order observer
+/// z' = v + 2 w (y - z), v' = w^2 (y - z), stepped once per sample. Its speed answers the depth
+/// through w^2 s / (s + w)^2, so sensor noise is rolled off above `w` instead of differentiated.
+/// `SIM_AH_SPD_BW` > 0 makes ALT_HOLD's velocity loop read it in place of the EKF's speed: a
+/// baseline then sees only the noisy, delayed depth samples the daemon sees, nothing of the
+/// IMU-aided speed the EKF would give it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SpeedObserver {
+    depth: f64,
+    speed: f64,
+    started: bool,
+}
+
+impl SpeedObserver {
+    /// Takes one depth sample `dt` seconds after the last; `bandwidth` in rad/s. A non-finite
+    /// sample is skipped (the estimate coasts on its speed).
+    pub fn update(&mut self, depth: f64, dt: f64, bandwidth: f64) {
+        if !self.started {
+            if depth.is_finite() {
+                *self = SpeedObserver {
+                    depth,
+                    speed: 0.0,
+                    started: true,
+                };
+            }
+            return;
+        }
+        let predicted = self.depth + self.speed * dt;
+        if !depth.is_finite() || bandwidth.is_nan() || bandwidth <= 0.0 {
+            self.depth = predicted;
+            return;
+        }
+        // Discrete steady-state gains of the same poles: both at exp(-w dt).
+        let pole = (-bandwidth * dt).exp();
+        let depth_gain = 1.0 - pole * pole;
+        let speed_gain = (1.0 - pole) * (1.0 - pole) / dt;
+        let innovation = depth - predicted;
+        self.depth = predicted + depth_gain * innovation;
+        self.speed += speed_gain * innovation;
+    }
+
+    /// The speed estimate [m/s, + down].
+    pub fn speed(&self) -> f64 {
+        self.speed
+    }
+}
+
 /// ArduSub's pilot climb rate [m/s, + DOWN] for MANUAL_CONTROL `z` in ALT_HOLD, or `None` inside the
 /// deadzone. `deadzone_us` is `THR_DZ`, speeds in m/s.
 pub fn pilot_climb_request(
@@ -116,5 +163,50 @@ pub fn pilot_climb_request(
         Some(speed_down * (-pwm - deadzone_us) / span)
     } else {
         None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal};
+
+    /// The observer follows a constant dive speed from noisy samples, and a wider bandwidth passes
+    /// more of the noise: what the fair baseline's search trades.
+    #[test]
+    fn the_speed_observer_tracks_a_dive_from_noisy_depth_alone() {
+        let dt = 0.01;
+        let noise = Normal::new(0.0, 0.003).unwrap();
+        let spread = |bandwidth: f64| {
+            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            let mut observer = SpeedObserver::default();
+            let mut errors = Vec::new();
+            for k in 0..3000 {
+                let t = k as f64 * dt;
+                observer.update(1.0 + 0.3 * t + noise.sample(&mut rng), dt, bandwidth);
+                if t > 10.0 {
+                    errors.push(observer.speed() - 0.3);
+                }
+            }
+            let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+            let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+            (mean, rms)
+        };
+        let (slow_mean, slow_rms) = spread(3.0);
+        let (fast_mean, fast_rms) = spread(20.0);
+        assert!(slow_mean.abs() < 0.01, "bias at 3 rad/s: {slow_mean}");
+        assert!(fast_mean.abs() < 0.01, "bias at 20 rad/s: {fast_mean}");
+        assert!(slow_rms < 0.02, "noise at 3 rad/s: {slow_rms} m/s");
+        assert!(fast_rms > 2.0 * slow_rms, "{fast_rms} vs {slow_rms} m/s");
+        // A missing sample coasts instead of jumping.
+        let mut observer = SpeedObserver::default();
+        for k in 0..500 {
+            observer.update(0.3 * k as f64 * dt, dt, 5.0);
+        }
+        let before = observer.speed();
+        observer.update(f64::NAN, dt, 5.0);
+        assert_eq!(observer.speed(), before);
     }
 }

@@ -168,6 +168,8 @@ param_table! {
         "ALT_HOLD: integral gain on velocity error (normalised thrust per metre)"),
     SIM_AH_VEL_IMAX => ("SIM_AH_VEL_IMAX", Real32, "", 0.5, 0.0, 1.0,
         "ALT_HOLD: integrator limit (normalised thrust)"),
+    SIM_AH_SPD_BW => ("SIM_AH_SPD_BW", Real32, "rad/s", 0.0, 0.0, 300.0,
+        "ALT_HOLD: 0 = the velocity loop reads the EKF's speed (IMU-aided: the sensor's delay, none of its noise); > 0 = the speed a second-order observer of this bandwidth estimates from the noisy depth samples alone, as a controller without an IMU has it"),
     SIM_ARM_WAIT => ("SIM_ARM_WAIT", Real32, "s", 0.0, 0.0, 600.0,
         "Arming is refused (COMMAND_ACK FAILED, STATUSTEXT \"Arm: ...\") until this sim time, as ArduSub does for seconds after boot"),
     // --- faults -----------------------------------------------------------------------------------

@@ -22,7 +22,7 @@ use mavlink::dialects::ardupilotmega::{
 use mavlink::MessageData;
 use mavlink::{MavHeader, MavlinkVersion};
 
-use crate::althold::{pilot_climb_request, AltHold, AltHoldGains};
+use crate::althold::{pilot_climb_request, AltHold, AltHoldGains, SpeedObserver};
 use crate::environment::{pressure_at_depth, Disturbance};
 use crate::faults::{in_window, Fault, FaultError};
 use crate::params::{param_table, ParamError, ParamId, ParamKind, Params, PARAM_COUNT};
@@ -256,6 +256,8 @@ pub struct Simulator {
     disturbance: Disturbance,
     sensor: DepthSensor,
     reading: DepthReading,
+    /// ALT_HOLD's speed from the depth samples alone (`SIM_AH_SPD_BW`).
+    speed_observer: SpeedObserver,
 
     armed: bool,
     mode: u32,
@@ -343,6 +345,7 @@ impl Simulator {
                 depth: initial.z,
                 speed: initial.v,
             },
+            speed_observer: SpeedObserver::default(),
             armed: false,
             mode: modes::MANUAL,
             althold: AltHold::new(initial.z),
@@ -698,6 +701,11 @@ impl Simulator {
         self.reading = self
             .sensor
             .sample(self.state.z, self.state.v, &self.sensor_params, faults);
+        self.speed_observer.update(
+            self.reading.depth,
+            SENSOR_US as f64 * 1e-6,
+            self.params.get(ParamId::SIM_AH_SPD_BW),
+        );
         self.update_thruster_failure();
         self.failsafe_checks();
         self.compute_output(true);
@@ -732,6 +740,11 @@ impl Simulator {
         let depth = self.reading.depth + self.ekf_offset();
         let dt = SENSOR_US as f64 * 1e-6;
         let bottom = self.params.get(ParamId::SIM_BOTTOM);
+        let speed = if self.params.get(ParamId::SIM_AH_SPD_BW) > 0.0 {
+            self.speed_observer.speed()
+        } else {
+            self.reading.speed
+        };
         self.output = match self.mode {
             modes::ALT_HOLD => {
                 let request = pilot_climb_request(
@@ -743,13 +756,13 @@ impl Simulator {
                 );
                 -self
                     .althold
-                    .step(depth, self.reading.speed, request, dt, &self.gains, bottom)
+                    .step(depth, speed, request, dt, &self.gains, bottom)
             }
             modes::SURFACE => {
                 let request = Some(-self.gains.speed_up);
                 -self
                     .althold
-                    .step(depth, self.reading.speed, request, dt, &self.gains, bottom)
+                    .step(depth, speed, request, dt, &self.gains, bottom)
             }
             _ => manual_z_to_output(self.pilot_z, gain),
         };

@@ -850,3 +850,56 @@ fn datum_offsets_are_seeded_per_boot_and_home_moves_at_arming() {
     let plain = Simulator::new(quiet_config(1));
     assert_eq!(plain.ekf_offset(), plain.gpi_offset());
 }
+
+/// ALT_HOLD's output jitter while holding 2 m at `speed_bw` (SIM_AH_SPD_BW) with a noisy sensor,
+/// and the largest depth error.
+fn althold_jitter(speed_bw: f32) -> (f64, f64) {
+    let mut cfg = SimConfig::new(23);
+    cfg.initial = HeaveState { z: 2.0, v: 0.0 };
+    let mut sim = Simulator::new(cfg);
+    sim.advance(0.5);
+    for (name, value) in [("SIM_DEPTH_NOISE", 0.01), ("SIM_AH_SPD_BW", speed_bw)] {
+        let echo = param_values(&send(&mut sim, &param_set(name, value)));
+        assert_eq!(echo.last().map(|p| p.param_value), Some(value), "{name}");
+    }
+    send(
+        &mut sim,
+        &command_long(MavCmd::MAV_CMD_DO_SET_MODE, [1.0, 2.0, 0., 0., 0., 0., 0.]),
+    );
+    arm(&mut sim);
+    fly(&mut sim, 500, 255, 10.0);
+    let (mut last, mut jumps, mut worst) = (sim.output_command(), Vec::new(), 0.0_f64);
+    for _ in 0..500 {
+        fly(&mut sim, 500, 255, 0.04);
+        jumps.push(sim.output_command() - last);
+        last = sim.output_command();
+        worst = worst.max((sim.truth().z - 2.0).abs());
+    }
+    let rms = (jumps.iter().map(|j| j * j).sum::<f64>() / jumps.len() as f64).sqrt();
+    (rms, worst)
+}
+
+#[test]
+fn althold_can_estimate_its_speed_from_the_noisy_depth_alone() {
+    // The EKF's speed carries none of the sensor's noise; the observer's is made of it, so the
+    // output jitters more, and the hold still holds.
+    let (ekf_jitter, ekf_worst) = althold_jitter(0.0);
+    let (observer_jitter, observer_worst) = althold_jitter(50.0);
+    eprintln!(
+        "ALT_HOLD hold, 1 cm noise: output jitter {ekf_jitter:.4} (EKF speed) vs \
+         {observer_jitter:.4} (observer at 50 rad/s), worst error {ekf_worst:.3} / \
+         {observer_worst:.3} m"
+    );
+    assert!(
+        observer_jitter > 2.0 * ekf_jitter,
+        "{observer_jitter} vs {ekf_jitter}"
+    );
+    assert!(
+        observer_worst < 0.05,
+        "observer hold: worst error {observer_worst} m"
+    );
+    // Out of range is refused and changes nothing.
+    let mut sim = Simulator::new(SimConfig::new(1));
+    let echo = param_values(&send(&mut sim, &param_set("SIM_AH_SPD_BW", 400.0)));
+    assert_eq!(echo.last().map(|p| p.param_value), Some(0.0), "{echo:?}");
+}

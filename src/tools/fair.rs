@@ -14,7 +14,10 @@
 //!   position and velocity gains chosen by a grid search on the nominal plant: the lowest mean
 //!   sinusoid + triangle MAE over the evaluation's own seeds, so it is tuned on the very runs it
 //!   is judged on (an advantage the MPC's defaults do not get). It reads the same noisy, delayed
-//!   depth sensor the daemon's telemetry comes from.
+//!   depth sensor the daemon's telemetry comes from, and nothing else: its velocity loop reads the
+//!   speed an observer estimates from those depth samples (`SIM_AH_SPD_BW`, its bandwidth in the
+//!   grid), not the EKF's IMU-aided speed, which is the sensor's delay with none of its noise.
+//!   The `ardusub-pid` column keeps the EKF's speed, as ArduSub has an IMU.
 //!
 //! Spread is the sample standard deviation over seeds (n - 1); with one seed it is 0.
 
@@ -33,6 +36,10 @@ use depthpilot_sim::SimVehicle;
 
 /// Seeds flown by default.
 pub const DEFAULT_SEEDS: u64 = 10;
+/// Seeds the PID grid search flies each point on (the evaluation's first ones): the best point
+/// is then flown on every seed like the other controllers. Three seeds separate the grid's
+/// points (seed spread ~0.02 mm against steps of 0.1 mm between points) at a third of the cost.
+const SEARCH_SEEDS: usize = 3;
 /// Settling band (5 % of the step).
 const BAND: f64 = 0.05;
 /// Motion starts when the depth leaves this fraction of the step around the old depth for good
@@ -103,6 +110,9 @@ pub struct PidSetting {
     pub pos_p: f64,
     /// SIM_AH_VEL_P [s/m].
     pub vel_p: f64,
+    /// SIM_AH_SPD_BW [rad/s]: the bandwidth of the speed it estimates from the depth samples
+    /// (it reads no IMU-aided speed, as the daemon reads none).
+    pub speed_bw: f64,
 }
 
 /// Which controller flies a case.
@@ -279,7 +289,8 @@ impl Job {
             Controller::Pid(p) => {
                 sc = sc
                     .sim_param("SIM_AH_POS_P", p.pos_p)
-                    .sim_param("SIM_AH_VEL_P", p.vel_p);
+                    .sim_param("SIM_AH_VEL_P", p.vel_p)
+                    .sim_param("SIM_AH_SPD_BW", p.speed_bw);
                 sc.pid_lookahead = p.lookahead_s;
                 sc.pid_target_hz = 1.0 / vehicle.control_period();
             }
@@ -320,26 +331,30 @@ impl Plan {
         let seeds = (0..options.seeds.max(1))
             .map(|k| options.first_seed.wrapping_add(k))
             .collect();
-        let (looks, pos, vel): (&[f64], &[f64], &[f64]) = if options.quick {
-            (&[0.5, 1.0], &[1.0], &[2.0])
+        let (looks, pos, vel, speed_bws): (&[f64], &[f64], &[f64], &[f64]) = if options.quick {
+            (&[0.5, 1.0], &[1.0], &[2.0], &[5.0])
         } else {
             // The simulator's ALT_HOLD gains (POS_P 1, VEL_P 5) are UVIC-I's; the BlueROV2
             // limit-cycles with them and needs a lower VEL_P.
             (
                 &[0.0, 0.5, 1.0, 1.5, 2.0],
                 &[1.0, 2.0, 4.0],
-                &[1.0, 2.0, 5.0, 10.0],
+                &[0.5, 1.0, 2.0, 5.0, 10.0],
+                &[12.0, 25.0, 50.0, 100.0],
             )
         };
         let mut pid_grid = Vec::new();
         for &lookahead_s in looks {
             for &pos_p in pos {
                 for &vel_p in vel {
-                    pid_grid.push(PidSetting {
-                        lookahead_s,
-                        pos_p,
-                        vel_p,
-                    });
+                    for &speed_bw in speed_bws {
+                        pid_grid.push(PidSetting {
+                            lookahead_s,
+                            pos_p,
+                            vel_p,
+                            speed_bw,
+                        });
+                    }
                 }
             }
         }
@@ -357,7 +372,7 @@ impl Plan {
         for vehicle in 0..self.vehicles.len() {
             for &p in &self.pid_grid {
                 for case in [Case::Sinusoid, Case::Triangle] {
-                    for &seed in &self.seeds {
+                    for &seed in self.search_seeds() {
                         jobs.push(Job {
                             vehicle,
                             controller: Controller::Pid(p),
@@ -370,6 +385,10 @@ impl Plan {
             }
         }
         jobs
+    }
+
+    fn search_seeds(&self) -> &[u64] {
+        &self.seeds[..self.seeds.len().min(SEARCH_SEEDS)]
     }
 
     /// Cases of the evaluation, with the PID each vehicle's search chose.
@@ -407,7 +426,7 @@ impl Plan {
     /// Cases the PID search and the evaluation fly in total.
     pub fn cases(&self) -> usize {
         let per_controller = self.seeds.len() * (4 + 2 * Mismatch::SET.len());
-        let search = self.vehicles.len() * self.pid_grid.len() * 2 * self.seeds.len();
+        let search = self.vehicles.len() * self.pid_grid.len() * 2 * self.search_seeds().len();
         search + self.vehicles.len() * 3 * per_controller
     }
 }
@@ -544,6 +563,8 @@ pub struct ControllerReport {
 pub struct PidSearch {
     /// Grid points flown.
     pub grid_points: usize,
+    /// Seeds each grid point was flown on (the evaluation's first ones).
+    pub seeds: usize,
     /// The best one.
     pub best: PidSetting,
     /// Its mean of sinusoid and triangle MAE [m].
@@ -685,11 +706,13 @@ fn describe(c: Controller, vehicle: &Vehicle) -> String {
             "simulator ALT_HOLD PID, default gains, z_d(t) at 6 Hz".to_string()
         }
         Controller::Pid(p) => format!(
-            "ALT_HOLD PID, z_d(t + {} s) at {:.0} Hz, POS_P {}, VEL_P {} (best of grid)",
+            "ALT_HOLD PID, z_d(t + {} s) at {:.0} Hz, POS_P {}, VEL_P {}, speed from depth at {} \
+             rad/s (best of grid)",
             p.lookahead_s,
             1.0 / vehicle.control_period(),
             p.pos_p,
-            p.vel_p
+            p.vel_p,
+            p.speed_bw
         ),
     }
 }
@@ -873,6 +896,7 @@ fn report(
                 settings: vehicle.settings.clone(),
                 pid_search: PidSearch {
                     grid_points: plan.pid_grid.len(),
+                    seeds: plan.search_seeds().len(),
                     best,
                     best_mae_m,
                     target_rate_hz: 1.0 / vehicle.control_period(),
@@ -1032,8 +1056,9 @@ pub fn render_text(r: &FairReport) -> String {
         let _ =
             writeln!(
             out,
-            "\n{}: best PID of {} grid points: look-ahead {} s, POS_P {}, VEL_P {}, at {:.0} Hz",
-            v.vehicle, v.pid_search.grid_points, b.lookahead_s, b.pos_p, b.vel_p,
+            "\n{}: best PID of {} grid points (on {} seeds): look-ahead {} s, POS_P {}, VEL_P {}, speed from \
+             depth at {} rad/s, at {:.0} Hz",
+            v.vehicle, v.pid_search.grid_points, v.pid_search.seeds, b.lookahead_s, b.pos_p, b.vel_p, b.speed_bw,
             v.pid_search.target_rate_hz
         );
         let _ = writeln!(
