@@ -250,12 +250,14 @@ pub struct Health {
 
 /// SYS_STATUS: the depth sensor (ABSOLUTE_PRESSURE), depth control (Z_ALTITUDE_CONTROL) and the
 /// vehicle's thrusters behind the link (MOTOR_OUTPUTS), present and enabled, healthy as `health`
-/// says. No GEOFENCE: depthpilot has no fence, and a fence bit makes ground stations announce one.
+/// says. GEOFENCE is healthy and not present: depthpilot has no fence (a present bit makes ground
+/// stations announce one), and with nothing to breach ArduPilot reports it healthy; a clear
+/// health bit reads as a breach (MAVProxy says "fence breach" on connect).
 pub fn sys_status(health: Health, drop_rate_comm: u16) -> MavMessage {
     let present = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
         | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
         | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS;
-    let mut healthy = MavSysStatusSensor::empty();
+    let mut healthy = MavSysStatusSensor::MAV_SYS_STATUS_GEOFENCE;
     for (ok, bit) in [
         (
             health.depth_sensor,

@@ -2,7 +2,7 @@
 
 --expect absent (daemon run with a vehicle address nobody answers): HEARTBEAT system_status
 UNINIT, then CRITICAL once FS_VEH_TIMEOUT has passed; SYS_STATUS with the depth sensor, depth
-control and motor outputs present but not healthy, and no GEOFENCE bit; a STATUSTEXT "no vehicle"
+control and motor outputs present but not healthy, and no GEOFENCE present bit (healthy); a STATUSTEXT "no vehicle"
 when the timeout passes and again 10 s later while it lasts.
 --expect present (daemon on its simulator): STANDBY and every present sensor healthy.
 
@@ -27,6 +27,8 @@ def sys_status(c):
 
 def check_sensors(status, healthy):
     check(status.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_GEOFENCE == 0, "no GEOFENCE bit")
+    # Nothing to breach: healthy, as ArduPilot reports it (a clear bit reads as a breach).
+    check(status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_GEOFENCE, "GEOFENCE healthy")
     for name, bit in SENSORS.items():
         check(status.onboard_control_sensors_present & bit and status.onboard_control_sensors_enabled & bit,
               f"{name} present and enabled")

@@ -126,6 +126,9 @@ def drive_mavproxy(url, mission_path, workdir):
         # MAVProxy fetches the parameter list itself (FTP is NAKed, so it falls back at once).
         count = int(mp.expect(r"Received (\d+) parameters", 60).group(1))
         check(count > 10, f"MAVProxy received the parameter list ({count} parameters)")
+        with mp.lock:
+            breach = [line for line in mp.lines if "fence breach" in line]
+        check(not breach, f"MAVProxy announces no fence breach ({breach})")
 
         set_at = mp.mark()
         mp.send(f"param set MPC_E1 {MPC_E1}")
