@@ -816,39 +816,59 @@ fn steps_on_a_plant_unlike_the_model_raise_no_force_warning_but_buoyancy_changes
 
 #[test]
 fn max_depth_envelope_holds_and_a_breach_surfaces() {
+    // The paper's controller (6 Hz, its model and horizons, scheduled weight).
+    envelope_holds_and_a_breach_surfaces(&[
+        ("MPC_MODEL", 0.0),
+        ("MPC_TC", 0.166667),
+        ("MPC_M", 8.0),
+        ("MPC_HORIZON", 0.0),
+        ("MPC_DU_MAX", 4.0),
+        ("MPC_ALPHA_MODE", 1.0),
+        ("MPC_ALPHA", 1.0),
+        ("EST_DIST_NOISE", 1.0),
+    ]);
+}
+
+#[test]
+fn max_depth_envelope_holds_on_the_defaults() {
+    // MPC_MODEL 1 at 50 Hz, with its dead time, thruster lag and disturbance estimate.
+    envelope_holds_and_a_breach_surfaces(&[]);
+}
+
+/// Holding at a 3 m DP_MAX_DEPTH, a +15 N push the thrusters can counter stays inside the
+/// envelope; a +40 N one they cannot breaches it, and the failsafe surfaces.
+fn envelope_holds_and_a_breach_surfaces(params: &[(&str, f64)]) {
     let max = 3.0;
-    // Flown on the paper's controller (6 Hz, its model and horizons, scheduled weight). With the
-    // defaults (MPC_MODEL 1 at 50 Hz) the envelope does not yet hold against the 15 N push at the
-    // limit: estimate 3.018 m, truth 3.037 m (the push is seen only once it has moved the
-    // vehicle), and the breach failsafe surfaces; open.
-    let mut f = Flight::new(
-        &[
-            ("DP_MAX_DEPTH", max),
-            ("MPC_MODEL", 0.0),
-            ("MPC_TC", 0.166667),
-            ("MPC_M", 8.0),
-            ("MPC_HORIZON", 0.0),
-            ("MPC_DU_MAX", 4.0),
-            ("MPC_ALPHA_MODE", 1.0),
-            ("MPC_ALPHA", 1.0),
-            ("EST_DIST_NOISE", 1.0),
-        ],
-        &[],
-    );
+    let mut all = vec![("DP_MAX_DEPTH", max)];
+    all.extend_from_slice(params);
+    let mut f = Flight::new(&all, &[]);
     f.settle_at(1.0);
     let t0 = f.t();
     // A target at the limit, a step (REF_VSPEED 0), then a push down the MPC can still counter.
     f.send(&depth_target(max as f32));
     f.fly(30.0);
+    let pushed = f.t();
     f.rig
         .sim
         .inject(Fault::BuoyancyStep { newtons: 15.0 })
         .unwrap();
     f.fly(30.0);
     let steps = f.rig.daemon.take_steps();
-    let estimated = steps.iter().map(|s| s.depth).fold(0.0, f64::max);
+    let deepest = |after: bool| {
+        steps
+            .iter()
+            .filter(|s| (s.t >= pushed) == after)
+            .map(|s| s.depth)
+            .fold(0.0, f64::max)
+    };
+    let estimated = deepest(false).max(deepest(true));
     let truth = f.max_depth(t0, f.t());
-    eprintln!("envelope: deepest estimate {estimated:.3} m, truth {truth:.3} m (limit {max} m)");
+    eprintln!(
+        "envelope: deepest estimate {:.3} m on the step, {:.3} m after the push, truth {truth:.3} m \
+         (limit {max} m)",
+        deepest(false),
+        deepest(true)
+    );
     // The estimate is what the envelope constrains; the truth differs by the sensor's offset
     // (SIM_OFS_GPI -0.02 m) and noise.
     assert!(estimated <= max, "estimate {estimated:.3}");

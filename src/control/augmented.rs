@@ -209,6 +209,18 @@ impl AugmentedModel {
         out
     }
 
+    /// Depth response y(k+1..k+p) to a unit disturbance force held from step k on, from rest: a
+    /// push acts at once, without the thrust's lag and dead time.
+    pub fn disturbance_response(&self, p: usize) -> Vec<f64> {
+        let mut x = DVector::<f64>::zeros(self.states());
+        (0..p)
+            .map(|_| {
+                x = &self.a * &x + &self.bw;
+                x[0]
+            })
+            .collect()
+    }
+
     /// Free response y(k+1..k+p) into `out`: from `state`, with `in_flight` the commands sent
     /// and not yet acting (oldest first, length `nd`), then `u_prev` held, and the disturbance
     /// held. Allocation-free.

@@ -189,14 +189,21 @@ impl DepthController {
                     )
                     .map_err(|e| ControllerError::Model(e.to_string()))
                 };
+                // The envelope's margin against a push: it acts at once, not as the lagged,
+                // delayed thrust does, and is seen one sample after the reading shows it.
+                let seen_after = 1 + (reading_delay(params) / params.mpc_tc).round() as usize;
+                let mpc_of = |model: &AugmentedModel| -> Result<Mpc, ControllerError> {
+                    let mut mpc = Mpc::from_step_response(&model.step_response(cfg.p), cfg)?;
+                    mpc.set_push_response(&model.disturbance_response(cfg.p), seen_after)?;
+                    Ok(mpc)
+                };
                 let aug = build(0.0)?;
-                let mpc = Mpc::from_step_response(&aug.step_response(cfg.p), cfg)?;
+                let mpc = mpc_of(&aug)?;
                 let mut bands = Vec::new();
                 if params.mdl_dragq > 0.0 {
                     bands.push(None);
                     for &v_lin in &DRAG_SPEEDS[1..] {
-                        let response = build(v_lin)?.step_response(cfg.p);
-                        let mut band = Mpc::from_step_response(&response, cfg)?;
+                        let mut band = mpc_of(&build(v_lin)?)?;
                         band.set_qp_iteration_limit(qp_iteration_limit(params, &band));
                         bands.push(Some(band));
                     }

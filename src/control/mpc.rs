@@ -23,7 +23,8 @@
 //!
 //! - `m` rows `-u_max <= u(k-1) + sum_{l<=j} du_l <= u_max` (thrust over the control horizon),
 //! - `m` rows `|du_j| <= du_max` (slew),
-//! - optionally `p` rows `0 <= y_hat_i <= max_depth` (depth envelope over the prediction horizon).
+//! - optionally `p` rows `0 <= y_hat_i <= max_depth - e_i` (depth envelope over the prediction
+//!   horizon; `e_i` is the margin a push needs, [`Mpc::envelope_margin`]).
 //!
 //! Rows are scaled to unit Euclidean norm so that "most violated" compares distances in `dU`
 //! space (N) across rows of different units. Without active constraints the solution is the closed
@@ -61,7 +62,9 @@
 //!
 //! - `Optimal`: all constraints respected at the optimum.
 //! - `EnvelopeInfeasible`: the depth envelope cannot be met (e.g. the vehicle is already outside
-//!   it, or cannot stop in time); the step was re-solved with thrust and slew limits only.
+//!   it, or cannot stop in time); the step was re-solved without the envelope rows that even
+//!   the hardest braking (all thrust away from the edge, at the slew limit) leaves outside, or,
+//!   should that fail too, with thrust and slew limits only.
 //! - `BoundsInfeasible`: even thrust and slew limits cannot both hold (|u(k-1)| exceeds `u_max` by
 //!   more than `du_max`, e.g. after `u_max` was lowered); the thrust moves by `du_max` towards the
 //!   thrust box — the nearest feasible thrust.
@@ -80,6 +83,10 @@ use super::qp::{dot, DenseQp, QpError, QpSolver, QpStatus};
 /// it (bounds the condition number by 1e13; inactive for the paper's sizes, whose smallest
 /// eigenvalue is 8e-11 of the largest).
 pub const EIG_FLOOR_REL: f64 = 1e-13;
+
+/// Room an envelope row must leave the hardest braking to be kept when the envelope cannot be
+/// met [m], so that plan stays feasible through rounding.
+const ENVELOPE_SLACK: f64 = 1e-6;
 
 /// Horizons and limits of the controller.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -114,7 +121,8 @@ impl Default for MpcConfig {
 pub enum SolveStatus {
     /// Optimal with every constraint respected.
     Optimal,
-    /// The depth envelope was infeasible; solved with thrust and slew limits only.
+    /// The depth envelope was infeasible; solved without the steps even the hardest braking
+    /// leaves outside it (or, failing that, with thrust and slew limits only).
     EnvelopeInfeasible,
     /// Thrust and slew limits contradict each other; thrust moved towards the box by `du_max`.
     BoundsInfeasible,
@@ -200,6 +208,16 @@ pub struct Mpc {
     /// Scratch: R - free, length p.
     error: Vec<f64>,
     planned: Vec<f64>,
+    /// Scratch: the increments of an extreme plan, length m.
+    extreme: Vec<f64>,
+    /// Depth response y(k+1..k+p) to a unit disturbance force from step k on; zero (no
+    /// margin, the paper's envelope) until [`Mpc::set_push_response`].
+    push_response: Vec<f64>,
+    /// Steps from a push to the first braking increment.
+    reaction_steps: usize,
+    /// How far above `max_depth` each predicted depth is held, length p
+    /// ([`Mpc::envelope_margin`]).
+    env_margin: Vec<f64>,
 }
 
 fn check_config(cfg: &MpcConfig) -> Result<(), MpcError> {
@@ -398,7 +416,70 @@ impl Mpc {
             free: vec![0.0; p],
             error: vec![0.0; p],
             planned: vec![0.0; m],
-        })
+            extreme: vec![0.0; m],
+            push_response: vec![0.0; p],
+            reaction_steps: 1,
+            env_margin: vec![0.0; p],
+        }
+        .with_envelope_margin())
+    }
+
+    fn with_envelope_margin(mut self) -> Self {
+        self.update_envelope_margin();
+        self
+    }
+
+    /// The depth response to a unit disturbance force held from step k on (y(k+1..k+p)) and the
+    /// steps before the controller can see a push (at least 1; the depth reading's delay): with
+    /// them the envelope keeps a margin against a push ([`Mpc::envelope_margin`]).
+    pub fn set_push_response(
+        &mut self,
+        response: &[f64],
+        reaction_steps: usize,
+    ) -> Result<(), MpcError> {
+        if response.len() != self.cfg.p {
+            return Err(MpcError::InvalidConfig(
+                "push response length must equal the prediction horizon",
+            ));
+        }
+        if response.iter().any(|v| !v.is_finite()) {
+            return Err(MpcError::NonFinite("push response"));
+        }
+        self.push_response.copy_from_slice(response);
+        self.reaction_steps = reaction_steps.max(1);
+        self.update_envelope_margin();
+        Ok(())
+    }
+
+    /// How far above `max_depth` each predicted depth is held [m], length p.
+    pub fn envelope_margin(&self) -> &[f64] {
+        &self.env_margin
+    }
+
+    /// A push of half the thrust limit arriving at step k moves the vehicle `push * g(i)`; from
+    /// the step it can be seen the thrust brakes at the slew limit towards the full limit (the
+    /// other half stops it). The margin of step i is the deepest this reaches by then, so the
+    /// envelope holds against such a push arriving at any time; it grows from 0 over the first
+    /// steps, so a vehicle inside the margin is brought back without a jolt.
+    fn update_envelope_margin(&mut self) {
+        let (p, m) = (self.cfg.p, self.cfg.m);
+        let (u_max, du_max) = (self.cfg.u_max, self.cfg.du_max);
+        let push = 0.5 * u_max;
+        let mut deepest: f64 = 0.0;
+        for i in 0..p {
+            let mut y = push * self.push_response[i];
+            let mut u = 0.0;
+            for j in self.reaction_steps..=i {
+                let du = (-u_max - u).max(-du_max);
+                if du == 0.0 {
+                    break;
+                }
+                u += du;
+                y += du * self.su[(i - j) * m];
+            }
+            deepest = deepest.max(y);
+            self.env_margin[i] = deepest;
+        }
     }
 
     /// The configuration in use.
@@ -423,6 +504,7 @@ impl Mpc {
         self.cfg.u_max = u_max;
         self.cfg.du_max = du_max;
         self.cfg.max_depth = max_depth;
+        self.update_envelope_margin();
         self.solver.clear_warm_start();
         Ok(())
     }
@@ -653,7 +735,7 @@ impl Mpc {
                 let s = self.env_scale[i];
                 let row = rows + i - self.env_first;
                 self.qp.lo[row] = (0.0 - base) * s;
-                self.qp.hi[row] = (max_depth - base) * s;
+                self.qp.hi[row] = (max_depth - self.env_margin[i] - base) * s;
             }
             rows += p - self.env_first;
         }
@@ -665,10 +747,18 @@ impl Mpc {
             QpStatus::MaxIterations => SolveStatus::MaxIterations,
             QpStatus::Infeasible => SolveStatus::BoundsInfeasible,
         };
-        if info.status == QpStatus::Infeasible && rows > 2 * m {
-            self.qp.set_rows(2 * m);
+        if let (QpStatus::Infeasible, Some(max_depth)) = (info.status, self.cfg.max_depth) {
+            // Dropping the whole envelope here would forget it exactly when a breach is
+            // predicted (a push at the limit, a noisy disturbance estimate): only the steps
+            // that cannot be kept inside are dropped.
+            self.relax_envelope(max_depth);
             info = self.solver.solve(&self.qp, true)?;
             iterations += info.iterations;
+            if info.status == QpStatus::Infeasible {
+                self.qp.set_rows(2 * m);
+                info = self.solver.solve(&self.qp, true)?;
+                iterations += info.iterations;
+            }
             status = match info.status {
                 QpStatus::Optimal => SolveStatus::EnvelopeInfeasible,
                 QpStatus::MaxIterations => SolveStatus::MaxIterations,
@@ -703,6 +793,32 @@ impl Mpc {
             iterations,
             active: info.active,
         })
+    }
+
+    /// Drops the envelope rows set by [`Mpc::solve`] that no plan can meet: those the hardest
+    /// braking (all thrust away from the edge, as fast as the slew allows) still leaves outside.
+    /// With a step response that never falls, that plan is the shallowest (deepest) at every
+    /// step at once, so it meets every row kept: the controller brakes as it must to be back
+    /// inside as soon as it can be.
+    fn relax_envelope(&mut self, max_depth: f64) {
+        let (p, m) = (self.cfg.p, self.cfg.m);
+        let (u_max, du_max) = (self.cfg.u_max, self.cfg.du_max);
+        for target in [-u_max, u_max] {
+            let mut u = self.u_prev;
+            for du in self.extreme.iter_mut() {
+                *du = (target - u).clamp(-du_max, du_max);
+                u += *du;
+            }
+            for i in self.env_first..p {
+                let reached = self.free[i] + dot(&self.su[i * m..(i + 1) * m], &self.extreme);
+                let row = 2 * m + i - self.env_first;
+                if target < 0.0 && reached + ENVELOPE_SLACK > max_depth - self.env_margin[i] {
+                    self.qp.hi[row] = f64::INFINITY;
+                } else if target > 0.0 && reached - ENVELOPE_SLACK < 0.0 {
+                    self.qp.lo[row] = f64::NEG_INFINITY;
+                }
+            }
+        }
     }
 
     /// The unconstrained optimum of eq. 7, `(Su'Su + alpha^2 I)^-1 Su' Ep`, for the same inputs as
