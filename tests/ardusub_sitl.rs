@@ -6,7 +6,7 @@ mod common;
 
 use std::process::Command;
 
-use common::{autotune_args, depthpilot_text, json_report, tempdir};
+use common::{autotune_args, depthpilot_text, json_report, run_python, tempdir, DaemonProcess};
 
 /// The SITL's run.sh, or None (and a clear note) when absent.
 fn sitl() -> Option<String> {
@@ -112,9 +112,10 @@ fn depthpilot_flies_a_guided_step_on_ardusub_sitl_and_keeps_it_in_manual() {
         return;
     };
     let out_dir = tempdir("ardusub-step");
-    // README's ArduSub config: the defaults are UVIC-I's (135 kg), and on this 9 kg vehicle they
-    // held 10-18 cm shallow of the target in a slow swing.
-    let extra: Vec<&str> = ARDUSUB_CONFIG.iter().flat_map(|p| ["--param", p]).collect();
+    // The shipped BlueROV2 config: the defaults are UVIC-I's (135 kg), and on this 9 kg vehicle
+    // they held 10-18 cm shallow of the target in a slow swing.
+    let config = shipped_config();
+    let extra: Vec<&str> = config.iter().map(String::as_str).collect();
     let (report, _) = fly_depthpilot(&sitl, "step", 60, &extra, &out_dir);
     let run = &report["runs"][0];
     assert_eq!(run["controller"], "depthpilot");
@@ -151,29 +152,12 @@ fn depthpilot_flies_a_guided_step_on_ardusub_sitl_and_keeps_it_in_manual() {
     let _ = std::fs::remove_dir_all(&out_dir);
 }
 
-/// The ArduSub settings of README's config example (what autotune chose on ArduSub SITL; the
+/// `--config` with the shipped BlueROV2 config (what autotune chose on ArduSub SITL; the
 /// daemon's defaults are tuned for UVIC-I).
-const ARDUSUB_CONFIG: [&str; 19] = [
-    "DEPTH_SOURCE=3",
-    "THR_EXPO=1",
-    "THR_FMAX=103",
-    "THR_DEADBAND=0.0625",
-    "MPC_MODEL=1",
-    "MDL_MZ=8.8",
-    "MDL_F=0.1",
-    "MDL_DRAGQ=62",
-    "MDL_LAG=0.025",
-    "MDL_DELAY=0.02",
-    "MDL_SENS_DELAY=0",
-    "MPC_TC=0.02",
-    "MPC_HORIZON=2.5",
-    "MPC_M=20",
-    "MPC_ALPHA_MODE=0",
-    "MPC_ALPHA=0.03",
-    "MPC_U_MAX=103",
-    "MPC_DU_MAX=11.4",
-    "REF_LOOKAHEAD_N=0",
-];
+fn shipped_config() -> [String; 2] {
+    let path = common::workspace().join("config/bluerov2-ardusub.toml");
+    ["--config".to_string(), path.to_str().unwrap().to_string()]
+}
 
 #[test]
 fn depthpilot_flies_an_uploaded_sinusoid_mission_in_auto_on_ardusub_sitl() {
@@ -181,8 +165,9 @@ fn depthpilot_flies_an_uploaded_sinusoid_mission_in_auto_on_ardusub_sitl() {
         return;
     };
     let out_dir = tempdir("ardusub-auto");
+    let config = shipped_config();
     let mut extra = vec!["--depthpilot-mode", "auto"];
-    extra.extend(ARDUSUB_CONFIG.iter().flat_map(|p| ["--param", p]));
+    extra.extend(config.iter().map(String::as_str));
     let (report, err) = fly_depthpilot(&sitl, "sinusoid", 30, &extra, &out_dir);
     let run = &report["runs"][0];
     assert_eq!(run["mode"], "auto", "{run}");
@@ -204,8 +189,10 @@ struct Sitl {
 }
 
 impl Sitl {
-    fn boot(run_sh: &str, speedup: &str) -> Sitl {
-        let instance = 40 + std::process::id() % 50;
+    /// Boots on instance `base` + (pid mod 50): tests of this file running at once take
+    /// different bases.
+    fn boot(run_sh: &str, speedup: &str, base: u32) -> Sitl {
+        let instance = base + std::process::id() % 50;
         let dir = tempdir(&format!("ardusub-autotune-{instance}"));
         let child = Command::new(run_sh)
             .args(["-I", &instance.to_string(), "--speedup", speedup, "--dir"])
@@ -239,7 +226,7 @@ fn autotune_checks_and_tunes_on_ardusub_sitl() {
         return;
     };
     // The excitation's holds run on the wall clock: real time.
-    let sitl = Sitl::boot(&run_sh, "1");
+    let sitl = Sitl::boot(&run_sh, "1", 40);
     let vehicle = format!("tcpout:127.0.0.1:{}", sitl.port);
     let dir = tempdir("ardusub-autotune");
     let config = dir.join("ardusub.toml");
@@ -294,4 +281,47 @@ fn autotune_checks_and_tunes_on_ardusub_sitl() {
     let delay = j["lag_s"].as_f64().unwrap() + j["delay_s"].as_f64().unwrap();
     assert!(delay < 0.2, "{j}");
     assert!(j["r2"].as_f64().unwrap() > 0.99, "{j}");
+}
+
+/// The daemon on ArduSub with the bundled model (UVIC-I's) tells the operator once to run
+/// autotune or load the shipped BlueROV2 config; with that config it says nothing.
+#[test]
+fn on_ardusub_sitl_the_bundled_model_hints_at_autotune_and_the_shipped_config_does_not() {
+    let Some(run_sh) = sitl() else {
+        return;
+    };
+    let sitl = Sitl::boot(&run_sh, "5", 140);
+    let vehicle = format!("tcpout:127.0.0.1:{}", sitl.port);
+    let config = common::workspace().join("config/bluerov2-ardusub.toml");
+    let config = config.to_str().unwrap();
+    for (args, expect) in [
+        (vec!["--vehicle", &vehicle, "--no-state"], "hint"),
+        (
+            vec!["--vehicle", &vehicle, "--no-state", "--config", config],
+            "none",
+        ),
+    ] {
+        let mut daemon = DaemonProcess::start("tcpin:127.0.0.1:0", &args);
+        // The first daemon also waits for SITL's boot.
+        let (ok, output) = run_python(
+            "daemon_model_hint.py",
+            &[
+                "--url",
+                &daemon.url(),
+                "--expect",
+                expect,
+                "--seconds",
+                "60",
+            ],
+        );
+        println!("{output}");
+        assert!(ok, "{expect}: daemon_model_hint.py failed:\n{output}");
+        let logged = daemon.lines_with("depthpilot autotune").len();
+        assert_eq!(
+            logged,
+            usize::from(expect == "hint"),
+            "logged once or not at all"
+        );
+        assert_eq!(daemon.terminate(), Some(0));
+    }
 }

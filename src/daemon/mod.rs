@@ -11,6 +11,7 @@
 
 mod commands;
 pub mod gcs;
+mod model_hint;
 pub mod port;
 pub mod step_record;
 use step_record::StepRecord;
@@ -102,6 +103,8 @@ pub struct Daemon {
     uid: u64,
     /// The vehicle's JS_THR_GAIN: read at connect, set by THR_FULL, restored at exit.
     throttle_gain: throttle_gain::ThrottleGain,
+    /// The hint to autotune on ArduSub with the bundled model.
+    model_hint: model_hint::ModelHint,
 }
 
 impl Daemon {
@@ -143,6 +146,7 @@ impl Daemon {
             text_id: 0,
             uid: 0x6470_696c_6f74_0001,
             throttle_gain: throttle_gain::ThrottleGain::default(),
+            model_hint: model_hint::ModelHint::default(),
             snapshot,
         };
         daemon.rebuild_controller_if_needed();
@@ -396,6 +400,7 @@ impl Daemon {
             MavMessage::HEARTBEAT(hb) => {
                 if our_gcs && hb.mavtype == MavType::MAV_TYPE_GCS {
                     self.failsafes.gcs_heard(wall);
+                    self.model_hint.gcs_heard();
                 }
             }
             MavMessage::MANUAL_CONTROL(mc) => {
@@ -638,7 +643,8 @@ impl Daemon {
             pressure,
         );
         match message {
-            MavMessage::HEARTBEAT(_) if self.view.last_heartbeat != had_heartbeat => {
+            MavMessage::HEARTBEAT(hb) if self.view.last_heartbeat != had_heartbeat => {
+                self.model_hint.vehicle_heartbeat(hb);
                 self.vehicle_heartbeat(wall, had_heartbeat, was_armed, out);
             }
             MavMessage::COMMAND_ACK(ack) => self.relay_vehicle_ack(ack, out),
@@ -915,6 +921,7 @@ impl Daemon {
                 message: vehicle::gcs_heartbeat(),
             });
         }
+        self.model_hint_check(out);
     }
 
     fn stream_params(&mut self, wall: f64, out: &mut Vec<Outgoing>) {

@@ -295,8 +295,11 @@ pub async fn run(
             .await
             .map_err(|e| format!("cannot open vehicle link {}: {e}", options.vehicle))?;
         println!("vehicle link {} open", link.bound);
+        let mut daemon = Daemon::new(params, 1.0);
+        // The embedded simulator flies the defaults' vehicle; a remote one may not.
+        daemon.enable_model_hint();
         Core::Remote {
-            daemon: Box::new(Daemon::new(params, 1.0)),
+            daemon: Box::new(daemon),
             link,
             parser: FrameParser::new(),
             encoder: FrameEncoder::new(snapshot.sysid_mygcs, PILOT_COMPID),
