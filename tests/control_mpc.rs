@@ -531,6 +531,26 @@ fn unreachable_envelope_falls_back_to_thrust_limits() {
 }
 
 #[test]
+fn a_breach_the_thrust_cannot_stop_in_time_brakes_at_the_slew_limit() {
+    // Holding at the floor of the envelope, diving at 5 cm/s after a push: the next steps are
+    // out of reach, the later ones are not. Dropping the whole envelope would leave only the
+    // tracking (weight 1) to act; keeping the reachable steps brakes as hard as the slew allows.
+    let dm = model();
+    let cfg = MpcConfig {
+        max_depth: Some(2.0),
+        du_max: 4.0,
+        ..MpcConfig::default()
+    };
+    let mut mpc = Mpc::new(&dm, cfg).unwrap();
+    mpc.reset([1.999 - 0.05 * TC, 0.05], 0.0).unwrap();
+    let out = mpc
+        .step([1.999, 0.05], &step_reference(80, 2.0), 1.0)
+        .unwrap();
+    assert_eq!(out.status, SolveStatus::EnvelopeInfeasible);
+    assert!(out.du <= -0.99 * cfg.du_max, "du {}", out.du);
+}
+
+#[test]
 fn contradictory_limits_move_thrust_towards_the_box() {
     let dm = model();
     let mut mpc = Mpc::new(&dm, MpcConfig::default()).unwrap();

@@ -442,16 +442,8 @@ fn depth_spikes_are_ridden_out_within_a_bound() {
     for est in [0.0, 1.0] {
         // Differencing has no disturbance estimate: it flies the paper's controller (6 Hz, its
         // model and horizons, scheduled weight).
-        let paper = [
-            ("MPC_MODEL", 0.0),
-            ("MPC_TC", 0.166667),
-            ("MPC_M", 8.0),
-            ("MPC_HORIZON", 0.0),
-            ("MPC_DU_MAX", 4.0),
-            ("MPC_ALPHA_MODE", 1.0),
-            ("MPC_ALPHA", 1.0),
-            ("EST_MODE", 0.0),
-        ];
+        let mut paper = PAPER_CONTROLLER.to_vec();
+        paper.push(("EST_MODE", 0.0));
         let mut f = Flight::new(
             if est == 0.0 { &paper } else { &[] },
             &[("SIM_SPIKE_M", 0.5)],
@@ -816,18 +808,21 @@ fn steps_on_a_plant_unlike_the_model_raise_no_force_warning_but_buoyancy_changes
 
 #[test]
 fn max_depth_envelope_holds_and_a_breach_surfaces() {
-    // The paper's controller (6 Hz, its model and horizons, scheduled weight).
-    envelope_holds_and_a_breach_surfaces(&[
-        ("MPC_MODEL", 0.0),
-        ("MPC_TC", 0.166667),
-        ("MPC_M", 8.0),
-        ("MPC_HORIZON", 0.0),
-        ("MPC_DU_MAX", 4.0),
-        ("MPC_ALPHA_MODE", 1.0),
-        ("MPC_ALPHA", 1.0),
-        ("EST_DIST_NOISE", 1.0),
-    ]);
+    let mut paper = PAPER_CONTROLLER.to_vec();
+    paper.push(("EST_DIST_NOISE", 1.0));
+    envelope_holds_and_a_breach_surfaces(&paper);
 }
+
+/// The paper's controller: 6 Hz, its model and horizons, scheduled weight.
+const PAPER_CONTROLLER: [(&str, f64); 7] = [
+    ("MPC_MODEL", 0.0),
+    ("MPC_TC", 0.166667),
+    ("MPC_M", 8.0),
+    ("MPC_HORIZON", 0.0),
+    ("MPC_DU_MAX", 4.0),
+    ("MPC_ALPHA_MODE", 1.0),
+    ("MPC_ALPHA", 1.0),
+];
 
 #[test]
 fn max_depth_envelope_holds_on_the_defaults() {

@@ -187,7 +187,7 @@ param_table! {
     MPC_DU_MAX => mpc_du_max: f64 { Real32, default 2.5, range 0.1, 500.0, units "N/step", Mpc, rebuild false,
         "Thrust change limit |du| per control period inside the optimisation (default: 80 N/s at the default MPC_TC)." }
     MPC_ENVELOPE => mpc_envelope: bool { Int32, default 1, range 0, 1, units "", Mpc, rebuild false,
-        "1: predicted depth constrained to 0..DP_MAX_DEPTH over the horizon; 0: thrust limits only." }
+        "1: predicted depth constrained to 0..DP_MAX_DEPTH over the horizon (MPC_MODEL 1 keeps a margin for a push of half the thrust limit: 1.6 cm at the defaults); 0: thrust limits only." }
     MPC_QP_ITER => mpc_qp_iter: usize { Int32, default 0, range 0, 1000, units "", Mpc, rebuild false,
         "Iteration bound of the QP solver; a solve that hits it is logged and falls back safely. 0: 4 x (variables + constraint rows), at least 50." }
     // --- Heave model (paper eq. 1-4; UVIC-I values) ---
