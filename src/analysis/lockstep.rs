@@ -96,6 +96,13 @@ impl Lockstep {
         std::mem::take(&mut self.gcs_messages)
     }
 
+    /// As [`Lockstep::take_gcs_messages`], keeping the buffer: a catch-up of many control steps
+    /// queues tens of thousands of messages, and growing a fresh buffer for each was a tenth of
+    /// a fast run's time (reallocations, page faults).
+    pub fn drain_gcs_messages(&mut self) -> std::vec::Drain<'_, MavMessage> {
+        self.gcs_messages.drain(..)
+    }
+
     /// Advances both sides by `duration` simulated seconds in [`TICK`] steps; the daemon's wall
     /// clock is simulated time (experiments and tests).
     pub fn advance(&mut self, duration: f64) {

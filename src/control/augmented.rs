@@ -223,19 +223,34 @@ impl AugmentedModel {
             self.free_response_with_drag(&drag, state, in_flight, u_prev, out);
             return;
         }
+        // Fixed 3-state arrays (a 2-state model padded with zeros, which adds exact zeros): the
+        // loop unrolls with no bounds checks or slice copies. It was a third of the step.
         let n = self.states();
-        let mut x = [state.depth, state.speed, state.thrust];
-        let mut next = [0.0; 3];
+        let mut a = [[0.0; 3]; 3];
+        let (mut b, mut bw) = ([0.0; 3], [0.0; 3]);
+        for (r, row) in a.iter_mut().enumerate().take(n) {
+            b[r] = self.b[r];
+            bw[r] = self.bw[r] * state.disturbance;
+            for (c, v) in row.iter_mut().enumerate().take(n) {
+                *v = self.a[(r, c)];
+            }
+        }
+        let mut x = [
+            state.depth,
+            state.speed,
+            if n == 3 { state.thrust } else { 0.0 },
+        ];
         for (i, o) in out.iter_mut().enumerate() {
             let u = in_flight.get(i).copied().unwrap_or(u_prev);
-            for (r, nx) in next.iter_mut().enumerate().take(n) {
-                let mut acc = self.b[r] * u + self.bw[r] * state.disturbance;
-                for (c, xc) in x.iter().enumerate().take(n) {
-                    acc += self.a[(r, c)] * xc;
+            let mut next = [0.0; 3];
+            for r in 0..3 {
+                let mut acc = b[r] * u + bw[r];
+                for c in 0..3 {
+                    acc += a[r][c] * x[c];
                 }
-                *nx = acc;
+                next[r] = acc;
             }
-            x[..n].copy_from_slice(&next[..n]);
+            x = next;
             *o = x[0];
         }
     }

@@ -355,6 +355,7 @@ impl Mpc {
             }
         }
         qp.set_rows(max_rows);
+        qp.set_unit_rows_from(2 * m);
         if !qp.rows_finite() {
             return Err(MpcError::NonFinite("model"));
         }

@@ -58,6 +58,8 @@ pub struct DenseQp {
     n: usize,
     max_rows: usize,
     rows: usize,
+    /// Rows from this one on have unit Euclidean norm (see [`DenseQp::set_unit_rows_from`]).
+    unit_from: usize,
     /// Hessian, `n x n`, row-major, symmetric.
     pub h: Vec<f64>,
     /// Linear term, length `n`.
@@ -77,6 +79,7 @@ impl DenseQp {
             n,
             max_rows,
             rows: 0,
+            unit_from: max_rows,
             h: vec![0.0; n * n],
             g: vec![0.0; n],
             a: vec![0.0; max_rows * n],
@@ -103,6 +106,14 @@ impl DenseQp {
     /// Sets the number of rows in use (clamped to the capacity).
     pub fn set_rows(&mut self, rows: usize) {
         self.rows = rows.min(self.max_rows);
+    }
+
+    /// Declares that rows `start..` have unit Euclidean norm. Then `|a_i' x| <= ||x||`, so while
+    /// `||x||` is below every such row's distance of its bounds from 0 none of them can be
+    /// violated and the solver does not evaluate them: the MPC's depth-envelope rows, 180 of
+    /// 220 at the defaults and almost never active, were half the solve.
+    pub fn set_unit_rows_from(&mut self, start: usize) {
+        self.unit_from = start;
     }
 
     /// Row `i` of the constraint matrix.
@@ -222,6 +233,9 @@ pub struct QpSolver {
     state: Vec<u8>,
     warm: Vec<Act>,
     warm_len: usize,
+    /// First unit-norm row of the current solve and the smallest distance of their bounds from 0.
+    unit_from: usize,
+    unit_margin: f64,
 }
 
 /// Dot product with four independent accumulators (a plain `sum()` is one serial dependency
@@ -280,6 +294,8 @@ impl QpSolver {
             state: vec![INACTIVE; max_rows],
             warm: vec![Act::default(); n + 1],
             warm_len: 0,
+            unit_from: max_rows,
+            unit_margin: f64::NEG_INFINITY,
         }
     }
 
@@ -418,6 +434,12 @@ impl QpSolver {
                 active: 0,
             });
         }
+
+        self.unit_from = qp.unit_from.min(rows);
+        self.unit_margin = qp.lo[self.unit_from..rows]
+            .iter()
+            .zip(&qp.hi[self.unit_from..rows])
+            .fold(f64::INFINITY, |m, (lo, hi)| m.min(-lo).min(*hi));
 
         // Unconstrained minimum x = -J0 J0' g; J = J0.
         self.x_unc.fill(0.0);
@@ -649,36 +671,57 @@ impl QpSolver {
         self.x.copy_from_slice(&self.x_unc);
     }
 
+    /// The most violated inactive row side among `range`, if its slack is below `best`.
+    fn most_violated(
+        &self,
+        qp: &DenseQp,
+        range: std::ops::Range<usize>,
+        mut best: f64,
+        mut pick: Option<Act>,
+    ) -> (f64, Option<Act>) {
+        for i in range {
+            if self.state[i] != INACTIVE {
+                continue;
+            }
+            let v = dot(qp.row(i), &self.x);
+            let lo = qp.lo[i];
+            let hi = qp.hi[i];
+            let s_lo = v - lo;
+            if s_lo < -self.feas_tol * (1.0 + lo.abs()) && s_lo < best {
+                best = s_lo;
+                pick = Some(Act {
+                    row: i,
+                    upper: false,
+                });
+            }
+            let s_hi = hi - v;
+            if s_hi < -self.feas_tol * (1.0 + hi.abs()) && s_hi < best {
+                best = s_hi;
+                pick = Some(Act {
+                    row: i,
+                    upper: true,
+                });
+            }
+        }
+        (best, pick)
+    }
+
     fn iterate(&mut self, qp: &DenseQp) -> QpInfo {
         let n = self.n;
         let rows = qp.rows;
         let mut iterations: u32 = 0;
         loop {
             // Step 1: the most violated constraint side.
-            let mut best = 0.0;
-            let mut pick: Option<Act> = None;
-            for i in 0..rows {
-                if self.state[i] != INACTIVE {
-                    continue;
-                }
-                let v = dot(qp.row(i), &self.x);
-                let lo = qp.lo[i];
-                let hi = qp.hi[i];
-                let s_lo = v - lo;
-                if s_lo < -self.feas_tol * (1.0 + lo.abs()) && s_lo < best {
-                    best = s_lo;
-                    pick = Some(Act {
-                        row: i,
-                        upper: false,
-                    });
-                }
-                let s_hi = hi - v;
-                if s_hi < -self.feas_tol * (1.0 + hi.abs()) && s_hi < best {
-                    best = s_hi;
-                    pick = Some(Act {
-                        row: i,
-                        upper: true,
-                    });
+            // The unit-norm rows come last and are scanned only if one of them could be picked:
+            // each of their slacks is at least `unit_margin - ||x||` (`|a_i' x| <= ||x||`), so
+            // when that is not below the best slack so far none of them is (the factors cover
+            // rounding). The pick is the same as with every row scanned.
+            let (mut best, mut pick) = self.most_violated(qp, 0..self.unit_from, 0.0, None);
+            if self.unit_from < rows {
+                let bound =
+                    self.unit_margin * (1.0 - 1e-12) - dot(&self.x, &self.x).sqrt() * (1.0 + 1e-9);
+                if bound < best {
+                    (best, pick) = self.most_violated(qp, self.unit_from..rows, best, pick);
                 }
             }
             let Some(p) = pick else {

@@ -229,7 +229,7 @@ impl Core {
             Core::Remote { daemon, .. } => daemon.tick(wall, out),
         }
         if let Core::Embedded { rig, .. } = self {
-            out.extend(rig.take_gcs_messages().into_iter().map(|message| Outgoing {
+            out.extend(rig.drain_gcs_messages().map(|message| Outgoing {
                 link: Link::Gcs,
                 message,
             }));
