@@ -34,6 +34,9 @@ pub struct Lockstep {
     last_wall: Option<f64>,
 }
 
+/// GCS messages whose buffer [`Lockstep::drain_gcs_messages`] keeps between ticks.
+const GCS_KEEP: usize = 1024;
+
 impl Lockstep {
     /// A daemon with `params` and a simulator with `sim_config`, both at time 0.
     pub fn new(params: ParamStore, sim_config: SimConfig) -> Lockstep {
@@ -96,10 +99,14 @@ impl Lockstep {
         std::mem::take(&mut self.gcs_messages)
     }
 
-    /// As [`Lockstep::take_gcs_messages`], keeping the buffer: a catch-up of many control steps
-    /// queues tens of thousands of messages, and growing a fresh buffer for each was a tenth of
-    /// a fast run's time (reallocations, page faults).
+    /// As [`Lockstep::take_gcs_messages`], keeping the buffer: at `--speedup 1000` every shell
+    /// tick queues many control steps' telemetry, and growing a fresh buffer each time
+    /// (reallocations, page faults) took about 5 % of the daemon's CPU. A buffer grown past
+    /// [`GCS_KEEP`] by a long catch-up is given back at the next ordinary tick.
     pub fn drain_gcs_messages(&mut self) -> std::vec::Drain<'_, MavMessage> {
+        if self.gcs_messages.capacity() > GCS_KEEP && self.gcs_messages.len() <= GCS_KEEP {
+            self.gcs_messages.shrink_to(GCS_KEEP);
+        }
         self.gcs_messages.drain(..)
     }
 
