@@ -59,8 +59,10 @@ const AUTO: u32 = 3;
 const GUIDED: u32 = 4;
 const SURFACE: u32 = 9;
 /// The soak flies the 20 Hz control rate it was validated at. At the 50 Hz default a 2-core
-/// machine reaches about 780x of the 1000x asked, and the last mission's tracking and the RSS
-/// trend checks failed (open: see the session note).
+/// machine reached about 780x of the 1000x asked, and the last mission's tracking and the RSS
+/// trend checks failed; with the cheaper control step (benches/control_step.rs) it reached 495x
+/// on a box at load 5, the RSS trend held and the last mission got 9 tracking samples of the
+/// 100 needed (open).
 const SOAK_RATE: &str = "MPC_TC=0.05";
 /// [`SOAK_RATE`] for the lockstep reference.
 const SOAK_PARAMS: [(&str, f64); 1] = [("MPC_TC", 0.05)];
