@@ -280,14 +280,16 @@ impl AugmentedModel {
         let (mut z, mut v) = (state.depth, state.speed);
         // Without lag `decay` and `mean_rest` are 0: the command acts at once.
         let mut thrust = state.thrust;
+        // h / m_z once: two of the three divisions per substep were on the speed's dependency
+        // chain, and this loop was 44 % of a tune run on a quadratic-drag model.
+        let hm = h / drag.m_z;
         for (i, o) in out.iter_mut().enumerate() {
             let u = in_flight.get(i).copied().unwrap_or(u_prev);
             for _ in 0..DRAG_SUBSTEPS {
                 let force = u + (thrust - u) * mean_rest;
                 thrust = u + (thrust - u) * decay;
                 let damping = drag.f + drag.c * v.abs();
-                let v_new = (v + h * (force + state.disturbance) / drag.m_z)
-                    / (1.0 + h * damping / drag.m_z);
+                let v_new = (v + hm * (force + state.disturbance)) / (1.0 + hm * damping);
                 z += 0.5 * h * (v + v_new);
                 v = v_new;
             }
@@ -529,6 +531,42 @@ mod tests {
         let mut coast = vec![0.0; 40];
         linear.free_response(&start, &in_flight, -5.0, &mut coast);
         assert!(coast[39] - out[39] > 0.3, "{} vs {}", coast[39], out[39]);
+    }
+
+    #[test]
+    fn free_response_with_drag_equals_the_integration_with_its_divisions_within_round_off() {
+        let heave = HeaveModel {
+            m_z: 7.97,
+            f: 0.1,
+            f_q: 0.0,
+        };
+        let (c, lag, tc) = (63.0, 0.075, 0.02);
+        let aug = AugmentedModel::with_quadratic_drag(&heave, c, 0.35, lag, 0.04, tc).unwrap();
+        let start = state(1.3, -0.7, -40.0, 2.5);
+        let in_flight = [60.0, -80.0];
+        let mut out = vec![0.0; 200];
+        aug.free_response(&start, &in_flight, 25.0, &mut out);
+        // The integration as first written: (v + h (F + w) / m) / (1 + h (f + c|v|) / m).
+        let h = tc / DRAG_SUBSTEPS as f64;
+        let decay = (-h / lag).exp();
+        let mean_rest = lag / h * (1.0 - decay);
+        let (mut z, mut v, mut thrust) = (start.depth, start.speed, start.thrust);
+        for (i, o) in out.iter().enumerate() {
+            let u = in_flight.get(i).copied().unwrap_or(25.0);
+            for _ in 0..DRAG_SUBSTEPS {
+                let force = u + (thrust - u) * mean_rest;
+                thrust = u + (thrust - u) * decay;
+                let damping = heave.f + c * v.abs();
+                let v_new = (v + h * (force + start.disturbance) / heave.m_z)
+                    / (1.0 + h * damping / heave.m_z);
+                z += 0.5 * h * (v + v_new);
+                v = v_new;
+            }
+            assert!(
+                (o - z).abs() <= 1e-12 * (1.0 + z.abs()),
+                "step {i}: {o} vs {z}"
+            );
+        }
     }
 
     #[test]
