@@ -108,10 +108,10 @@ impl DenseQp {
         self.rows = rows.min(self.max_rows);
     }
 
-    /// Declares that rows `start..` have unit Euclidean norm. Then `|a_i' x| <= ||x||`, so while
-    /// `||x||` is below every such row's distance of its bounds from 0 none of them can be
-    /// violated and the solver does not evaluate them: the MPC's depth-envelope rows, 180 of
-    /// 220 at the defaults and almost never active, were half the solve.
+    /// Declares that rows `start..` have unit Euclidean norm. Then `|a_i' x| <= ||x||` bounds
+    /// their slacks, and the solver evaluates them only when one of them could be the most
+    /// violated row: the MPC's depth-envelope rows (195 of 235 at the defaults, rarely active)
+    /// were almost half the solve.
     pub fn set_unit_rows_from(&mut self, start: usize) {
         self.unit_from = start;
     }
