@@ -25,18 +25,13 @@ use depthpilot::control::model::HeaveModel;
 use depthpilot::control::mpc::{Mpc, MpcConfig};
 use depthpilot::params::{ParamStore, Params};
 
-const FLIGHT_S: f64 = 240.0;
+#[path = "support/flight.rs"]
+mod flight;
+#[path = "support/timing.rs"]
+mod timing;
 
-fn target(t: f64) -> f64 {
-    match t {
-        t if t < 40.0 => 1.0,
-        t if t < 90.0 => 4.0,
-        t if t < 130.0 => 1.0,
-        t if t < 170.0 => 0.03,
-        t if t < 210.0 => 9.97,
-        _ => 7.0,
-    }
-}
+use flight::{target, Plant, FLIGHT_S};
+use timing::{median, timer_overhead};
 
 /// What one control step was given.
 struct Record {
@@ -75,25 +70,13 @@ fn record(params: &Params) -> Vec<Record> {
     let aug = model(params);
     let mut controller = DepthController::new(params, params.mpc_u_max).unwrap();
     let mut tracker = ThrustTracker::new(aug.lag(), aug.delay_steps() as f64 * tc);
-    let plant_heave = HeaveModel {
-        m_z: params.mdl_mz * 1.2,
-        f: params.mdl_f * 0.8,
-        f_q: 0.0,
-    };
-    let plant = AugmentedModel::new(&plant_heave, params.mdl_lag * 1.3, 0.0, tc).unwrap();
-    let (a, b, bw) = plant.matrices();
+    let mut plant = Plant::new(params);
     let delay = aug.delay_steps();
-    let mut x = nalgebra::DVector::from_vec(vec![1.0, 0.0, 0.0]);
-    let mut queue = std::collections::VecDeque::from(vec![0.0; delay]);
-    let mut noise: u64 = 0x9E37_79B9_7F4A_7C15;
     let mut out = Vec::new();
     let mut u_prev = 0.0;
     for k in 0..(FLIGHT_S / tc).round() as usize {
         let t = k as f64 * tc;
-        noise ^= noise << 13;
-        noise ^= noise >> 7;
-        noise ^= noise << 17;
-        let reading = x[0] + 0.002 * ((noise >> 11) as f64 / (1u64 << 53) as f64 - 0.5);
+        let reading = plant.reading();
         controller.observe(t, reading).unwrap();
         tracker.advance(t);
         let e = controller.estimate().unwrap();
@@ -120,28 +103,9 @@ fn record(params: &Params) -> Vec<Record> {
             alpha: outcome.alpha,
         });
         u_prev = outcome.u;
-        queue.push_back(outcome.u);
-        let acting = queue.pop_front().unwrap();
-        let buoyancy = if t < 60.0 { 2.0 } else { -8.0 };
-        x = a * &x + b * acting + bw * buoyancy;
+        plant.act(t, outcome.u);
     }
     out
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
-}
-
-fn timer_overhead() -> f64 {
-    let mut samples: Vec<f64> = (0..10_000)
-        .map(|_| {
-            let t = Instant::now();
-            black_box(());
-            t.elapsed().as_secs_f64()
-        })
-        .collect();
-    median(&mut samples)
 }
 
 /// Median of `f` over every record, `passes` times, in microseconds.

@@ -17,6 +17,10 @@ use depthpilot::control::model::HeaveModel;
 use depthpilot::control::mpc::{Mpc, MpcConfig};
 use depthpilot::control::qp::DenseQp;
 
+#[path = "support/timing.rs"]
+mod timing;
+use timing::{median, timer_overhead};
+
 const TC: f64 = 0.166667;
 
 struct Record {
@@ -97,22 +101,6 @@ fn clarabel_solve(qp: &DenseQp) -> Vec<f64> {
     let mut solver = DefaultSolver::new(&p, &qp.g, &a, &b, &[NonnegativeConeT(b.len())], settings);
     solver.solve();
     solver.solution.x
-}
-
-fn timer_overhead() -> f64 {
-    let mut samples: Vec<f64> = (0..10_000)
-        .map(|_| {
-            let t = Instant::now();
-            black_box(());
-            t.elapsed().as_secs_f64()
-        })
-        .collect();
-    median(&mut samples)
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
 }
 
 /// Median time of one step [us] over `passes` replays of the recorded sequence.
