@@ -38,7 +38,7 @@ use std::time::{Duration, Instant};
 
 use depthpilot::analysis::gcs_client::heartbeat;
 use depthpilot::autopilot::Mode;
-use depthpilot::daemon::{Daemon, Link, Outgoing};
+use depthpilot::daemon::{Daemon, Inbound, Link, Outgoing};
 use depthpilot::params::ParamStore;
 use depthpilot_link::{FrameEncoder, FrameParser};
 use mavlink::dialects::ardupilotmega::{
@@ -214,8 +214,7 @@ impl InProcess {
         let wall = self.wall();
         self.parser.push(&self.frame);
         while let Some(frame) = self.parser.next_frame() {
-            self.daemon
-                .on_vehicle(wall, &frame.header, &frame.message, &mut self.out);
+            self.daemon.on_vehicle(wall, (&frame).into(), &mut self.out);
         }
         self.drain_out()
     }
@@ -249,7 +248,11 @@ impl InProcess {
         };
         self.gcs_sequence = self.gcs_sequence.wrapping_add(1);
         let wall = self.wall();
-        self.daemon.on_gcs(wall, &header, message, &mut self.out);
+        let frame = Inbound {
+            header: &header,
+            message,
+        };
+        self.daemon.on_gcs(wall, frame, &mut self.out);
         let replies: Vec<Outgoing> = self
             .out
             .iter()

@@ -22,13 +22,12 @@ use common::gcs::{command, gcs_heartbeat};
 use depthpilot::analysis::lockstep::Lockstep;
 use depthpilot::analysis::metrics::error_stats;
 use depthpilot::autopilot::Mode;
-use depthpilot::daemon::port::{GcsPort, GcsSide};
-use depthpilot::daemon::{Daemon, Outgoing, AUTOPILOT_COMPID};
+use depthpilot::daemon::port::{GcsPort, GcsSide, Refusal};
+use depthpilot::daemon::{Daemon, Inbound, Outgoing, AUTOPILOT_COMPID};
 use depthpilot::params::ParamStore;
-use depthpilot_link::{FrameEncoder, FrameParser, Parsed, RawFrame};
+use depthpilot_link::{FrameEncoder, FrameParser, Parsed};
 use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};
-use mavlink::MavHeader;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 
@@ -80,29 +79,18 @@ impl<S: GcsSide> GcsSide for Strays<'_, S> {
         self.side.daemon()
     }
 
-    fn on_gcs(
-        &mut self,
-        wall: f64,
-        header: &MavHeader,
-        message: &MavMessage,
-        out: &mut Vec<Outgoing>,
-    ) {
-        self.frames += 1;
-        if changes_state_for_us(message) {
-            self.withheld += 1;
-        } else {
-            self.side.on_gcs(wall, header, message, out);
+    fn on_frame(&mut self, wall: f64, frame: &Parsed, out: &mut Vec<Outgoing>) -> Option<Refusal> {
+        match frame {
+            Parsed::Frame(f) => {
+                self.frames += 1;
+                if changes_state_for_us(&f.message) {
+                    self.withheld += 1;
+                    return None;
+                }
+            }
+            Parsed::Undecodable(_) => self.undecodable += 1,
         }
-    }
-
-    fn on_gcs_undecodable(
-        &mut self,
-        wall: f64,
-        raw: &RawFrame,
-        out: &mut Vec<Outgoing>,
-    ) -> Option<(u16, (u8, u8))> {
-        self.undecodable += 1;
-        self.side.on_gcs_undecodable(wall, raw, out)
+        self.side.on_frame(wall, frame, out)
     }
 }
 
@@ -181,7 +169,11 @@ fn corpus_frames_mutated_never_change_daemon_state() {
                     component_id: 190,
                     sequence: i as u8,
                 };
-                daemon.on_gcs(i as f64 * 0.01, &header, &m, &mut out);
+                let frame = Inbound {
+                    header: &header,
+                    message: &m,
+                };
+                daemon.on_gcs(i as f64 * 0.01, frame, &mut out);
                 daemon.tick(i as f64 * 0.01, &mut out);
                 out.clear();
             }

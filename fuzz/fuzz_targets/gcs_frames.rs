@@ -14,6 +14,7 @@
 use arbitrary::{Arbitrary, Unstructured};
 use depthpilot::params::{ParamId, PARAM_COUNT};
 use depthpilot_fuzz::{Harness, Start, GCS, OURS};
+use depthpilot_link::messages;
 use libfuzzer_sys::fuzz_target;
 use mavlink::dialects::ardupilotmega::*;
 
@@ -397,22 +398,12 @@ impl Msg {
                 command,
                 p,
                 confirmation,
-            } => {
-                let p = p.map(F::get);
-                MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                    param1: p[0],
-                    param2: p[1],
-                    param3: p[2],
-                    param4: p[3],
-                    param5: p[4],
-                    param6: p[5],
-                    param7: p[6],
-                    command: pick(&COMMANDS, *command),
-                    target_system: to.ids().0,
-                    target_component: to.ids().1,
-                    confirmation: *confirmation,
-                })
-            }
+            } => messages::command_long(
+                to.ids(),
+                pick(&COMMANDS, *command),
+                p.map(F::get),
+                *confirmation,
+            ),
             Msg::CommandInt {
                 to,
                 command,

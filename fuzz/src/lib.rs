@@ -29,11 +29,11 @@ use std::sync::Arc;
 
 use depthpilot::autopilot::Mode;
 use depthpilot::analysis::lockstep::Lockstep;
-use depthpilot::daemon::port::{GcsPort, GcsSide};
+use depthpilot::daemon::port::{GcsPort, GcsSide, Refusal};
 use depthpilot::daemon::{Daemon, Outgoing, AUTOPILOT_COMPID};
 use depthpilot::params::{self, ParamId, ParamStore, PARAM_COUNT};
 use depthpilot_link::signing::{self, Signer, SigningKey, TICKS_PER_S};
-use depthpilot_link::{FrameEncoder, FrameParser, Parsed, RawFrame};
+use depthpilot_link::{FrameEncoder, FrameParser, Parsed};
 use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::{
     MavCmd, MavMessage, MavMissionResult, MavResult, MavType, MISSION_ITEM_INT_DATA,
@@ -91,24 +91,22 @@ pub struct Harness {
     pub delivered: u64,
 }
 
-/// The port hands frames to the harness, which passes them on with its oracles.
+/// The port hands frames to the harness, which passes them on with its oracles. The daemon
+/// answers mission items itself and returns the commands the port must refuse.
 impl GcsSide for Harness {
     fn daemon(&mut self) -> &mut Daemon {
         &mut self.rig.daemon
     }
 
-    fn on_gcs(&mut self, _: f64, header: &MavHeader, message: &MavMessage, _: &mut Vec<Outgoing>) {
-        let replies = self.deliver(header, message);
-        self.replies.extend(replies);
-    }
-
-    /// The daemon answers mission items itself and returns the commands the port must refuse.
-    fn on_gcs_undecodable(
-        &mut self,
-        wall: f64,
-        raw: &RawFrame,
-        out: &mut Vec<Outgoing>,
-    ) -> Option<(u16, (u8, u8))> {
+    fn on_frame(&mut self, wall: f64, frame: &Parsed, out: &mut Vec<Outgoing>) -> Option<Refusal> {
+        let raw = match frame {
+            Parsed::Frame(f) => {
+                let replies = self.deliver(&f.header, &f.message);
+                self.replies.extend(replies);
+                return None;
+            }
+            Parsed::Undecodable(raw) => raw,
+        };
         let before = mission_fingerprint(&self.rig);
         let mut mine = Vec::new();
         let refuse = self.rig.daemon.on_gcs_undecodable(wall, raw, &mut mine);

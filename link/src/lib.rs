@@ -10,6 +10,7 @@
 //!   [`frame_len`]: a frame's length from its header, the one place it is computed.
 //! - [`FramedLink`]: the three together, message in, message out.
 //! - [`signing`]: MAVLink 2 signing of a link: verification, replay refusal, signed output.
+//! - [`messages`]: the messages every ground-station role sends (HEARTBEAT, COMMAND_LONG).
 //!
 //! # Why not rust-mavlink's own reader, connections and `SigningData`
 //! The wire format (CRC, serialisation, the signature's SHA-256) is the mavlink crate's. Its
@@ -41,6 +42,7 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream, UdpSocket};
 use tokio::time::Instant;
 
+pub mod messages;
 pub mod signing;
 
 // ---------------------------------------------------------------------------------------------

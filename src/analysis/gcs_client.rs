@@ -2,33 +2,18 @@
 //! act as depthpilot's ground station (`calibrate`, `tune`, `identify --excite`) and the tests send.
 //! One set of builders, so every caller speaks the same MAVLink.
 
+use depthpilot_link::messages;
 use mavlink::dialects::ardupilotmega::{
-    MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavState, MavType,
-    PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_POSITION_TARGET_GLOBAL_INT_DATA,
+    MavCmd, MavFrame, MavMessage, PositionTargetTypemask, SET_POSITION_TARGET_GLOBAL_INT_DATA,
 };
 
 /// A ground station's HEARTBEAT (type GCS, autopilot INVALID).
-pub fn heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
-}
+pub use messages::gcs_heartbeat as heartbeat;
 
 /// A COMMAND_LONG with parameters 1 and 2 to `target_system`'s autopilot (compid 1).
 pub fn command(target_system: u8, command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: p1,
-        param2: p2,
-        command,
-        target_system,
-        target_component: 1,
-        ..Default::default()
-    })
+    let params = [p1, p2, 0.0, 0.0, 0.0, 0.0, 0.0];
+    messages::command_long((target_system, 1), command, params, 0)
 }
 
 /// SET_POSITION_TARGET_GLOBAL_INT with only the altitude valid: `alt = -depth`, as ArduSub takes

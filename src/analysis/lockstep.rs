@@ -3,13 +3,13 @@
 //! experiments and the integration tests all fly through this rig, so they take the same code
 //! path as a daemon on sockets: frames -> parser -> daemon -> encoder -> frames.
 
-use depthpilot_link::{FrameEncoder, FrameParser};
+use depthpilot_link::{FrameEncoder, FrameParser, Parsed};
 use depthpilot_sim::{SimConfig, Simulator};
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::MavHeader;
 
-use crate::daemon::port::GcsSide;
-use crate::daemon::{Daemon, Link, Outgoing, PILOT_COMPID};
+use crate::daemon::port::{self, GcsSide, Refusal};
+use crate::daemon::{Daemon, Inbound, Link, Outgoing, PILOT_COMPID};
 use crate::params::ParamStore;
 
 /// Simulated time between daemon ticks [s]: fine enough for 100 Hz telemetry.
@@ -86,8 +86,8 @@ impl Lockstep {
         // handled at the time the vehicle's last samples came (so its depth is still fresh
         // for a mode change), and the daemon's wall clock never goes backwards.
         let wall = self.last_wall.map_or(wall, |last| wall.min(last));
-        self.daemon
-            .on_gcs(wall, header, message, &mut self.outgoing);
+        let frame = Inbound { header, message };
+        self.daemon.on_gcs(wall, frame, &mut self.outgoing);
         self.flush();
     }
 
@@ -140,7 +140,7 @@ impl Lockstep {
             };
             while let Some(frame) = self.from_vehicle.next_frame() {
                 self.daemon
-                    .on_vehicle(now, &frame.header, &frame.message, &mut self.outgoing);
+                    .on_vehicle(now, (&frame).into(), &mut self.outgoing);
             }
             self.daemon.tick(now, &mut self.outgoing);
             self.flush();
@@ -182,13 +182,13 @@ impl GcsSide for Lockstep {
         &mut self.daemon
     }
 
-    fn on_gcs(
-        &mut self,
-        wall: f64,
-        header: &MavHeader,
-        message: &MavMessage,
-        _: &mut Vec<Outgoing>,
-    ) {
-        self.gcs_receive(wall, header, message);
+    fn on_frame(&mut self, wall: f64, frame: &Parsed, out: &mut Vec<Outgoing>) -> Option<Refusal> {
+        match frame {
+            Parsed::Frame(f) => {
+                self.gcs_receive(wall, &f.header, &f.message);
+                None
+            }
+            Parsed::Undecodable(_) => port::deliver(&mut self.daemon, wall, frame, out),
+        }
     }
 }

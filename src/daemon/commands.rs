@@ -12,6 +12,7 @@ use mavlink::dialects::ardupilotmega::{
 };
 use mavlink::MessageData;
 
+use super::services;
 use super::vehicle::PendingCommand;
 use super::{Daemon, Link, Outgoing, AUTOPILOT_COMPID};
 use crate::autopilot::Mode;
@@ -106,7 +107,7 @@ impl Daemon {
                 out.push(ack_first(c.command, sender));
                 out.push(Outgoing {
                     link: Link::Gcs,
-                    message: gcs::autopilot_version(self.uid),
+                    message: gcs::autopilot_version(services::UID),
                 });
                 return None;
             }
@@ -247,7 +248,7 @@ impl Daemon {
             0 => self.own_heartbeat(),
             1 => self.own_sys_status(),
             42 => self.mission_current(),
-            148 => gcs::autopilot_version(self.uid),
+            148 => gcs::autopilot_version(services::UID),
             242 => gcs::home_position(),
             436 => gcs::current_mode(self.mode()),
             435 => {

@@ -12,6 +12,7 @@
 mod commands;
 pub mod gcs;
 pub mod port;
+mod services;
 pub mod step_record;
 use step_record::StepRecord;
 mod telemetry;
@@ -31,8 +32,8 @@ use crate::control::controller::StepOutcome;
 use crate::control::thrust::{ThrustMap, NEUTRAL_Z};
 use crate::mission::transfer::{MissionEvent, MissionService, Reply, TransferConfig};
 use crate::mission::MissionLimits;
-use crate::params::service::ParamService;
 use crate::params::{GcsFailsafeAction, ParamStore, Params};
+use services::GcsServices;
 use vehicle::{DepthSample, DepthSource, PilotSticks, PressureModel, VehicleLink, VehicleView};
 
 /// Which side a frame goes to.
@@ -51,6 +52,24 @@ pub struct Outgoing {
     pub link: Link,
     /// What.
     pub message: MavMessage,
+}
+
+/// A decoded frame from a link: who sent it, and what.
+#[derive(Debug, Clone, Copy)]
+pub struct Inbound<'a> {
+    /// The sender and sequence.
+    pub header: &'a MavHeader,
+    /// The message.
+    pub message: &'a MavMessage,
+}
+
+impl<'a> From<&'a depthpilot_link::Frame> for Inbound<'a> {
+    fn from(frame: &'a depthpilot_link::Frame) -> Self {
+        Inbound {
+            header: &frame.header,
+            message: &frame.message,
+        }
+    }
 }
 
 /// Our component id towards the GCS (the autopilot).
@@ -79,7 +98,8 @@ pub struct Daemon {
     system_id: u8,
     params: ParamStore,
     snapshot: Params,
-    param_service: ParamService,
+    /// Heartbeat, parameters and STATUSTEXTs towards the GCS links.
+    services: GcsServices,
     missions: MissionService,
     /// Where the next AUTO starts the mission.
     cursor: MissionCursor,
@@ -90,16 +110,11 @@ pub struct Daemon {
     depth_loop: DepthLoop,
     pilot: Pilot,
     failsafes: Failsafes,
-    next_heartbeat: f64,
-    next_param_stream: f64,
     /// What depthpilot asked of the vehicle and sent it.
     vehicle: VehicleLink,
     last_solve_us: f64,
     wall_per_vehicle_second: f64,
     steps: Vec<StepRecord>,
-    statustexts_sent: u64,
-    text_id: u16,
-    uid: u64,
     /// The vehicle's JS_THR_GAIN: read at connect, set by THR_FULL, restored at exit.
     throttle_gain: throttle_gain::ThrottleGain,
 }
@@ -116,7 +131,7 @@ impl Daemon {
         };
         let mut daemon = Daemon {
             system_id: snapshot.sysid_thismav,
-            param_service: ParamService::new(snapshot.sysid_thismav, AUTOPILOT_COMPID),
+            services: GcsServices::new(snapshot.sysid_thismav),
             missions: MissionService::new(TransferConfig {
                 own: (snapshot.sysid_thismav, AUTOPILOT_COMPID),
                 limits: mission_limits(&snapshot),
@@ -133,15 +148,10 @@ impl Daemon {
                 keepalive_t: f64::NEG_INFINITY,
             },
             failsafes: Failsafes::default(),
-            next_heartbeat: f64::NEG_INFINITY,
-            next_param_stream: f64::NEG_INFINITY,
             vehicle: VehicleLink::default(),
             last_solve_us: 0.0,
             wall_per_vehicle_second: 1.0 / speedup,
             steps: Vec::new(),
-            statustexts_sent: 0,
-            text_id: 0,
-            uid: 0x6470_696c_6f74_0001,
             throttle_gain: throttle_gain::ThrottleGain::default(),
             snapshot,
         };
@@ -204,7 +214,7 @@ impl Daemon {
 
     /// Number of STATUSTEXTs sent so far.
     pub fn statustexts_sent(&self) -> u64 {
-        self.statustexts_sent
+        self.services.statustexts_sent()
     }
 
     /// Depth samples refused by the estimator (NaN, spikes in time).
@@ -245,15 +255,7 @@ impl Daemon {
     /// A STATUSTEXT to every GCS link (in MAVLink 2 chunks when longer than one frame), for
     /// the shell's own texts: every text from our id goes through here so chunk ids never clash.
     pub fn tell(&mut self, out: &mut Vec<Outgoing>, severity: MavSeverity, text: &str) {
-        self.statustexts_sent += 1;
-        // Ids of chunked texts only need to differ from the previous ones; 0 means unchunked.
-        self.text_id = self.text_id.wrapping_add(1).max(1);
-        for message in gcs::status_texts(severity, text, self.text_id) {
-            out.push(Outgoing {
-                link: Link::Gcs,
-                message,
-            });
-        }
+        self.services.say(out, severity, text);
     }
 
     fn heartbeat_now(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
@@ -261,7 +263,7 @@ impl Daemon {
             link: Link::Gcs,
             message: self.own_heartbeat(),
         });
-        self.next_heartbeat = wall + 1.0;
+        self.services.heartbeat_sent(wall);
     }
 
     /// Our HEARTBEAT to the ground station.
@@ -383,13 +385,8 @@ impl Daemon {
     }
 
     /// Input from a ground-station link.
-    pub fn on_gcs(
-        &mut self,
-        wall: f64,
-        header: &MavHeader,
-        message: &MavMessage,
-        out: &mut Vec<Outgoing>,
-    ) {
+    pub fn on_gcs(&mut self, wall: f64, frame: Inbound, out: &mut Vec<Outgoing>) {
+        let Inbound { header, message } = frame;
         let sender = sender_of(header);
         let our_gcs = sender.0 == self.snapshot.sysid_mygcs;
         match message {
@@ -434,24 +431,10 @@ impl Daemon {
     }
 
     fn param_message(&mut self, wall: f64, message: &MavMessage, out: &mut Vec<Outgoing>) {
-        let reply = self.param_service.handle(&mut self.params, message);
-        if let Some(value) = reply.value {
-            out.push(Outgoing {
-                link: Link::Gcs,
-                message: MavMessage::PARAM_VALUE(value),
-            });
-        }
-        if let Some(status) = reply.status {
-            self.statustexts_sent += 1;
-            out.push(Outgoing {
-                link: Link::Gcs,
-                message: MavMessage::STATUSTEXT(status.to_mavlink()),
-            });
-        }
-        if reply.stream_started {
-            self.next_param_stream = wall;
-        }
-        if reply.changed.is_some() {
+        let changed = self
+            .services
+            .param_request(wall, &mut self.params, message, out);
+        if changed.is_some() {
             self.rebuild_controller_if_needed();
             self.missions.set_limits(mission_limits(&self.snapshot));
             self.throttle_gain_update(wall, out);
@@ -467,7 +450,7 @@ impl Daemon {
         wall: f64,
         raw: &depthpilot_link::RawFrame,
         out: &mut Vec<Outgoing>,
-    ) -> Option<(u16, (u8, u8))> {
+    ) -> Option<port::Refusal> {
         let sender = sender_of(&raw.header);
         if let Some((command, target_system, target_component)) = raw.command() {
             let ours = (target_system == self.system_id || target_system == 0)
@@ -608,13 +591,8 @@ impl Daemon {
     }
 
     /// Input from the vehicle link.
-    pub fn on_vehicle(
-        &mut self,
-        wall: f64,
-        header: &MavHeader,
-        message: &MavMessage,
-        out: &mut Vec<Outgoing>,
-    ) {
+    pub fn on_vehicle(&mut self, wall: f64, frame: Inbound, out: &mut Vec<Outgoing>) {
+        let Inbound { header, message } = frame;
         let sender = sender_of(header);
         if let Some(known) = self.view.sysid {
             if sender.0 != known && !matches!(message, MavMessage::HEARTBEAT(_)) {
@@ -855,11 +833,11 @@ impl Daemon {
     /// Time passes: heartbeats, parameter streaming, mission timeouts, failsafes, keep-alives.
     /// Call it often (every few milliseconds of wall time).
     pub fn tick(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
-        if wall >= self.next_heartbeat {
+        if self.services.heartbeat_due(wall) {
             self.heartbeat_now(wall, out);
             self.once_a_second(out);
         }
-        self.stream_params(wall, out);
+        self.services.stream_params(wall, &self.params, out);
         let reply = self.missions.poll(wall);
         self.mission_reply(wall, reply, out);
         self.check_failsafes(wall, out);
@@ -914,26 +892,6 @@ impl Daemon {
                 link: Link::Vehicle,
                 message: vehicle::gcs_heartbeat(),
             });
-        }
-    }
-
-    fn stream_params(&mut self, wall: f64, out: &mut Vec<Outgoing>) {
-        let interval = crate::params::service::STREAM_INTERVAL_MS as f64 / 1000.0;
-        // Pace the list, but let a slow tick catch up with a few per call.
-        for _ in 0..8 {
-            if !self.param_service.streaming() || wall < self.next_param_stream {
-                return;
-            }
-            if let Some(value) = self.param_service.next_streamed(&self.params) {
-                out.push(Outgoing {
-                    link: Link::Gcs,
-                    message: MavMessage::PARAM_VALUE(value),
-                });
-            }
-            self.next_param_stream += interval;
-            if self.next_param_stream < wall - 1.0 {
-                self.next_param_stream = wall;
-            }
         }
     }
 

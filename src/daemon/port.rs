@@ -11,9 +11,8 @@
 //! - sequence numbers: one counter per link, and a shed frame does not use one up.
 
 use depthpilot_link::signing::{self, Clock, Reject, RejectCounter, Signer, SigningKey, Verifier};
-use depthpilot_link::{FrameEncoder, FrameParser, Parsed, ParserStats, RawFrame};
+use depthpilot_link::{FrameEncoder, FrameParser, Parsed, ParserStats};
 use mavlink::dialects::ardupilotmega::{MavMessage, MavResult};
-use mavlink::MavHeader;
 
 use super::{Daemon, Outgoing};
 
@@ -21,38 +20,42 @@ use super::{Daemon, Outgoing};
 /// always queued): at 1x a few seconds of streams, so a command's ACK is never far behind.
 pub const STREAM_BACKLOG: usize = 256;
 
-/// What the port hands decoded and undecodable frames to: the daemon, or a rig around it
-/// (which overrides what it does around the daemon).
+/// An unknown command addressed to us, to be answered COMMAND_ACK(UNSUPPORTED) framed raw:
+/// (command id, its sender). See [`Daemon::on_gcs_undecodable`].
+pub type Refusal = (u16, (u8, u8));
+
+/// What the port hands each frame past the signing filter to: the daemon, or a rig around it
+/// (which overrides [`GcsSide::on_frame`] to act around the daemon and passes frames on with
+/// [`deliver`]).
 pub trait GcsSide {
     /// The daemon behind this side.
     fn daemon(&mut self) -> &mut Daemon;
 
-    /// A frame that passed the signing filter.
-    fn on_gcs(
-        &mut self,
-        wall: f64,
-        header: &MavHeader,
-        message: &MavMessage,
-        out: &mut Vec<Outgoing>,
-    ) {
-        self.daemon().on_gcs(wall, header, message, out);
-    }
-
-    /// A CRC-valid frame the dialect cannot decode; `Some((command, sender))` asks for a
-    /// COMMAND_ACK(UNSUPPORTED) of `command` to `sender` (see [`Daemon::on_gcs_undecodable`]).
-    fn on_gcs_undecodable(
-        &mut self,
-        wall: f64,
-        raw: &RawFrame,
-        out: &mut Vec<Outgoing>,
-    ) -> Option<(u16, (u8, u8))> {
-        self.daemon().on_gcs_undecodable(wall, raw, out)
+    /// A decoded or undecodable frame; returns the command the port must refuse, if any.
+    fn on_frame(&mut self, wall: f64, frame: &Parsed, out: &mut Vec<Outgoing>) -> Option<Refusal> {
+        deliver(self.daemon(), wall, frame, out)
     }
 }
 
 impl GcsSide for Daemon {
     fn daemon(&mut self) -> &mut Daemon {
         self
+    }
+}
+
+/// `frame` to `daemon`: [`Daemon::on_gcs`] or [`Daemon::on_gcs_undecodable`].
+pub fn deliver(
+    daemon: &mut Daemon,
+    wall: f64,
+    frame: &Parsed,
+    out: &mut Vec<Outgoing>,
+) -> Option<Refusal> {
+    match frame {
+        Parsed::Frame(frame) => {
+            daemon.on_gcs(wall, frame.into(), out);
+            None
+        }
+        Parsed::Undecodable(raw) => daemon.on_gcs_undecodable(wall, raw, out),
     }
 }
 
@@ -130,24 +133,23 @@ impl GcsPort {
         let keyed = self.rejects.is_some();
         self.parser.push(bytes);
         while let Some(parsed) = self.parser.next_parsed() {
-            match parsed {
+            match &parsed {
                 Parsed::Frame(frame) => {
                     if let Some(heard) = heard.as_mut() {
                         let mut raw = mavlink::MAVLinkV2MessageRaw::new();
                         raw.serialize_message(frame.header, &frame.message);
                         heard(raw.raw_bytes());
                     }
-                    if signing::reaches_daemon(keyed, frame.signed, &frame.message) {
-                        side.on_gcs(wall, &frame.header, &frame.message, out);
+                    if !signing::reaches_daemon(keyed, frame.signed, &frame.message) {
+                        continue;
                     }
                 }
-                Parsed::Undecodable(raw) => {
-                    if let Some((command, sender)) = side.on_gcs_undecodable(wall, &raw, out) {
-                        let unsupported = MavResult::MAV_RESULT_UNSUPPORTED as u8;
-                        self.encoder
-                            .encode_raw_command_ack(command, unsupported, sender, wire);
-                    }
-                }
+                Parsed::Undecodable(_) => {}
+            }
+            if let Some((command, sender)) = side.on_frame(wall, &parsed, out) {
+                let unsupported = MavResult::MAV_RESULT_UNSUPPORTED as u8;
+                self.encoder
+                    .encode_raw_command_ack(command, unsupported, sender, wire);
             }
         }
     }
@@ -222,8 +224,19 @@ mod tests {
             &mut self.daemon
         }
 
-        fn on_gcs(&mut self, _: f64, _: &MavHeader, message: &MavMessage, _: &mut Vec<Outgoing>) {
-            self.seen.push(message.clone());
+        fn on_frame(
+            &mut self,
+            wall: f64,
+            frame: &Parsed,
+            out: &mut Vec<Outgoing>,
+        ) -> Option<Refusal> {
+            match frame {
+                Parsed::Frame(f) => {
+                    self.seen.push(f.message.clone());
+                    None
+                }
+                Parsed::Undecodable(_) => deliver(&mut self.daemon, wall, frame, out),
+            }
         }
     }
 

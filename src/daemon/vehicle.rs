@@ -5,11 +5,11 @@
 //! depth is stamped with the newest `time_boot_ms` seen on the link (documented offset of up to one
 //! message period).
 
+use depthpilot_link::messages;
 use mavlink::dialects::ardupilotmega::{
-    MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavParamType, MavState, MavType, SubMode,
-    COMMAND_LONG_DATA, GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
-    MANUAL_CONTROL_DATA, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA, SCALED_PRESSURE2_DATA,
-    VFR_HUD_DATA,
+    MavCmd, MavMessage, MavModeFlag, MavParamType, MavType, SubMode, GLOBAL_POSITION_INT_DATA,
+    LOCAL_POSITION_NED_DATA, MANUAL_CONTROL_DATA, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA,
+    SCALED_PRESSURE2_DATA, VFR_HUD_DATA,
 };
 use mavlink::MessageData;
 
@@ -263,32 +263,14 @@ pub fn manual_control(target: u8, sticks: PilotSticks, z: i16) -> MavMessage {
 
 /// The GCS heartbeat depthpilot sends the vehicle (it is the vehicle's ground station).
 pub fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
-            | MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
+    messages::gcs_heartbeat_with(
+        MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED | MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+    )
 }
 
 /// A COMMAND_LONG to the vehicle's autopilot.
 pub fn command(target: u8, command: MavCmd, params: [f32; 7]) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: params[0],
-        param2: params[1],
-        param3: params[2],
-        param4: params[3],
-        param5: params[4],
-        param6: params[5],
-        param7: params[6],
-        command,
-        target_system: target,
-        target_component: 1,
-        confirmation: 0,
-    })
+    messages::command_long((target, 1), command, params, 0)
 }
 
 /// Asks the vehicle for MANUAL mode (DO_SET_MODE p1 = custom flag, p2 = 19).
@@ -340,7 +322,8 @@ pub fn param_request_read(target_system: u8, name: &str) -> MavMessage {
 mod tests {
     use super::*;
     use mavlink::dialects::ardupilotmega::{
-        GLOBAL_POSITION_INT_DATA, SCALED_PRESSURE2_DATA, VFR_HUD_DATA,
+        MavAutopilot, MavState, GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, SCALED_PRESSURE2_DATA,
+        VFR_HUD_DATA,
     };
 
     const PRESSURE: PressureModel = PressureModel {

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use depthpilot_link::signing::{self, SigningKey};
-use depthpilot_link::{ByteLink, FrameEncoder, FrameParser, LinkAddress, LinkEvent};
+use depthpilot_link::{ByteLink, FrameEncoder, FrameParser, LinkAddress, LinkEvent, Parsed};
 use depthpilot_sim::SimConfig;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity};
 use mavlink::MavHeader;
@@ -15,7 +15,7 @@ use tokio::sync::mpsc;
 
 use crate::analysis::lockstep::Lockstep;
 use crate::daemon::gcs;
-use crate::daemon::port::{GcsPort, GcsSide};
+use crate::daemon::port::{self, GcsPort, GcsSide, Refusal};
 use crate::daemon::{Daemon, Link, Outgoing, AUTOPILOT_COMPID, PILOT_COMPID};
 use crate::mission::Mission;
 use crate::params::ParamStore;
@@ -194,16 +194,10 @@ impl GcsSide for Core {
         }
     }
 
-    fn on_gcs(
-        &mut self,
-        wall: f64,
-        header: &MavHeader,
-        message: &MavMessage,
-        out: &mut Vec<Outgoing>,
-    ) {
+    fn on_frame(&mut self, wall: f64, frame: &Parsed, out: &mut Vec<Outgoing>) -> Option<Refusal> {
         match self {
-            Core::Embedded { rig, .. } => rig.on_gcs(wall, header, message, out),
-            Core::Remote { daemon, .. } => daemon.on_gcs(wall, header, message, out),
+            Core::Embedded { rig, .. } => rig.on_frame(wall, frame, out),
+            Core::Remote { daemon, .. } => port::deliver(daemon, wall, frame, out),
         }
     }
 }
@@ -356,7 +350,7 @@ pub async fn run(
                                 if let Some(log) = &log {
                                     log.vehicle_frame(unix_us(), &encode_for_log(&frame.header, &frame.message));
                                 }
-                                daemon.on_vehicle(now, &frame.header, &frame.message, &mut out);
+                                daemon.on_vehicle(now, (&frame).into(), &mut out);
                             }
                         }
                     }

@@ -43,7 +43,7 @@ use crate::analysis::gcs_client::{self, command, depth_target};
 use crate::analysis::lockstep::Lockstep;
 use crate::control::reference::{estimate_lag, LagOptions, PeakLag, Sinusoid};
 use crate::daemon::step_record::StepRecord;
-use crate::daemon::{Daemon, Link, Outgoing, PILOT_COMPID};
+use crate::daemon::{Daemon, Inbound, Link, Outgoing, PILOT_COMPID};
 use crate::mission::item::{SPEED_TYPE_CLIMB, SPEED_TYPE_DESCENT};
 use crate::mission::{Mission, MissionItem, MissionLimits};
 use crate::params::file::{load_config, parse_param_arg, startup_store};
@@ -493,7 +493,11 @@ impl Rig for RemoteRig {
         };
         self.sequence = self.sequence.wrapping_add(1);
         let wall = self.wall();
-        self.daemon.on_gcs(wall, &header, message, &mut self.out);
+        let frame = Inbound {
+            header: &header,
+            message,
+        };
+        self.daemon.on_gcs(wall, frame, &mut self.out);
         for o in std::mem::take(&mut self.out) {
             match o.link {
                 Link::Gcs => self.gcs_messages.push(o.message),
@@ -528,7 +532,7 @@ impl Rig for RemoteRig {
                     parsed = link.recv_parsed() => match parsed {
                         Ok(Parsed::Frame(frame)) => {
                             let wall = started.elapsed().as_secs_f64();
-                            daemon.on_vehicle(wall, &frame.header, &frame.message, out);
+                            daemon.on_vehicle(wall, (&frame).into(), out);
                         }
                         Ok(Parsed::Undecodable(_)) => {}
                         Err(e) => {

@@ -1,6 +1,6 @@
 //! Test helpers: encode pilot/GCS frames with rust-mavlink's own writer and decode the simulator's
 //! output with its own reader, so the tests do not trust the simulator's wire code.
-#![allow(dead_code)]
+#![allow(dead_code, unused_imports)]
 
 use depthpilot_sim::{SimConfig, Simulator};
 use mavlink::dialects::ardupilotmega::*;
@@ -51,31 +51,10 @@ pub fn manual_control(z: i16, target: u8) -> MavMessage {
 }
 
 pub fn command_long(command: MavCmd, p: [f32; 7]) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: p[0],
-        param2: p[1],
-        param3: p[2],
-        param4: p[3],
-        param5: p[4],
-        param6: p[5],
-        param7: p[6],
-        command,
-        target_system: 1,
-        target_component: 1,
-        confirmation: 0,
-    })
+    depthpilot_link::messages::command_long((1, 1), command, p, 0)
 }
 
-pub fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
-}
+pub use depthpilot_link::messages::gcs_heartbeat;
 
 /// Sends a GCS (255/190) frame and returns the decoded replies.
 pub fn send(sim: &mut Simulator, msg: &MavMessage) -> Vec<MavMessage> {
