@@ -213,7 +213,8 @@ mod tests {
     use super::*;
     use crate::params::ParamStore;
 
-    /// Records what reaches the daemon; undecodable frames go to a real daemon, which decides.
+    /// Records the decoded frames that reach the daemon, a real one (which decides on the
+    /// undecodable).
     struct Recorder {
         seen: Vec<MavMessage>,
         daemon: Daemon,
@@ -230,13 +231,10 @@ mod tests {
             frame: &Parsed,
             out: &mut Vec<Outgoing>,
         ) -> Option<Refusal> {
-            match frame {
-                Parsed::Frame(f) => {
-                    self.seen.push(f.message.clone());
-                    None
-                }
-                Parsed::Undecodable(_) => deliver(&mut self.daemon, wall, frame, out),
+            if let Parsed::Frame(f) = frame {
+                self.seen.push(f.message.clone());
             }
+            deliver(&mut self.daemon, wall, frame, out)
         }
     }
 
