@@ -4,7 +4,8 @@
 
 use depthpilot_link::messages;
 use mavlink::dialects::ardupilotmega::{
-    MavCmd, MavFrame, MavMessage, PositionTargetTypemask, SET_POSITION_TARGET_GLOBAL_INT_DATA,
+    MavCmd, MavFrame, MavMessage, MavModeFlag, PositionTargetTypemask,
+    SET_POSITION_TARGET_GLOBAL_INT_DATA,
 };
 
 /// A ground station's HEARTBEAT (type GCS, autopilot INVALID).
