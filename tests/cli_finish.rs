@@ -1,4 +1,5 @@
-//! Small things a user of the real binary meets: output into a pipe that closes early, log
+//! Small things a user of the real binary meets: output into a pipe that closes early (a report,
+//! and the running daemon's status lines), log
 //! colours off a terminal, mission errors that name the file, readable values in messages,
 //! refused duplicate links and all-zero signing keys, one "link up" per UDP sender, and the
 //! the systemd unit in docs/cli.md.
@@ -66,6 +67,32 @@ fn stability_json_into_a_reader_that_closed_exits_0_without_a_panic() {
         !err.contains("panicked") && !err.contains("Broken pipe"),
         "{err}"
     );
+}
+
+#[test]
+fn run_into_a_reader_that_closed_keeps_flying_and_exits_0_on_sigterm() {
+    // `depthpilot run | head -3`: the reader goes away after the first lines; the daemon must
+    // not panic on the next status line (it did: "failed printing to stdout").
+    let mut child = Command::new(BIN)
+        .args(sim_run(&["--speedup", "10"]))
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn depthpilot");
+    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    let mut first = String::new();
+    stdout.read_line(&mut first).expect("a first line");
+    drop(stdout);
+    std::thread::sleep(Duration::from_secs(3));
+    assert_eq!(child.try_wait().expect("wait"), None, "the daemon stopped");
+    let _ = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let out = child.wait_with_output().expect("output");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "stderr: {err}");
+    assert!(!err.contains("panicked"), "{err}");
 }
 
 #[test]

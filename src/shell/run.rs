@@ -21,6 +21,27 @@ use crate::mission::Mission;
 use crate::params::ParamStore;
 use crate::shell::log::RunLog;
 
+/// Prints a line to stdout for the operator, never panicking: a closed stdout (`run | head`, a
+/// terminal gone) must not stop the daemon flying, so write errors are dropped.
+macro_rules! say {
+    () => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout());
+    }};
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
+/// [`say!`] without the newline (the status line redrawn in place).
+macro_rules! say_inline {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stdout(), $($arg)*);
+    }};
+}
+
 /// Everything `depthpilot run` needs besides the parameters.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -260,7 +281,7 @@ pub async fn run(
         let handle = spawn_link(i + 1, address.clone(), incoming_tx.clone())
             .await
             .map_err(|e| format!("cannot open GCS link {address}: {e}"))?;
-        println!(
+        say!(
             "GCS link {} open (a ground station can attach there)",
             handle.bound
         );
@@ -275,7 +296,7 @@ pub async fn run(
         if options.log_dir.is_some() {
             rig.capture = Some(Vec::new());
         }
-        println!(
+        say!(
             "vehicle: embedded simulator (sim:) at {}x real time",
             options.speedup
         );
@@ -288,7 +309,7 @@ pub async fn run(
         let link = spawn_link(VEHICLE, options.vehicle.clone(), incoming_tx.clone())
             .await
             .map_err(|e| format!("cannot open vehicle link {}: {e}", options.vehicle))?;
-        println!("vehicle link {} open", link.bound);
+        say!("vehicle link {} open", link.bound);
         let mut daemon = Daemon::new(params, 1.0);
         // The embedded simulator flies the defaults' vehicle; a remote one may not.
         daemon.enable_model_hint();
@@ -308,7 +329,7 @@ pub async fn run(
             let stem = format!("depthpilot-{}", unix_us() / 1_000_000);
             let log = RunLog::create(dir, &stem)
                 .map_err(|e| format!("cannot create logs in {}: {e}", dir.display()))?;
-            println!(
+            say!(
                 "logging to {}, {} and {}",
                 log.tlog_path().display(),
                 log.vehicle_tlog_path().display(),
@@ -369,7 +390,7 @@ pub async fn run(
                     }
                     Incoming::Event { link, event } => {
                         if let Some(text) = link_reports.text(link, &event, now) {
-                            println!("{text}");
+                            say!("{text}");
                             let severity = match event {
                                 LinkEvent::Up { .. } | LinkEvent::DeviceBack { .. } => MavSeverity::MAV_SEVERITY_INFO,
                                 _ => MavSeverity::MAV_SEVERITY_WARNING,
@@ -403,11 +424,11 @@ pub async fn run(
                 if options.status_line {
                     let line = core.daemon().status_line();
                     if tty {
-                        print!("\r{line}   ");
+                        say_inline!("\r{line}   ");
                         use std::io::Write;
                         let _ = std::io::stdout().flush();
                     } else {
-                        println!("{line}");
+                        say!("{line}");
                     }
                 }
             }
@@ -421,14 +442,14 @@ pub async fn run(
     tokio::time::sleep(Duration::from_millis(100)).await;
     persist.flush(core.daemon());
     if tty && options.status_line {
-        println!();
+        say!();
     }
     if let Some(log) = log {
         if let Err(e) = log.close() {
             eprintln!("log: {e}");
         }
     }
-    println!("depthpilot stopped");
+    say!("depthpilot stopped");
     Ok(())
 }
 
