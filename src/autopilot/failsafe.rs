@@ -208,6 +208,14 @@ impl Failsafes {
         .any(|l| l.is_active())
     }
 
+    /// Whether a failsafe that acts (changes the mode or the thrust) is latched: the GCS, depth,
+    /// vehicle-link and max-depth ones. The force watch and the refused-samples warning only warn.
+    pub fn acting(&self) -> bool {
+        [&self.gcs, &self.depth, &self.vehicle, &self.max_depth]
+            .iter()
+            .any(|l| l.is_active())
+    }
+
     /// The failsafes the status line names, with whether each is latched.
     pub fn named(&self) -> [(&'static str, bool); 4] {
         [
@@ -653,6 +661,8 @@ mod tests {
             "{}",
             warned.text
         );
+        // A warning, not an acting failsafe (calibrate flies on through it).
+        assert!(f.any() && !f.acting());
         let steady = ForceReading {
             deviation: Some(0.0),
             ..live

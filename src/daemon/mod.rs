@@ -211,6 +211,11 @@ impl Daemon {
         self.failsafes.any()
     }
 
+    /// Whether a failsafe that acts (mode or thrust) is latched, not just a warning.
+    pub fn acting_failsafe_active(&self) -> bool {
+        self.failsafes.acting()
+    }
+
     /// The control steps since the last call, for the CSV log.
     pub fn take_steps(&mut self) -> Vec<StepRecord> {
         std::mem::take(&mut self.steps)

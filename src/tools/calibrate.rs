@@ -819,7 +819,10 @@ pub fn fly(
                 ),
             ));
         }
-        if rig.daemon().failsafe_active() {
+        // Only a failsafe that acts spoils the measurement. The force watch only warns, and it
+        // can fire here: the flight has no look-ahead (N 0) on purpose, so it trails the sine
+        // and the thrust it needs reads as force (a marginal 6 N, seen on the defaults).
+        if rig.daemon().acting_failsafe_active() {
             return Err(abort(rig, sysid, "a daemon failsafe fired".to_string()));
         }
         let mode = rig.daemon().mode();
