@@ -751,8 +751,17 @@ impl Mpc {
         if let (QpStatus::Infeasible, Some(max_depth)) = (info.status, self.cfg.max_depth) {
             // Dropping the whole envelope here would forget it exactly when a breach is
             // predicted (a push at the limit, a noisy disturbance estimate): only the steps
-            // that cannot be kept inside are dropped.
-            self.relax_envelope(max_depth);
+            // that cannot be kept inside are dropped. At the surface (a vehicle floating above
+            // 0 m) the whole envelope goes, as before: keeping its rows there made every step
+            // at the surface a long active-set solve, and the soak's daemon saturated a core
+            // at 1000x (49 mission cycles in a day instead of 225).
+            let deep =
+                (self.env_first..self.cfg.p).any(|i| self.free[i] > max_depth - self.env_margin[i]);
+            if deep {
+                self.relax_envelope(max_depth);
+            } else {
+                self.qp.set_rows(2 * m);
+            }
             info = self.solver.solve(&self.qp, true)?;
             iterations += info.iterations;
             if info.status == QpStatus::Infeasible {
