@@ -764,7 +764,9 @@ impl Mpc {
             }
             info = self.solver.solve(&self.qp, true)?;
             iterations += info.iterations;
-            if info.status == QpStatus::Infeasible {
+            // Only the partly relaxed envelope can still fail on its rows; thrust and slew
+            // limits alone were just solved when `deep` is false.
+            if deep && info.status == QpStatus::Infeasible {
                 self.qp.set_rows(2 * m);
                 info = self.solver.solve(&self.qp, true)?;
                 iterations += info.iterations;
