@@ -5,12 +5,9 @@ use clap::{Parser, Subcommand};
 use depthpilot::shell::cli::{run_command, Exit, RunArgs};
 use depthpilot::tools::{analyze, autotune, calibrate, experiment, identify, stability, tune};
 
+/// MAVLink depth autopilot with the improved MPC of Yao et al. (2018)
 #[derive(Debug, Parser)]
-#[command(
-    name = "depthpilot",
-    version,
-    about = "MAVLink depth autopilot with the improved MPC of Yao et al. (2018)"
-)]
+#[command(name = "depthpilot", version)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,

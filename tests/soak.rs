@@ -54,11 +54,11 @@ use mavlink::dialects::ardupilotmega::*;
 /// depthpilot's system id towards the GCS.
 const OURS: u8 = 1;
 /// ArduSub mode numbers.
-const MANUAL: u32 = 19;
-const ALT_HOLD: u32 = 2;
-const AUTO: u32 = 3;
-const GUIDED: u32 = 4;
-const SURFACE: u32 = 9;
+const MANUAL: u32 = SubMode::SUB_MODE_MANUAL as u32;
+const ALT_HOLD: u32 = SubMode::SUB_MODE_ALT_HOLD as u32;
+const AUTO: u32 = SubMode::SUB_MODE_AUTO as u32;
+const GUIDED: u32 = SubMode::SUB_MODE_GUIDED as u32;
+const SURFACE: u32 = SubMode::SUB_MODE_SURFACE as u32;
 /// The soak flies the 20 Hz control rate it was validated at. At the 50 Hz default a 2-core
 /// machine reached about 780x of the 1000x asked, and the last mission's tracking and the RSS
 /// trend checks failed; with the cheaper control step (benches/control_step.rs) it reached 495x

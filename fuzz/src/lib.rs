@@ -48,10 +48,6 @@ pub const GCS: (u8, u8) = (255, 190);
 pub const KEY: [u8; 32] = [0x5a; 32];
 /// Signing clock at simulated time 0: 2026-01-01 in signing ticks (10 us since 2015).
 pub const CLOCK_BASE: u64 = 347_068_800 * TICKS_PER_S;
-/// Longest allowed simulated time between two daemon heartbeats [s].
-const HEARTBEAT_GAP: f64 = 1.5;
-/// Longest allowed simulated time before a command's final ACK [s] (vehicle timeout 1.2 s).
-const ACK_DEADLINE: f64 = 2.0;
 
 /// How the rig starts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -140,6 +136,11 @@ pub fn mission() -> depthpilot::mission::Mission {
 }
 
 impl Harness {
+    /// Longest allowed simulated time between two daemon heartbeats [s].
+    const HEARTBEAT_GAP: f64 = 1.5;
+    /// Longest allowed simulated time before a command's final ACK [s] (vehicle timeout 1.2 s).
+    const ACK_DEADLINE: f64 = 2.0;
+
     /// A rig started as `start`; with `signing`, the GCS link has [`KEY`] (as `--signing-key`).
     pub fn new(start: Start, signing: bool, seed: u64) -> Harness {
         let clock = Arc::new(AtomicU64::new(CLOCK_BASE));
@@ -373,7 +374,7 @@ impl Harness {
         self.due.push(Due {
             command,
             to,
-            deadline: self.time() + ACK_DEADLINE,
+            deadline: self.time() + Self::ACK_DEADLINE,
         });
     }
 
@@ -412,7 +413,7 @@ impl Harness {
             }
         }
         assert!(
-            now - self.last_heartbeat <= HEARTBEAT_GAP + 1e-9,
+            now - self.last_heartbeat <= Self::HEARTBEAT_GAP + 1e-9,
             "no daemon HEARTBEAT for {:.3} s",
             now - self.last_heartbeat
         );

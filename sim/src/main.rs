@@ -9,12 +9,9 @@ use depthpilot_link::{ByteLink, LinkAddress};
 use depthpilot_sim::serve::{serve, ServeConfig};
 use depthpilot_sim::{param_table, SimConfig, SimVehicle, Simulator};
 
+/// ArduSub-compatible heave simulator (UVIC-I plant of Yao et al. 2018) behind a MAVLink link
 #[derive(Debug, Parser)]
-#[command(
-    name = "depthpilot-sim",
-    version,
-    about = "ArduSub-compatible heave simulator (UVIC-I plant of Yao et al. 2018) behind a MAVLink link"
-)]
+#[command(name = "depthpilot-sim", version)]
 struct Args {
     /// Link to serve: udpin:H:P, udpout:H:P, tcpin:H:P, tcpout:H:P (alias tcp:H:P),
     /// serial:DEV:BAUD.

@@ -9,17 +9,6 @@ use super::depth_loop::ForceReading;
 use super::{force_anomaly, Mode};
 use crate::params::{GcsFailsafeAction, Params};
 
-/// Failsafe reminder interval [s].
-const FAILSAFE_REMINDER: f64 = 10.0;
-/// Samples of an unchanged depth before "frozen" may trip (with FS_DEPTH_TIMEOUT elapsed).
-const FROZEN_MIN_SAMPLES: u32 = 5;
-/// Metres below DP_MAX_DEPTH at which the max-depth failsafe clears.
-const MAX_DEPTH_CLEAR_MARGIN: f64 = 0.2;
-/// The refused-samples warning clears this long (vehicle time) after the last refusal [s].
-const SAMPLE_REJECT_HOLD: f64 = 2.0;
-/// Depth telemetry counts as stale after at least this long of wall time [s].
-const MIN_STALE_WALL: f64 = 0.05;
-
 /// What a [`Latch`] asks its owner to do after an update.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LatchEvent {
@@ -171,12 +160,12 @@ pub struct Failsafes {
 impl Default for Failsafes {
     fn default() -> Self {
         Self {
-            gcs: Latch::new(FAILSAFE_REMINDER),
-            depth: Latch::new(FAILSAFE_REMINDER),
-            vehicle: Latch::new(FAILSAFE_REMINDER),
-            max_depth: Latch::new(FAILSAFE_REMINDER),
-            force: Latch::new(FAILSAFE_REMINDER),
-            samples: Latch::new(FAILSAFE_REMINDER),
+            gcs: Latch::new(Self::REMINDER),
+            depth: Latch::new(Self::REMINDER),
+            vehicle: Latch::new(Self::REMINDER),
+            max_depth: Latch::new(Self::REMINDER),
+            force: Latch::new(Self::REMINDER),
+            samples: Latch::new(Self::REMINDER),
             gcs_heartbeat: None,
             first_wall: None,
             depth_watch: DepthWatch {
@@ -194,6 +183,17 @@ impl Default for Failsafes {
 }
 
 impl Failsafes {
+    /// Reminder interval of every failsafe's warning [s].
+    const REMINDER: f64 = 10.0;
+    /// Samples of an unchanged depth before "frozen" may trip (with FS_DEPTH_TIMEOUT elapsed).
+    const FROZEN_MIN_SAMPLES: u32 = 5;
+    /// Metres below DP_MAX_DEPTH at which the max-depth failsafe clears.
+    const MAX_DEPTH_CLEAR_MARGIN: f64 = 0.2;
+    /// The refused-samples warning clears this long (vehicle time) after the last refusal [s].
+    const SAMPLE_REJECT_HOLD: f64 = 2.0;
+    /// Depth telemetry counts as stale after at least this long of wall time [s].
+    const MIN_STALE_WALL: f64 = 0.05;
+
     /// Whether any failsafe is latched.
     pub fn any(&self) -> bool {
         [
@@ -290,7 +290,7 @@ impl Failsafes {
             && self
                 .depth_watch
                 .last_wall
-                .is_some_and(|w| wall - w <= timeout.max(MIN_STALE_WALL))
+                .is_some_and(|w| wall - w <= timeout.max(Self::MIN_STALE_WALL))
     }
 
     /// The frozen-depth watch starts afresh (at arming, see [`Self::depth_frozen`]).
@@ -363,7 +363,7 @@ impl Failsafes {
         let w = &self.depth_watch;
         let last_t = w.last_t.unwrap_or(w.frozen_since);
         armed
-            && w.frozen_count >= FROZEN_MIN_SAMPLES
+            && w.frozen_count >= Self::FROZEN_MIN_SAMPLES
             && last_t - w.frozen_since >= params.fs_depth_timeout
     }
 
@@ -379,7 +379,7 @@ impl Failsafes {
             && self
                 .depth_watch
                 .last_wall
-                .is_some_and(|w| wall - w > stale_after.max(MIN_STALE_WALL));
+                .is_some_and(|w| wall - w > stale_after.max(Self::MIN_STALE_WALL));
         let bad = stale || self.depth_frozen(vehicle.armed, params);
         match self.depth.update(bad, wall)? {
             LatchEvent::Tripped => {
@@ -393,10 +393,10 @@ impl Failsafes {
     }
 
     /// Refused depth samples (NaN, spikes): the controller already holds on its estimate; the
-    /// operator is told, until SAMPLE_REJECT_HOLD of vehicle time passes without one.
+    /// operator is told, until `SAMPLE_REJECT_HOLD` of vehicle time passes without one.
     pub fn check_samples(&mut self, wall: f64, vehicle_time: f64) -> Option<Alarm> {
         let since_reject = self.depth_watch.last_reject_t.map(|r| vehicle_time - r);
-        let refusing = since_reject.is_some_and(|s| (0.0..SAMPLE_REJECT_HOLD).contains(&s));
+        let refusing = since_reject.is_some_and(|s| (0.0..Self::SAMPLE_REJECT_HOLD).contains(&s));
         let refused = self.depth_watch.rejected;
         match self.samples.update(refusing, wall)? {
             LatchEvent::Tripped => Alarm::say(
@@ -446,11 +446,11 @@ impl Failsafes {
         }
     }
 
-    /// DP_MAX_DEPTH: trips below it, clears MAX_DEPTH_CLEAR_MARGIN above it.
+    /// DP_MAX_DEPTH: trips below it, clears `MAX_DEPTH_CLEAR_MARGIN` above it.
     pub fn check_max_depth(&mut self, wall: f64, depth: f64, params: &Params) -> Option<Alarm> {
         let max = params.dp_max_depth;
         let condition = if self.max_depth.is_active() {
-            depth > max - MAX_DEPTH_CLEAR_MARGIN
+            depth > max - Self::MAX_DEPTH_CLEAR_MARGIN
         } else {
             depth > max
         };

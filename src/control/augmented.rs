@@ -434,6 +434,11 @@ mod tests {
         HeaveModel::uvic1()
     }
 
+    /// A heave model with linear damping only.
+    fn linear(m_z: f64, f: f64) -> HeaveModel {
+        HeaveModel { m_z, f, f_q: 0.0 }
+    }
+
     #[test]
     fn without_lag_and_delay_it_is_the_papers_zoh_model() {
         let tc = 1.0 / 6.0;
@@ -465,11 +470,7 @@ mod tests {
 
     #[test]
     fn free_response_matches_a_fine_simulation_with_lag_delay_and_disturbance() {
-        let heave = HeaveModel {
-            m_z: 20.0,
-            f: 60.0,
-            f_q: 0.0,
-        };
+        let heave = linear(20.0, 60.0);
         let (lag, tc) = (0.3, 0.04);
         let aug = AugmentedModel::new(&heave, lag, 0.08, tc).unwrap();
         let start = state(1.0, 0.05, 4.0, -3.0);
@@ -523,11 +524,7 @@ mod tests {
     #[test]
     fn free_response_with_quadratic_drag_matches_a_fine_simulation() {
         // BlueROV2-like: light, almost all drag quadratic, moving fast with a lagging thrust.
-        let heave = HeaveModel {
-            m_z: 6.0,
-            f: 2.0,
-            f_q: 0.0,
-        };
+        let heave = linear(6.0, 2.0);
         let (c, lag, tc) = (66.0, 0.05, 0.05);
         // Linearised at 0.5 m/s for the QP; the free response must not depend on that.
         let aug = AugmentedModel::with_quadratic_drag(&heave, c, 0.5, lag, 0.1, tc).unwrap();
@@ -547,11 +544,7 @@ mod tests {
 
     #[test]
     fn free_response_with_drag_equals_the_integration_with_its_divisions_within_round_off() {
-        let heave = HeaveModel {
-            m_z: 7.97,
-            f: 0.1,
-            f_q: 0.0,
-        };
+        let heave = linear(7.97, 0.1);
         let (c, lag, tc) = (63.0, 0.075, 0.02);
         let aug = AugmentedModel::with_quadratic_drag(&heave, c, 0.35, lag, 0.04, tc).unwrap();
         let start = state(1.3, -0.7, -40.0, 2.5);
@@ -583,11 +576,7 @@ mod tests {
 
     #[test]
     fn quadratic_drag_linearises_the_step_response_at_the_given_speed() {
-        let heave = HeaveModel {
-            m_z: 6.0,
-            f: 2.0,
-            f_q: 0.0,
-        };
+        let heave = linear(6.0, 2.0);
         let at_rest = AugmentedModel::with_quadratic_drag(&heave, 66.0, 0.0, 0.05, 0.1, 0.05);
         let plain = AugmentedModel::new(&heave, 0.05, 0.1, 0.05).unwrap();
         assert_eq!(

@@ -56,16 +56,36 @@ const AUTO: u32 = SubMode::SUB_MODE_AUTO as u32;
 /// LOCAL_POSITION_NED's message id and the rate the observer asks for.
 const LOCAL_POSITION_NED_ID: u32 = LOCAL_POSITION_NED_DATA::ID;
 const OBSERVER_INTERVAL_US: f32 = 50_000.0;
-/// Settled at the start depth ([`Pilot::settled`]): SETTLE_NEAR is loose because depthpilot's
-/// default depth frame differs from LOCAL_POSITION_NED by several cm, so "near" is not "on".
-const SETTLE_WINDOW: f64 = 10.0;
-const SETTLE_DRIFT: f64 = 0.01;
-const SETTLE_NEAR: f64 = 0.15;
+/// When a vehicle counts as settled at the start depth ([`Pilot::settled`]).
+struct SettleRule {
+    /// The samples of this many seconds are judged.
+    window: f64,
+    /// Largest difference of the means of the window's two halves [m].
+    drift: f64,
+    /// Largest distance of any sample from the start depth [m]. Loose because depthpilot's default
+    /// depth frame differs from LOCAL_POSITION_NED by several cm, so "near" is not "on".
+    near: f64,
+}
+const SETTLE: SettleRule = SettleRule {
+    window: 10.0,
+    drift: 0.01,
+    near: 0.15,
+};
 /// Vehicle seconds allowed per phase.
-const ARM_TIMEOUT: f64 = 60.0;
-const ORIGIN_TIMEOUT: f64 = 120.0;
-const MODE_TIMEOUT: f64 = 20.0;
-const SETTLE_TIMEOUT: f64 = 60.0;
+struct PhaseTimeouts {
+    arm: f64,
+    /// Until LOCAL_POSITION_NED (the EKF origin) arrives.
+    origin: f64,
+    mode: f64,
+    /// Mission upload, and settling at the start depth.
+    settle: f64,
+}
+const TIMEOUT: PhaseTimeouts = PhaseTimeouts {
+    arm: 60.0,
+    origin: 120.0,
+    mode: 20.0,
+    settle: 60.0,
+};
 /// Wall seconds without vehicle time advancing before a run is given up.
 const STALL_WALL: f64 = 30.0;
 /// 5 % of the 1 m step.
@@ -721,12 +741,12 @@ impl Pilot {
         }
     }
 
-    /// Settled when the last SETTLE_WINDOW s of samples all lie within SETTLE_NEAR of the start
-    /// depth and the means of the window's two halves differ by at most SETTLE_DRIFT (a slow
+    /// Settled when the last `SETTLE.window` s of samples all lie within `SETTLE.near` of the start
+    /// depth and the means of the window's two halves differ by at most `SETTLE.drift` (a slow
     /// approach is not settled; a controller's own noise does not keep it from settling).
     fn settled(&self) -> bool {
         let z0 = self.profile.depth(0.0, self.duration);
-        let from = self.now - SETTLE_WINDOW;
+        let from = self.now - SETTLE.window;
         let recent: Vec<(f64, f64)> = self
             .samples
             .iter()
@@ -735,12 +755,12 @@ impl Pilot {
             .copied()
             .collect();
         let covers = recent.last().is_some_and(|s| s.0 <= from + 0.2);
-        if !covers || recent.len() < 20 || recent.iter().any(|s| (s.1 - z0).abs() > SETTLE_NEAR) {
+        if !covers || recent.len() < 20 || recent.iter().any(|s| (s.1 - z0).abs() > SETTLE.near) {
             return false;
         }
         let mean = |half: &[(f64, f64)]| half.iter().map(|s| s.1).sum::<f64>() / half.len() as f64;
         let (late, early) = recent.split_at(recent.len() / 2);
-        (mean(late) - mean(early)).abs() <= SETTLE_DRIFT
+        (mean(late) - mean(early)).abs() <= SETTLE.drift
     }
 
     /// What to send now, and phase changes. `wall` is for the daemon link's heartbeat only.
@@ -783,10 +803,11 @@ impl Pilot {
                     ));
                     self.phase = Phase::Origin;
                     self.phase_started = now;
-                } else if now > ARM_TIMEOUT {
+                } else if now > TIMEOUT.arm {
                     let why = self.client.refusals().last().cloned().unwrap_or_default();
                     self.fail(format!(
-                        "the vehicle did not arm in {ARM_TIMEOUT} s ({} attempts; last refusal: {why})",
+                        "the vehicle did not arm in {} s ({} attempts; last refusal: {why})",
+                        TIMEOUT.arm,
                         self.client.arm_attempts()
                     ));
                 } else if now > 0.0 {
@@ -797,9 +818,10 @@ impl Pilot {
                 if let Some(at) = self.origin_at {
                     self.notes.push(format!("EKF origin at {at:.1} s"));
                     self.phase = Phase::Mode { since: now };
-                } else if now - self.phase_started > ORIGIN_TIMEOUT {
+                } else if now - self.phase_started > TIMEOUT.origin {
                     self.fail(format!(
-                        "no LOCAL_POSITION_NED (EKF origin) within {ORIGIN_TIMEOUT} s"
+                        "no LOCAL_POSITION_NED (EKF origin) within {} s",
+                        TIMEOUT.origin
                     ));
                 }
             }
@@ -809,9 +831,10 @@ impl Pilot {
                     self.phase = Phase::Settle { since: now };
                     self.settle_started = now;
                     self.next_setpoint = now;
-                } else if now - since > MODE_TIMEOUT {
+                } else if now - since > TIMEOUT.mode {
                     self.fail(format!(
-                        "mode {mode} not entered within {MODE_TIMEOUT} s (mode is {:?})",
+                        "mode {mode} not entered within {} s (mode is {:?})",
+                        TIMEOUT.mode,
                         self.client.mode()
                     ));
                 } else {
@@ -832,17 +855,19 @@ impl Pilot {
                             }));
                         self.next_count = now + 2.0;
                     }
-                    if now - since > SETTLE_TIMEOUT {
+                    if now - since > TIMEOUT.settle {
                         self.fail(format!(
-                            "the mission was not uploaded within {SETTLE_TIMEOUT} s"
+                            "the mission was not uploaded within {} s",
+                            TIMEOUT.settle
                         ));
                     }
                 } else if self.settled() {
                     self.settled_after = Some(now - since);
                     self.start_profile();
-                } else if now - since > SETTLE_TIMEOUT {
+                } else if now - since > TIMEOUT.settle {
                     self.notes.push(format!(
-                        "not settled at the start depth within {SETTLE_TIMEOUT} s; profile started anyway"
+                        "not settled at the start depth within {} s; profile started anyway",
+                        TIMEOUT.settle
                     ));
                     self.start_profile();
                 }
@@ -852,9 +877,10 @@ impl Pilot {
                     // t = 0 when the MISSION_START that took was sent, on the vehicle's clock.
                     self.phase = Phase::Profile { t0: sent };
                     self.profile_t0 = Some(sent);
-                } else if now - since > MODE_TIMEOUT {
+                } else if now - since > TIMEOUT.mode {
                     self.fail(format!(
-                        "AUTO not entered within {MODE_TIMEOUT} s of MISSION_START (mode is {:?})",
+                        "AUTO not entered within {} s of MISSION_START (mode is {:?})",
+                        TIMEOUT.mode,
                         self.client.mode()
                     ));
                 } else if now - sent >= 1.0 {

@@ -107,19 +107,30 @@ pub struct AutotuneArgs {
     pub quiet: bool,
 }
 
-/// Verification: step settling band [m] (as `experiment ardusub` scores ALT_HOLD).
-const SETTLE_BAND: f64 = 0.05;
-/// Verification: step hold [s].
-const STEP_S: f64 = 15.0;
-/// Verification: longest wait to settle at the step's start [s].
-const SETTLE_MAX: f64 = 60.0;
-/// Verification: sine period [s] and periods flown.
-const SINE_PERIOD: f64 = 20.0;
-const SINE_PERIODS: f64 = 2.0;
+/// The verification flight on the vehicle: settle, a step, then a sine.
+struct VerificationPlan {
+    /// Step settling band [m] (as `experiment ardusub` scores ALT_HOLD).
+    settle_band: f64,
+    /// Longest wait to settle at the step's start [s].
+    settle_max: f64,
+    /// Step hold [s].
+    step_s: f64,
+    /// Sine period [s] and periods flown.
+    sine_period: f64,
+    sine_periods: f64,
+    /// Setpoint stream rate [Hz], as a ground station streams them.
+    stream_hz: f64,
+}
+const PLAN: VerificationPlan = VerificationPlan {
+    settle_band: 0.05,
+    settle_max: 60.0,
+    step_s: 15.0,
+    sine_period: 20.0,
+    sine_periods: 2.0,
+    stream_hz: 6.0,
+};
 /// Verification: how much worse than twice the identified model's sine MAE the vehicle may be [m].
 const MODEL_SLACK: f64 = 0.005;
-/// Verification: setpoint stream rate [Hz], as a ground station streams them.
-const STREAM_HZ: f64 = 6.0;
 
 /// The vehicle-side result of the verification flight.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -191,7 +202,7 @@ fn interrupt_flag() -> Arc<AtomicBool> {
 }
 
 /// Flies `seconds` of vehicle time streaming `target(s)` (s from the segment's start) at
-/// [`STREAM_HZ`]; returns the control steps. Leaving the band, a failsafe, leaving GUIDED or
+/// `PLAN.stream_hz`; returns the control steps. Leaving the band, a failsafe, leaving GUIDED or
 /// Ctrl-C aborts to neutral thrust in MANUAL.
 fn segment(
     rig: &mut dyn Rig,
@@ -209,7 +220,7 @@ fn segment(
     rig.send(&depth_target(sysid, target(0.0)));
     loop {
         rig.send(&gcs_client::heartbeat());
-        rig.advance(1.0 / STREAM_HZ)?;
+        rig.advance(1.0 / PLAN.stream_hz)?;
         rig.take_gcs_messages();
         let steps = rig.daemon().take_steps();
         if !steps.is_empty() {
@@ -295,16 +306,16 @@ fn verify(
             ));
         }
     }
-    let total = SETTLE_MAX + STEP_S + 5.0 + SINE_PERIOD * SINE_PERIODS;
+    let total = PLAN.settle_max + PLAN.step_s + 5.0 + PLAN.sine_period * PLAN.sine_periods;
     progress.set_length(total as u64);
-    // Settle at the step's start depth: 5 s within the band of it, at most SETTLE_MAX s.
+    // Settle at the step's start depth: 5 s within the band of it, at most `PLAN.settle_max` s.
     let mut settled = false;
-    for chunk in 0..(SETTLE_MAX / 5.0) as u64 {
+    for chunk in 0..(PLAN.settle_max / 5.0) as u64 {
         let records = segment(rig, 5.0, &|_| from, band, stop, progress)?;
         progress.set_position(5 * (chunk + 1));
         if records
             .iter()
-            .all(|r| (r.depth - from).abs() <= SETTLE_BAND)
+            .all(|r| (r.depth - from).abs() <= PLAN.settle_band)
         {
             settled = true;
             break;
@@ -314,27 +325,37 @@ fn verify(
         return Err(abort(
             rig,
             sysid,
-            format!("verification: did not settle at {from:.2} m in {SETTLE_MAX} s"),
+            format!(
+                "verification: did not settle at {from:.2} m in {} s",
+                PLAN.settle_max
+            ),
         ));
     }
-    progress.set_position(SETTLE_MAX as u64);
-    let records = segment(rig, STEP_S, &|_| to, band, stop, progress)?;
-    progress.set_position((SETTLE_MAX + STEP_S) as u64);
+    progress.set_position(PLAN.settle_max as u64);
+    let records = segment(rig, PLAN.step_s, &|_| to, band, stop, progress)?;
+    progress.set_position((PLAN.settle_max + PLAN.step_s) as u64);
     let t0 = records.first().map_or(0.0, |r| r.t);
     let settling_s = records
         .iter()
-        .rposition(|r| (r.depth - to).abs() > SETTLE_BAND)
+        .rposition(|r| (r.depth - to).abs() > PLAN.settle_band)
         .map_or(Some(0.0), |i| {
             (i + 1 < records.len()).then(|| records[i + 1].t - t0)
         });
     let overshoot = records.iter().map(|r| r.depth - to).fold(0.0f64, f64::max);
     let amplitude = 0.25 * step;
-    let w = 2.0 * std::f64::consts::PI / SINE_PERIOD;
+    let w = 2.0 * std::f64::consts::PI / PLAN.sine_period;
     let sine = |s: f64| mid + amplitude * (w * s).sin();
     // From the step's end depth to the sine's start, then the sine.
     let lead = segment(rig, 5.0, &|_| mid, band, stop, progress)?;
     drop(lead);
-    let records = segment(rig, SINE_PERIOD * SINE_PERIODS, &sine, band, stop, progress)?;
+    let records = segment(
+        rig,
+        PLAN.sine_period * PLAN.sine_periods,
+        &sine,
+        band,
+        stop,
+        progress,
+    )?;
     progress.finish_and_clear();
     let t0 = records.first().map_or(0.0, |r| r.t);
     let errors: Vec<f64> = records
@@ -353,7 +374,7 @@ fn verify(
         settling_s,
         overshoot_percent: 100.0 * overshoot / step,
         sine_amplitude_m: amplitude,
-        sine_period_s: SINE_PERIOD,
+        sine_period_s: PLAN.sine_period,
         sine_mae_m: errors.iter().sum::<f64>() / errors.len() as f64,
         sine_max_m: errors.iter().fold(0.0, |m, e| m.max(*e)),
     })
@@ -389,7 +410,7 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
     }
     for (name, v, lo, hi) in [
         ("duration", args.duration, 20.0, 600.0),
-        ("max-settle", args.max_settle, 0.5, STEP_S),
+        ("max-settle", args.max_settle, 0.5, PLAN.step_s),
         ("max-mae", args.max_mae, 1e-4, 1.0),
         ("arm-timeout", args.arm_timeout, 1.0, 600.0),
     ] {
@@ -649,7 +670,7 @@ pub fn run(args: AutotuneArgs) -> Result<(), Exit> {
         verification.sine_max_m * 1000.0
     ));
     let worse = match verification.settling_s {
-        None => Some(format!("the step did not settle within {STEP_S} s")),
+        None => Some(format!("the step did not settle within {} s", PLAN.step_s)),
         Some(s) if s > args.max_settle => Some(format!(
             "the step settled in {s:.2} s > --max-settle {} s",
             args.max_settle
