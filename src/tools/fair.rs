@@ -431,21 +431,59 @@ impl Plan {
     }
 }
 
-/// Flies `jobs` on `workers` threads; results in job order.
+/// What the report needs of one flown case. The whole run is kept only where a figure draws it:
+/// keeping all of them (thousands of runs of tens of thousands of steps) took gigabytes.
+struct Flown {
+    mae: f64,
+    err_std: f64,
+    /// Step case: [`step_timing`] averaged over the profile's steps.
+    step_timing: Option<[f64; 5]>,
+    buoyancy_peak: f64,
+    sim_seconds: f64,
+    /// The run itself, for the figures (first seed, nominal plant, step and buoyancy cases).
+    run: Option<ScenarioRun>,
+}
+
+impl Flown {
+    fn of(job: &Job, run: ScenarioRun, first_seed: u64) -> Flown {
+        let step_timing = (job.case == Case::Step).then(|| {
+            let per: Vec<[f64; 5]> = STEPS.iter().map(|&s| step_timing(&run, s)).collect();
+            std::array::from_fn(|k| per.iter().map(|p| p[k]).sum::<f64>() / per.len() as f64)
+        });
+        let drawn = job.seed == first_seed
+            && job.mismatch == Mismatch::NOMINAL
+            && matches!(job.case, Case::Step | Case::Buoyancy);
+        Flown {
+            mae: mae(&run),
+            err_std: err_std(&run),
+            step_timing,
+            buoyancy_peak: buoyancy_peak(&run),
+            sim_seconds: run.sim_seconds,
+            run: drawn.then_some(run),
+        }
+    }
+}
+
+/// Flies `jobs` on `workers` threads and reduces each run as soon as it lands; results in job
+/// order.
 fn fly_all(
     jobs: &[Job],
-    vehicles: &[Vehicle],
+    plan: &Plan,
     workers: usize,
     bar: &ProgressBar,
-) -> Result<Vec<ScenarioRun>, Exit> {
-    crate::tools::parallel_map(jobs, workers, bar, |job| job.fly(vehicles))
-        .into_iter()
-        .map(|r| match r {
-            Some(Ok(run)) => Ok(run),
-            Some(Err(e)) => Err(failed(format!("experiment fair: {e}"))),
-            None => Err(failed("experiment fair: a case did not run")),
-        })
-        .collect()
+) -> Result<Vec<Flown>, Exit> {
+    let first_seed = plan.seeds[0];
+    crate::tools::parallel_map(jobs, workers, bar, |job| {
+        job.fly(&plan.vehicles)
+            .map(|run| Flown::of(job, run, first_seed))
+    })
+    .into_iter()
+    .map(|r| match r {
+        Some(Ok(run)) => Ok(run),
+        Some(Err(e)) => Err(failed(format!("experiment fair: {e}"))),
+        None => Err(failed("experiment fair: a case did not run")),
+    })
+    .collect()
 }
 
 /// Mean and spread over seeds.
@@ -719,12 +757,12 @@ fn describe(c: Controller, vehicle: &Vehicle) -> String {
 
 /// Flown cases of one (vehicle, controller, case, plant), in seed order.
 fn select<'a>(
-    done: &'a [(Job, ScenarioRun)],
+    done: &'a [(Job, Flown)],
     vehicle: usize,
     controller: Controller,
     case: Case,
     mismatch: Mismatch,
-) -> impl Iterator<Item = &'a ScenarioRun> + 'a {
+) -> impl Iterator<Item = &'a Flown> + 'a {
     done.iter()
         .filter(move |(j, _)| {
             j.vehicle == vehicle
@@ -740,30 +778,29 @@ fn stat_of(runs: impl Iterator<Item = f64>) -> Stat {
 }
 
 fn controller_report(
-    done: &[(Job, ScenarioRun)],
+    done: &[(Job, Flown)],
     vehicles: &[Vehicle],
     vehicle: usize,
     controller: Controller,
 ) -> ControllerReport {
     let nominal = |case| select(done, vehicle, controller, case, Mismatch::NOMINAL);
-    let timing: Vec<[f64; 5]> = nominal(Case::Step)
-        .map(|r| {
-            let per: Vec<[f64; 5]> = STEPS.iter().map(|&s| step_timing(r, s)).collect();
-            std::array::from_fn(|k| per.iter().map(|p| p[k]).sum::<f64>() / per.len() as f64)
-        })
-        .collect();
+    let timing: Vec<[f64; 5]> = nominal(Case::Step).filter_map(|r| r.step_timing).collect();
     let col = |k: usize| Stat::of(&timing.iter().map(|p| p[k]).collect::<Vec<_>>());
     let mismatch: Vec<MismatchReport> = Mismatch::SET
         .iter()
         .map(|&m| MismatchReport {
             plant: m,
             label: m.label(),
-            sinusoid_mae_m: stat_of(select(done, vehicle, controller, Case::Sinusoid, m).map(mae)),
-            triangle_mae_m: stat_of(select(done, vehicle, controller, Case::Triangle, m).map(mae)),
+            sinusoid_mae_m: stat_of(
+                select(done, vehicle, controller, Case::Sinusoid, m).map(|r| r.mae),
+            ),
+            triangle_mae_m: stat_of(
+                select(done, vehicle, controller, Case::Triangle, m).map(|r| r.mae),
+            ),
         })
         .collect();
-    let sinusoid_mae_m = stat_of(nominal(Case::Sinusoid).map(mae));
-    let triangle_mae_m = stat_of(nominal(Case::Triangle).map(mae));
+    let sinusoid_mae_m = stat_of(nominal(Case::Sinusoid).map(|r| r.mae));
+    let triangle_mae_m = stat_of(nominal(Case::Triangle).map(|r| r.mae));
     let mut worst = Worst {
         label: "nominal".to_string(),
         profile: Case::Sinusoid,
@@ -787,9 +824,9 @@ fn controller_report(
         controller: controller_name(controller),
         description: describe(controller, &vehicles[vehicle]),
         sinusoid_mae_m,
-        sinusoid_std_m: stat_of(nominal(Case::Sinusoid).map(err_std)),
+        sinusoid_std_m: stat_of(nominal(Case::Sinusoid).map(|r| r.err_std)),
         triangle_mae_m,
-        triangle_std_m: stat_of(nominal(Case::Triangle).map(err_std)),
+        triangle_std_m: stat_of(nominal(Case::Triangle).map(|r| r.err_std)),
         step: StepReport {
             settle_from_step_s: col(0),
             settle_from_motion_s: col(1),
@@ -797,14 +834,14 @@ fn controller_report(
             moved_before_step_m: col(3),
             overshoot_percent: col(4),
         },
-        buoyancy_peak_m: stat_of(nominal(Case::Buoyancy).map(buoyancy_peak)),
+        buoyancy_peak_m: stat_of(nominal(Case::Buoyancy).map(|r| r.buoyancy_peak)),
         mismatch,
         mismatch_worst: worst,
     }
 }
 
 /// Best grid point per vehicle: lowest mean of sinusoid and triangle MAE over the seeds.
-fn choose_pid(plan: &Plan, done: &[(Job, ScenarioRun)]) -> Vec<(PidSetting, f64)> {
+fn choose_pid(plan: &Plan, done: &[(Job, Flown)]) -> Vec<(PidSetting, f64)> {
     (0..plan.vehicles.len())
         .map(|v| {
             plan.pid_grid
@@ -814,7 +851,8 @@ fn choose_pid(plan: &Plan, done: &[(Job, ScenarioRun)]) -> Vec<(PidSetting, f64)
                         .iter()
                         .map(|&c| {
                             stat_of(
-                                select(done, v, Controller::Pid(p), c, Mismatch::NOMINAL).map(mae),
+                                select(done, v, Controller::Pid(p), c, Mismatch::NOMINAL)
+                                    .map(|r| r.mae),
                             )
                             .mean
                         })
@@ -881,7 +919,7 @@ fn targets(uvic: &VehicleReport) -> Vec<Target> {
 /// Reduces the flown cases to the report.
 fn report(
     plan: &Plan,
-    done: &[(Job, ScenarioRun)],
+    done: &[(Job, Flown)],
     chosen: &[(PidSetting, f64)],
     workers: usize,
 ) -> FairReport {
@@ -931,7 +969,7 @@ fn report(
 /// alpha and N of the MPC, and u.
 fn write_figures(
     plan: &Plan,
-    done: &[(Job, ScenarioRun)],
+    done: &[(Job, Flown)],
     chosen: &[(PidSetting, f64)],
     out: &Path,
 ) -> Result<Vec<String>, Exit> {
@@ -940,7 +978,11 @@ fn write_figures(
     let mut written = Vec::new();
     for (v, vehicle) in plan.vehicles.iter().enumerate() {
         for case in [Case::Step, Case::Buoyancy] {
-            let first = |c| select(done, v, c, case, Mismatch::NOMINAL).next();
+            let first = |c| {
+                select(done, v, c, case, Mismatch::NOMINAL)
+                    .next()
+                    .and_then(|r| r.run.as_ref())
+            };
             let (Some(mpc), Some(pid)) =
                 (first(Controller::Mpc), first(Controller::Pid(chosen[v].0)))
             else {
@@ -1016,12 +1058,12 @@ pub fn evaluate(options: &FairOptions, bar: &ProgressBar) -> Result<FairReport, 
     let workers = std::thread::available_parallelism().map_or(1, |n| n.get());
     bar.set_length(plan.cases() as u64);
     let search = plan.search_jobs();
-    let runs = fly_all(&search, &plan.vehicles, workers, bar)?;
-    let searched: Vec<(Job, ScenarioRun)> = search.into_iter().zip(runs).collect();
+    let runs = fly_all(&search, &plan, workers, bar)?;
+    let searched: Vec<(Job, Flown)> = search.into_iter().zip(runs).collect();
     let chosen = choose_pid(&plan, &searched);
     let eval = plan.eval_jobs(&chosen.iter().map(|c| c.0).collect::<Vec<_>>());
-    let runs = fly_all(&eval, &plan.vehicles, workers, bar)?;
-    let done: Vec<(Job, ScenarioRun)> = eval.into_iter().zip(runs).collect();
+    let runs = fly_all(&eval, &plan, workers, bar)?;
+    let done: Vec<(Job, Flown)> = eval.into_iter().zip(runs).collect();
     let mut report = report(&plan, &done, &chosen, workers);
     report.cases += searched.len();
     report.sim_s += searched.iter().map(|(_, r)| r.sim_seconds).sum::<f64>();
