@@ -8,9 +8,12 @@ use common::{run_python, workspace, DaemonProcess};
 
 #[test]
 fn mavproxy_wp_load_and_param_set_non_interactive() {
+    // Real time, as MAVProxy flies a vehicle. Telemetry goes out once per control step of vehicle
+    // time, so at speed-up 10 it is 5,600 messages a second: MAVProxy fell seconds behind on a
+    // busy 2-core box and answered mission requests too late (an upload cancelled after 8 s).
     let mut daemon = DaemonProcess::start(
         "tcpin:127.0.0.1:0",
-        &["--vehicle", "sim:", "--speedup", "10", "--no-state"],
+        &["--vehicle", "sim:", "--speedup", "1", "--no-state"],
     );
     let mission = workspace().join("mission/triangle.waypoints");
     let (ok, output) = run_python(

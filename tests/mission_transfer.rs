@@ -385,7 +385,7 @@ fn too_many_items_is_no_space_and_count_zero_clears() {
 }
 
 #[test]
-fn out_of_order_and_duplicate_items_are_dropped_and_re_requested() {
+fn out_of_order_items_are_re_requested_and_duplicates_dropped_without_an_echo() {
     let mut s = service();
     let items = plan(&[1.0, 2.0]);
     let r = s.handle(0.0, QGC, &count(4, T::MAV_MISSION_TYPE_MISSION));
@@ -393,12 +393,15 @@ fn out_of_order_and_duplicate_items_are_dropped_and_re_requested() {
     expect_request(&s.handle(0.1, QGC, &item_msg(&items[0])), QGC, 1);
     // Skipped ahead: drop, ask for 1 again.
     expect_request(&s.handle(0.2, QGC, &item_msg(&items[2])), QGC, 1);
-    // Duplicate of 0: drop, ask for 1 again.
-    expect_request(&s.handle(0.3, QGC, &item_msg(&items[0])), QGC, 1);
-    expect_request(&s.handle(0.4, QGC, &item_msg(&items[1])), QGC, 2);
-    expect_request(&s.handle(0.5, QGC, &item_msg(&items[2])), QGC, 3);
+    // Duplicate of 0 (a slow GCS answering a repeated request): dropped, and no new request,
+    // or every echo would bring another; the timer repeats the request for 1.
+    assert!(s.handle(0.3, QGC, &item_msg(&items[0])).out.is_empty());
+    assert!(s.poll(1.0).out.is_empty(), "within the re-request interval");
+    expect_request(&s.poll(1.25), QGC, 1);
+    expect_request(&s.handle(1.3, QGC, &item_msg(&items[1])), QGC, 2);
+    expect_request(&s.handle(1.4, QGC, &item_msg(&items[2])), QGC, 3);
     expect_ack(
-        &s.handle(0.6, QGC, &item_msg(&items[3])),
+        &s.handle(1.5, QGC, &item_msg(&items[3])),
         QGC,
         R::MAV_MISSION_ACCEPTED,
     );

@@ -7,7 +7,9 @@
 //!   MISSION_ITEM) -> MISSION_ACK. Each item is validated on arrival, so a refusal names the bad
 //!   item; the new mission replaces the old one only after the last item (atomic). A refused,
 //!   cancelled (GCS MISSION_ACK) or timed-out upload keeps the old mission.
-//! - Out-of-sequence items are dropped and the expected one re-requested. Without an item the
+//! - Out-of-sequence items are dropped: one past the expected item gets the expected one
+//!   re-requested at once; one already received (a slow GCS answering a repeated request) gets
+//!   nothing, since the request for the expected one is already out. Without an item the
 //!   request is repeated every `rerequest_s` (ArduPilot: 1 s, under QGC's 1.5 s and within
 //!   MAVSDK's retry budget); after `upload_timeout_s` of silence (ArduPilot: 8 s) the upload is
 //!   cancelled with MAV_MISSION_OPERATION_CANCELLED.
@@ -552,10 +554,17 @@ impl MissionService {
             return;
         }
         let expected = up.items.len() as u16;
-        if seq != expected {
-            // Duplicate or out of order: drop it and ask again for the one we need.
+        if seq > expected {
+            // Skipped ahead: drop it and ask again for the one we need (mavlink.io).
             up.last_request = now;
             r.send(from, request(from, expected));
+            return;
+        }
+        if seq < expected {
+            // One we have: the answer to an earlier request of ours, while the request for the
+            // one we need is already out (and the timer repeats it). Asking again for each such
+            // echo made a GCS slower than the re-request interval answer every request twice,
+            // then four times: MAVProxy behind a sped-up telemetry stream took 5 s per item.
             return;
         }
         let checked = item
