@@ -1,5 +1,8 @@
 //! The real `depthpilot` binary driven by real clients (pymavlink, MAVProxy) as users drive it,
-//! against the embedded simulator at 20x speed-up.
+//! against the embedded simulator at 10x speed-up. Telemetry goes out once per control step of
+//! vehicle time: at 20x that was 11,000 messages a second, and the script's reader fell seconds
+//! behind on a busy 2-core box (a 3 s wait for a STATUSTEXT timed out); at 10x it passed 3 of 3
+//! beside two busy loops.
 
 mod common;
 
@@ -9,7 +12,7 @@ use common::{run_python, workspace, DaemonProcess};
 fn pymavlink_session_params_mission_modes_setpoints_and_bad_input() {
     let mut daemon = DaemonProcess::start(
         "tcpin:127.0.0.1:0",
-        &["--vehicle", "sim:", "--speedup", "20", "--no-state"],
+        &["--vehicle", "sim:", "--speedup", "10", "--no-state"],
     );
     let mission = workspace().join("mission/triangle.waypoints");
     let (ok, output) = run_python(
@@ -20,7 +23,7 @@ fn pymavlink_session_params_mission_modes_setpoints_and_bad_input() {
             "--mission",
             mission.to_str().unwrap(),
             "--speedup",
-            "20",
+            "10",
         ],
     );
     println!("{output}");
